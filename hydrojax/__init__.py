@@ -1,0 +1,30 @@
+"""hydrojax: a differentiable JAX simulator of Krishnaswamy's (2004) passive hydraulic
+teleoperator. Simulation runs in float64 (``jax_enable_x64`` is switched on at import)."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from hydrojax import integrate, models, smooth  # noqa: E402
+from hydrojax.integrate import SimulationError, Trajectory, check_finite, simulate  # noqa: E402
+from hydrojax.models.slave import SlaveState  # noqa: E402
+from hydrojax.params import (  # noqa: E402
+    ActuatorParams,
+    BackhoeParams,
+    JoystickParams,
+    Params,
+    Smoothing,
+    SpoolParams,
+    ValveParams,
+    default_params,
+    default_spool,
+    sharp,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ActuatorParams", "BackhoeParams", "JoystickParams", "Params", "SimulationError",
+    "SlaveState", "Smoothing", "SpoolParams", "Trajectory", "ValveParams", "check_finite",
+    "default_params", "default_spool", "integrate", "models", "sharp", "simulate", "smooth",
+]

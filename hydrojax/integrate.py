@@ -1,0 +1,123 @@
+"""Fixed-step classical RK4 with sub-steps, in ``jax.lax.scan``, logged at the sample rate.
+
+``simulate(field, y0, args, inputs, dt=1e-3, substeps=...)`` integrates
+``dy/dt = field(t, y, u_k, args)`` where ``u_k`` is sample k of ``inputs`` held constant
+over ``[t_k, t_k + dt)`` (a zero-order hold, as the thesis's 1 kHz xPC loop applies its
+commands), with ``substeps`` RK4 steps of ``dt / substeps`` per sample. States, inputs and
+args are arbitrary pytrees. The result is jittable, vmappable, and differentiable in
+forward and reverse mode.
+
+Memory. Reverse mode through a scan stores every step's residuals. With
+``checkpoint=True`` (default) each sample (its ``substeps`` RK4 steps) is wrapped in
+``jax.checkpoint``: the backward pass stores one state per sample and recomputes the
+sub-steps, so a 30 s, 1 kHz trajectory needs O(30000 x state) memory (measured in the
+tests with XLA's memory analysis). ``checkpoint=False`` trades memory for speed.
+
+Stiffness. With hose-sized volumes the hydraulic-mechanical modes sit at a few hundred
+Hz (``hydrojax info``); RK4 is stable for ``|lambda| h < 2.78``, so the 1 kHz sample
+needs sub-steps; the default ``SUBSTEPS`` keeps ``|lambda| h`` near 0.4 for the fastest
+default mode, and ``tests/test_integrate.py`` measures the convergence.
+"""
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+SAMPLE_DT = 1e-3  # s, the thesis's 1 kHz loop
+SUBSTEPS = 10
+
+
+class Trajectory(NamedTuple):
+    t: jax.Array  # (n + 1,) sample times
+    y: Any  # state pytree, leaves with leading axis n + 1 (y[0] = y0)
+    finite: jax.Array  # bool: every logged state finite
+
+
+def _axpy(a, x, y):
+    return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
+
+
+def rk4_step(field, t, y, u, args, h):
+    """One classical Runge-Kutta step of size h."""
+    k1 = field(t, y, u, args)
+    k2 = field(t + 0.5 * h, _axpy(0.5 * h, k1, y), u, args)
+    k3 = field(t + 0.5 * h, _axpy(0.5 * h, k2, y), u, args)
+    k4 = field(t + h, _axpy(h, k3, y), u, args)
+    return jax.tree_util.tree_map(
+        lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, k1, k2, k3, k4)
+
+
+def _n_samples(inputs, n_steps):
+    leaves = jax.tree_util.tree_leaves(inputs)
+    if not leaves:
+        if n_steps is None:
+            raise ValueError("simulate: n_steps is required when inputs is None")
+        return int(n_steps)
+    lengths = {int(jnp.shape(leaf)[0]) if jnp.ndim(leaf) else -1 for leaf in leaves}
+    if len(lengths) != 1 or -1 in lengths:
+        raise ValueError(
+            "simulate: inputs: expected every leaf to have the same leading (sample) axis, "
+            f"got leading lengths {sorted(lengths)}")
+    n = lengths.pop()
+    if n_steps is not None and int(n_steps) != n:
+        raise ValueError(f"simulate: n_steps={n_steps} but inputs have {n} samples")
+    return n
+
+
+def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_DT,
+             substeps: int = SUBSTEPS, n_steps: int | None = None, t0: float = 0.0,
+             checkpoint: bool = True) -> Trajectory:
+    """Integrate ``field(t, y, u, args)`` from y0 over len(inputs) samples of length dt."""
+    if not (isinstance(substeps, int) and substeps >= 1):
+        raise ValueError(f"simulate: substeps: expected an integer >= 1, got {substeps!r}")
+    if not dt > 0:
+        raise ValueError(f"simulate: dt: expected a positive sample period (s), got {dt!r}")
+    n = _n_samples(inputs, n_steps)
+    h = dt / substeps
+
+    def sample(y, k_u):
+        k, u = k_u
+        t_k = t0 + k * dt
+
+        def sub(i, yi):
+            return rk4_step(field, t_k + i * h, yi, u, args, h)
+
+        return jax.lax.fori_loop(0, substeps, sub, y)
+
+    if checkpoint:
+        sample = jax.checkpoint(sample)
+
+    def body(y, k_u):
+        y1 = sample(y, k_u)
+        return y1, y1
+
+    ks = jnp.arange(n)
+    _, ys = jax.lax.scan(body, y0, (ks, inputs))
+    ys = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], b]), y0, ys)
+    finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(leaf))
+                                for leaf in jax.tree_util.tree_leaves(ys)]))
+    return Trajectory(t0 + dt * jnp.arange(n + 1), ys, finite)
+
+
+class SimulationError(ValueError):
+    """A simulation produced non-finite values."""
+
+
+def check_finite(traj: Trajectory, names=None) -> Trajectory:
+    """Raise ``SimulationError`` naming the first non-finite sample and state field."""
+    if bool(traj.finite):
+        return traj
+    leaves, _ = jax.tree_util.tree_flatten(traj.y)
+    names = names or getattr(traj.y, "_fields", None) or [f"leaf{i}" for i in range(len(leaves))]
+    first = None
+    for name, leaf in zip(names, leaves):
+        bad = ~jnp.isfinite(jnp.reshape(leaf, (leaf.shape[0], -1))).all(axis=1)
+        if bool(bad.any()):
+            k = int(jnp.argmax(bad))
+            if first is None or k < first[0]:
+                first = (k, name)
+    k, name = first
+    raise SimulationError(
+        f"simulation became non-finite at sample {k} (t = {float(traj.t[k]):.6g} s) in state "
+        f"field '{name}'; reduce dt or increase substeps, or check the parameters")

@@ -1,0 +1,1 @@
+"""Parameter identification on top of hydrojax (arrives with the [identification] work)."""
