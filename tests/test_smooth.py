@@ -41,5 +41,5 @@ def test_properties_passivity_needs():
 @pytest.mark.parametrize("fn", [smooth.sign, smooth.abs, smooth.sqrt_pos, smooth.step])
 def test_gradients_finite_everywhere(fn):
     for w in (0.0, 1e-3):
-        g = jax.vmap(jax.grad(lambda x: fn(x, w)))(jnp.concatenate([X, jnp.zeros(1)]))
+        g = jax.vmap(jax.grad(lambda x, w=w: fn(x, w)))(jnp.concatenate([X, jnp.zeros(1)]))
         assert jnp.all(jnp.isfinite(g))

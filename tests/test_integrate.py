@@ -1,0 +1,210 @@
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hydrojax as hj
+from hydrojax import integrate, simulate, slave_demo
+from hydrojax.models import slave
+from hydrojax.params import INCH
+
+
+def _inputs(params, n):
+    """Valve command steps plus a smooth environment push, zero-order held at 1 kHz."""
+    s0, (Fx, Fe) = slave_demo.step_inputs(params, n, t_step=0.02)
+    t = jnp.arange(n)[:, None] * 1e-3
+    Fe = Fe + jnp.array([300.0, -150.0]) * jnp.sin(2 * jnp.pi * 5 * t)
+    return s0, (Fx, Fe)
+
+
+def _run(params, n, substeps, **kw):
+    s0, u = _inputs(params, n)
+    return jax.jit(lambda p, u: simulate(slave_demo.field, s0, p, u, substeps=substeps, **kw))(
+        params, u)
+
+
+def test_harmonic_oscillator_fourth_order():
+    """Global error of RK4 on y'' = -y scales as h^4."""
+    def field(t, y, u, args):
+        return jnp.array([y[1], -y[0]])
+    errs = []
+    for sub in (1, 2, 4):
+        tr = simulate(field, jnp.array([1.0, 0.0]), n_steps=20, dt=0.25, substeps=sub)
+        errs.append(float(jnp.abs(tr.y[-1, 0] - jnp.cos(5.0))))
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(np.abs(rates - 4) < 0.3), rates
+
+
+def test_fourth_order_convergence_on_the_hydraulic_slave(params):
+    """Against a 256-substep reference: order 4 once |lambda| h < ~0.5 (8+ substeps for the
+    648 Hz mode). Measured relative errors (velocity/pressure fields dominate): 9e-4 at 8,
+    6e-5 at 16, 4e-6 at 32 substeps; strokes 1e-7 at 8."""
+    n = 200
+    ref = _run(params, n, 256)
+    errs = []
+    subs = (8, 16, 32, 64)
+    for sub in subs:
+        tr = _run(params, n, sub)
+        errs.append(max(float(jnp.max(jnp.abs(a - b) / (jnp.max(jnp.abs(b)) + 1e-30)))
+                        for a, b in zip(tr.y, ref.y)))
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(rates > 3.7) and np.all(rates < 4.3), (errs, rates)
+    strokes = float(jnp.max(jnp.abs(_run(params, n, integrate.SUBSTEPS).y.x - ref.y.x)))
+    assert strokes < 1e-6 * float(jnp.max(jnp.abs(ref.y.x)))
+
+
+def test_agrees_with_scipy_radau(params):
+    """Full hydraulic trajectory against scipy's Radau (rtol 1e-10), sample by sample."""
+    from scipy.integrate import solve_ivp
+
+    n = 150
+    s0, (Fx, Fe) = _inputs(params, n)
+    fine = _run(params, n, 64)
+    default = _run(params, n, integrate.SUBSTEPS)
+    f = jax.jit(lambda y, a, b: slave.flatten(slave.vector_field(slave.unflatten(y), a, b,
+                                                                   params)))
+    jac = jax.jit(jax.jacfwd(lambda y, a, b: slave.flatten(
+        slave.vector_field(slave.unflatten(y), a, b, params))))
+    y = np.asarray(slave.flatten(s0))
+    ys = [y]
+    for k in range(n):
+        a, b = Fx[k], Fe[k]
+        sol = solve_ivp(lambda t, y, a=a, b=b: np.asarray(f(y, a, b)),
+                        (k * 1e-3, (k + 1) * 1e-3), y, method="Radau", rtol=1e-10, atol=1e-14,
+                        jac=lambda t, y, a=a, b=b: np.asarray(jac(y, a, b)))
+        y = sol.y[:, -1]
+        ys.append(y)
+    ref = np.stack(ys)
+    scale = np.max(np.abs(ref), axis=0) + 1e-30
+
+    def err(tr):
+        return np.max(np.abs(np.asarray(jax.vmap(slave.flatten)(tr.y)) - ref) / scale)
+
+    assert err(fine) < 1e-6, err(fine)
+    assert err(default) < 2e-3, err(default)  # the default's error is RK4's, ~(h)^4
+    assert np.max(np.abs(ref[-1] - ref[0]) / scale) > 0.1  # a non-trivial trajectory
+
+
+def _loss(params, n=100, substeps=integrate.SUBSTEPS, smoothing=None):
+    if smoothing is not None:
+        params = dataclasses.replace(params, smoothing=smoothing)
+    s0, u = _inputs(params, n)
+    tr = simulate(slave_demo.field, s0, params, u, substeps=substeps)
+    return jnp.mean(tr.y.x[:, 0] / INCH) + jnp.mean(tr.y.P1[:, 1]) * 1e-6
+
+
+def _fd(f, params, path, h_rel=1e-5):
+    get = lambda p: getattr(getattr(p, path[0]), path[1])  # noqa: E731
+    v = np.asarray(get(params))
+    out = np.zeros_like(v)
+    for i in range(v.size):
+        h = h_rel * abs(v.flat[i])
+        vals = []
+        for sgn in (1, -1):
+            w = v.copy()
+            w.flat[i] += sgn * h
+            p = dataclasses.replace(params, **{path[0]: dataclasses.replace(
+                getattr(params, path[0]), **{path[1]: w})})
+            vals.append(float(f(p)))
+        out.flat[i] = (vals[0] - vals[1]) / (2 * h)
+    return out
+
+
+FIELDS = [("actuator", "V1"), ("valve", "KQ"), ("valve", "Gamma"), ("backhoe", "viscous"),
+          ("backhoe", "psi")]
+
+
+def test_reverse_and_forward_gradients_match_finite_differences(params):
+    loss = jax.jit(_loss)
+    g = jax.grad(_loss)(params)
+    for path in FIELDS:
+        fd = _fd(loss, params, path)
+        ad = np.asarray(getattr(getattr(g, path[0]), path[1]))
+        np.testing.assert_allclose(ad, fd, rtol=2e-5, atol=1e-9 * np.max(np.abs(fd)),
+                                   err_msg=str(path))
+    # forward mode: jacfwd w.r.t. one group agrees with reverse mode
+    jf = jax.jacfwd(lambda v: _loss(dataclasses.replace(
+        params, valve=dataclasses.replace(params.valve, KQ=v))))(params.valve.KQ)
+    np.testing.assert_allclose(jf, g.valve.KQ, rtol=1e-9)
+
+
+@pytest.mark.parametrize("width", [1e-1, 1e-3, 1e-6])
+def test_gradients_finite_across_smoothing_bands(params, width):
+    """Commands crossing xv = 0 and motion reversals (sgn(x') bands) keep gradients finite."""
+    n = 300
+    s0, hold = slave.holding_state(jnp.array([5.0, 3.0]) * INCH, params)
+    t = jnp.arange(n)[:, None] * 1e-3
+    Fx = hold + params.valve.Omega1 * 0.5 * jnp.sin(2 * jnp.pi * 8 * t)  # xv, x' reverse
+    Fe = jnp.zeros((n, 2))
+    sm = hj.Smoothing(xv=width, force=width * 1e3, velocity=width)
+    p = dataclasses.replace(params, smoothing=sm)
+
+    def loss(p):
+        tr = simulate(slave_demo.field, s0, p, (Fx, Fe))
+        return jnp.sum(tr.y.x**2) + jnp.sum(tr.y.xv**2)
+
+    g = jax.grad(loss)(p)
+    assert all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree_util.tree_leaves(g))
+    tr = simulate(slave_demo.field, s0, p, (Fx, Fe))
+    assert float(jnp.min(tr.y.xv)) < 0 < float(jnp.max(tr.y.xv))  # really crossed
+
+
+def test_checkpointed_gradient_of_30s_fits_in_1gib(params):
+    n = 30_000
+    s0, u = slave_demo.step_inputs(params, n)
+
+    def loss(p):
+        return jnp.sum(simulate(slave_demo.field, s0, p, u).y.x ** 2)
+
+    mem = jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis()
+    assert mem.temp_size_in_bytes < 2**30
+    assert mem.temp_size_in_bytes < 64 * 2**20  # O(samples x state): a few MiB
+
+
+@pytest.mark.slow
+def test_without_checkpoint_the_30s_gradient_needs_more(params):
+    n = 30_000
+    s0, u = slave_demo.step_inputs(params, n)
+
+    def mem(ck):
+        def loss(p):
+            return jnp.sum(simulate(slave_demo.field, s0, p, u, checkpoint=ck).y.x ** 2)
+        return jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis().temp_size_in_bytes
+
+    assert mem(False) > 50 * mem(True)
+
+
+def test_vmap_over_parameters(params):
+    n = 50
+    batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), params)
+    batch = dataclasses.replace(batch, actuator=dataclasses.replace(
+        batch.actuator, V1=batch.actuator.V1 * jnp.array([[1.0], [2.0]])))
+    s0, u = _inputs(params, n)
+    out = jax.vmap(lambda p: simulate(slave_demo.field, s0, p, u).y.P1[-1])(batch)
+    single = _run(params, n, integrate.SUBSTEPS).y.P1[-1]
+    np.testing.assert_allclose(out[0], single, rtol=1e-12)
+    assert float(jnp.max(jnp.abs(out[1] - out[0]))) > 0
+
+
+def test_bad_arguments_raise_clear_errors():
+    def field(t, y, u, a):
+        return -y
+    with pytest.raises(ValueError, match="n_steps is required"):
+        simulate(field, jnp.ones(1))
+    with pytest.raises(ValueError, match="substeps"):
+        simulate(field, jnp.ones(1), n_steps=3, substeps=0)
+    with pytest.raises(ValueError, match="dt"):
+        simulate(field, jnp.ones(1), n_steps=3, dt=-1.0)
+    with pytest.raises(ValueError, match="same leading"):
+        simulate(field, jnp.ones(1), inputs=(jnp.ones(3), jnp.ones(4)))
+
+
+def test_non_finite_runs_are_reported():
+    def field(t, y, u, a):
+        return y * y  # blows up in finite time
+    tr = simulate(field, jnp.ones(1), n_steps=3000)
+    assert not bool(tr.finite)
+    with pytest.raises(integrate.SimulationError, match="non-finite at sample"):
+        integrate.check_finite(tr)
