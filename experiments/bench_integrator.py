@@ -1,0 +1,59 @@
+"""Benchmark: the RK4 scan integrator on the hydraulic slave, 30 s at 1 kHz.
+
+Prints a table and one JSON line: forward and gradient wall time, and the gradient's
+temporary memory (XLA memory analysis) with and without the per-sample checkpoint.
+Times are machine-dependent; quote the ratios. Run: ``python experiments/bench_integrator.py``.
+"""
+
+import json
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+import hydrojax as hj
+from hydrojax import slave_demo
+
+
+def timed(fn, *a, repeat=3):
+    jax.block_until_ready(fn(*a))  # compile + warm-up
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*a))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main(seconds=30.0):
+    p = hj.default_params()
+    n = int(seconds * 1000)
+    s0, u = slave_demo.step_inputs(p, n)
+    rows = {}
+    for ck in (True, False):
+        def loss(p, ck=ck):
+            return jnp.sum(hj.simulate(slave_demo.field, s0, p, u, checkpoint=ck).y.x ** 2)
+        grad = jax.jit(jax.grad(loss))
+        mem = grad.lower(p).compile().memory_analysis().temp_size_in_bytes
+        rows[ck] = {"grad_temp_MiB": mem / 2**20}
+        if ck:
+            rows[ck]["forward_s"] = timed(jax.jit(loss), p)
+            rows[ck]["grad_s"] = timed(grad, p, repeat=1)
+    out = {
+        "simulated_s": seconds, "samples": n, "substeps": hj.integrate.SUBSTEPS,
+        "forward_s": rows[True]["forward_s"], "grad_s": rows[True]["grad_s"],
+        "grad_over_forward": rows[True]["grad_s"] / rows[True]["forward_s"],
+        "grad_temp_MiB_checkpoint": rows[True]["grad_temp_MiB"],
+        "grad_temp_MiB_no_checkpoint": rows[False]["grad_temp_MiB"],
+        "memory_ratio": rows[False]["grad_temp_MiB"] / rows[True]["grad_temp_MiB"],
+        "realtime_factor": seconds / rows[True]["forward_s"],
+    }
+    print(f"{'quantity':<32}{'value':>14}", file=sys.stderr)
+    for k, v in out.items():
+        print(f"{k:<32}{v:>14.4g}", file=sys.stderr)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main(float(sys.argv[1]) if len(sys.argv) > 1 else 30.0)
