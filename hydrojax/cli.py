@@ -1,8 +1,9 @@
-"""Command line: ``hydrojax {demo, info}`` (argparse). ``--json`` prints exactly one JSON
+"""Command line: ``hydrojax {demo, simulate, info}`` (argparse). ``--json`` prints exactly one JSON
 object on stdout; progress and logs go to stderr."""
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -13,9 +14,20 @@ def _log(args, msg):
         print(msg, file=sys.stderr)
 
 
+def _finite_json(obj):
+    """JSON has no NaN/inf: non-finite numbers become null (and 'finite' says why)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_json(v) for v in obj]
+    return obj
+
+
 def _emit(args, obj, human):
     if args.json:
-        print(json.dumps(obj))
+        print(json.dumps(_finite_json(obj)))
     else:
         print(human)
 
@@ -30,40 +42,79 @@ def cmd_info(args):
     return 0
 
 
-def cmd_demo(args):
+def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact"):
+    """Simulate the digging task for each rho in one vmapped, jitted call."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from hydrojax import teleop
+    from hydrojax.params import INCH
+
+    fast = kind == "locked4"  # its locked-system mode (~1 kHz here) needs a 10 kHz loop
+    dt, sub = (1e-4, 1) if fast else (1e-3, 10)
+    ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative)
+    base = teleop.make_setup(ctrl, alpha=alpha_in * INCH)
+
+    def one(rho):
+        s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
+        return teleop.simulate(ctrl, s, duration, dt=dt, substeps=sub)
+
+    trajs = jax.jit(jax.vmap(one))(jnp.asarray(rhos, dtype=float))
+    out = []
+    for i, rho in enumerate(rhos):
+        tr = jax.tree_util.tree_map(lambda a, i=i: a[i], trajs)
+        s = base._replace(gains=dataclasses.replace(base.gains, rho=jnp.asarray(float(rho))))
+        out.append((rho, tr, s))
+    return ctrl, out
+
+
+def cmd_simulate(args):
     import numpy as np
 
-    from hydrojax import plots
-    from hydrojax.integrate import check_finite
-    from hydrojax.params import INCH, default_params
-    from hydrojax.slave_demo import run
+    from hydrojax import teleop
+
+    t0 = time.perf_counter()
+    _log(args, f"simulating {args.controller} ({args.model} model), rho = {args.rho}, "
+               f"{args.duration} s of the {args.scenario} task ...")
+    _, runs = _run_teleop(args.controller, args.model, [args.rho], args.alpha, args.duration)
+    rho, traj, setup = runs[0]
+    summary = {"controller": args.controller, "model": args.model, "rho": rho,
+               **teleop.summary(traj, setup), "wall_s": time.perf_counter() - t0}
+    if args.out:
+        sig = teleop.signals(traj, setup)
+        np.savez(args.out, t=np.asarray(traj.t), q=np.asarray(traj.y.q),
+                 x=np.asarray(traj.y.slave.x), P1=np.asarray(traj.y.slave.P1),
+                 P2=np.asarray(traj.y.slave.P2), xv=np.asarray(traj.y.slave.xv),
+                 Tq=np.asarray(sig["Tq"]), Fe=np.asarray(sig["Fe"]),
+                 E=np.asarray(sig["E"]), ledger=np.asarray(traj.y.ledger))
+        summary["out"] = args.out
+    _emit(args, summary, "\n".join(f"{k}: {v}" for k, v in summary.items()))
+    return 0 if summary["finite"] else 1
+
+
+def cmd_demo(args):
+    from hydrojax import plots, teleop
 
     os.makedirs(args.out, exist_ok=True)
-    _log(args, "hydrojax demo: open-loop hydraulic slave (passified valves, compressible "
-               "actuators, boom-locked backhoe). The teleoperation demo (digging task, "
-               "locked-system controllers, rho = 12 and 18) arrives with the [teleop] work.")
+    _log(args, "hydrojax demo: digging task, 2nd-order locked-system controller "
+               "(perfect model), alpha = 5 in/rad, rho = 12 and 18 ...")
     t0 = time.perf_counter()
-    traj, energy = run(default_params(), duration=args.duration)
-    check_finite(traj)
-    wall = time.perf_counter() - t0
-    fig = os.path.join(args.out, "slave_step_response.png")
-    plots.slave_response(traj, energy, fig)
-    summary = {
-        "scenario": "slave-valve-step",
-        "duration_s": args.duration,
-        "steps": int(traj.t.shape[0] - 1),
-        "finite": bool(traj.finite),
-        "final_strokes_in": (np.asarray(traj.y.x[-1]) / INCH).tolist(),
-        "storage_change_J": float(energy["storage_change"][-1]),
-        "supply_integral_J": float(energy["supply_integral"][-1]),
-        "passivity_margin_J": float(np.min(energy["supply_integral"] - energy["storage_change"])),
-        "figures": [fig],
-        "wall_s": wall,
-    }
+    _, runs = _run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration)
+    rows, figs_in = [], []
+    for rho, traj, setup in runs:
+        sig = teleop.signals(traj, setup)
+        rows.append({"rho": rho, **teleop.summary(traj, setup)})
+        figs_in.append((rho, traj, sig, setup))
+    figs = plots.digging_figures(figs_in, args.out)
+    summary = {"scenario": "digging", "controller": "locked2", "model": "perfect",
+               "alpha_in_per_rad": 5.0, "runs": rows, "figures": figs,
+               "finite": all(r["finite"] for r in rows), "wall_s": time.perf_counter() - t0}
     with open(os.path.join(args.out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=2)
+        json.dump(_finite_json(summary), f, indent=2)
     _emit(args, summary, "\n".join(f"{k}: {v}" for k, v in summary.items()))
-    return 0
+    return 0 if summary["finite"] else 1
 
 
 def build_parser():
@@ -75,8 +126,18 @@ def build_parser():
 
     d = sub.add_parser("demo", parents=[common], help="run the main job and write figures")
     d.add_argument("--out", default="hydrojax-demo", help="output folder (default: %(default)s)")
-    d.add_argument("--duration", type=float, default=1.0, help="simulated seconds")
+    d.add_argument("--duration", type=float, default=12.0, help="simulated seconds")
     d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("simulate", parents=[common], help="simulate the teleoperator")
+    s.add_argument("--controller", required=True, choices=["kinematic", "locked4", "locked2"])
+    s.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
+    s.add_argument("--rho", type=float, default=12.0, help="power scaling (W/W)")
+    s.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
+    s.add_argument("--scenario", default="digging", choices=["digging"])
+    s.add_argument("--duration", type=float, default=12.0, help="simulated seconds")
+    s.add_argument("--out", default=None, help="write the trajectory to this .npz")
+    s.set_defaults(func=cmd_simulate)
 
     i = sub.add_parser("info", parents=[common],
                        help="default parameters' physics: holding loads, valve bandwidth, modes")
@@ -89,6 +150,10 @@ def main(argv=None):
     if getattr(args, "duration", 1.0) <= 0:
         print("hydrojax: --duration: expected a positive number of seconds", file=sys.stderr)
         return 2
+    for name in ("rho", "alpha"):
+        if getattr(args, name, 1.0) <= 0:
+            print(f"hydrojax: --{name}: expected a positive number", file=sys.stderr)
+            return 2
     import hydrojax  # noqa: F401  (enables float64 before any array is made)
     return args.func(args)
 

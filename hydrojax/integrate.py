@@ -48,6 +48,16 @@ def rk4_step(field, t, y, u, args, h):
         lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, k1, k2, k3, k4)
 
 
+def advance(field, t, y, u, args, dt, substeps):
+    """Integrate one sample of length dt with ``substeps`` RK4 steps, u held."""
+    h = dt / substeps
+
+    def sub(i, yi):
+        return rk4_step(field, t + i * h, yi, u, args, h)
+
+    return jax.lax.fori_loop(0, substeps, sub, y)
+
+
 def _n_samples(inputs, n_steps):
     leaves = jax.tree_util.tree_leaves(inputs)
     if not leaves:
@@ -69,21 +79,12 @@ def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_
              substeps: int = SUBSTEPS, n_steps: int | None = None, t0: float = 0.0,
              checkpoint: bool = True) -> Trajectory:
     """Integrate ``field(t, y, u, args)`` from y0 over len(inputs) samples of length dt."""
-    if not (isinstance(substeps, int) and substeps >= 1):
-        raise ValueError(f"simulate: substeps: expected an integer >= 1, got {substeps!r}")
-    if not dt > 0:
-        raise ValueError(f"simulate: dt: expected a positive sample period (s), got {dt!r}")
+    check_step(dt, substeps)
     n = _n_samples(inputs, n_steps)
-    h = dt / substeps
 
     def sample(y, k_u):
         k, u = k_u
-        t_k = t0 + k * dt
-
-        def sub(i, yi):
-            return rk4_step(field, t_k + i * h, yi, u, args, h)
-
-        return jax.lax.fori_loop(0, substeps, sub, y)
+        return advance(field, t0 + k * dt, y, u, args, dt, substeps)
 
     if checkpoint:
         sample = jax.checkpoint(sample)
@@ -94,10 +95,25 @@ def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_
 
     ks = jnp.arange(n)
     _, ys = jax.lax.scan(body, y0, (ks, inputs))
-    ys = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], b]), y0, ys)
-    finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(leaf))
-                                for leaf in jax.tree_util.tree_leaves(ys)]))
-    return Trajectory(t0 + dt * jnp.arange(n + 1), ys, finite)
+    ys = stack_with_initial(y0, ys)
+    return Trajectory(t0 + dt * jnp.arange(n + 1), ys, all_finite(ys))
+
+
+def check_step(dt, substeps, where="simulate"):
+    if not (isinstance(substeps, int) and substeps >= 1):
+        raise ValueError(f"{where}: substeps: expected an integer >= 1, got {substeps!r}")
+    if not dt > 0:
+        raise ValueError(f"{where}: dt: expected a positive sample period (s), got {dt!r}")
+
+
+def stack_with_initial(y0, ys):
+    """Prepend y0 to a scan's stacked outputs."""
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([jnp.asarray(a)[None], b]), y0, ys)
+
+
+def all_finite(tree):
+    return jnp.all(jnp.array([jnp.all(jnp.isfinite(leaf))
+                              for leaf in jax.tree_util.tree_leaves(tree)]))
 
 
 class SimulationError(ValueError):

@@ -88,7 +88,8 @@ def pytree_dataclass(cls):
         for n, v in zip(names, values):
             if isinstance(v, (list, tuple, int, float)):
                 object.__setattr__(self, n, np.asarray(v, dtype=float))
-        self._validate()
+        if hasattr(self, "_validate"):
+            self._validate()
 
     cls.__post_init__ = __post_init__
     cls = dataclasses.dataclass(frozen=True)(cls)

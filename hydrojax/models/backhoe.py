@@ -22,7 +22,7 @@ dissipated, so ``dW/dt = s - (friction dissipation) <= s``.
 
 import jax.numpy as jnp
 
-from hydrojax import smooth
+from hydrojax import linalg, smooth
 from hydrojax.models import rigid_body
 
 # --- joint space (Table 3.2) ----------------------------------------------------------
@@ -139,7 +139,7 @@ def friction(xd, p, sm):
 def acceleration(x, xd, FL, Fe, p, sm):
     """x'' from (3.23): Mx x'' + Cx x' = FL - Fe - Gr + Ff."""
     rhs = FL - Fe - gravity(x, p) + friction(xd, p, sm) - coriolis_matrix(x, xd, p) @ xd
-    return jnp.linalg.solve(mass_matrix(x, p), rhs)
+    return linalg.solve(mass_matrix(x, p), rhs)
 
 
 def kinetic_energy(x, xd, p):
@@ -165,3 +165,10 @@ def supply(xd, FL, Fe):
 def dissipation(xd, p, sm):
     """Friction power ``-x'^T Ff >= 0`` (W)."""
     return -xd @ friction(xd, p, sm)
+
+
+def tip_position(x, p):
+    """Bucket-tip position (m) in the vertical plane, boom pivot at the origin:
+    ``sum_i l_i [cos, sin](theta_1 + ... + theta_i)``."""
+    th = jnp.cumsum(joint_angles(x, p))
+    return jnp.array([jnp.sum(p.lengths * jnp.cos(th)), jnp.sum(p.lengths * jnp.sin(th))])

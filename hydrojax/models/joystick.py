@@ -7,6 +7,7 @@ torque ``Tq``; horizontal plane, so no gravity. Storage (3.2) ``1/2 qd^T Mq qd``
 
 import jax.numpy as jnp
 
+from hydrojax import linalg
 from hydrojax.models import rigid_body
 
 
@@ -27,7 +28,7 @@ def coriolis_matrix(q, qd, p):
 
 def acceleration(q, qd, Fq, Tq, p):
     """qdd from (3.1)."""
-    return jnp.linalg.solve(mass_matrix(q, p), Fq + Tq - coriolis_matrix(q, qd, p) @ qd)
+    return linalg.solve(mass_matrix(q, p), Fq + Tq - coriolis_matrix(q, qd, p) @ qd)
 
 
 def storage(q, qd, p):

@@ -11,6 +11,8 @@ Coriolis entry can disagree with its mass matrix.
 import jax
 import jax.numpy as jnp
 
+from hydrojax import linalg
+
 
 def coriolis_matrix(mass_matrix, q, qd):
     """Christoffel-symbol C(q, qd) of ``mass_matrix(q)`` (n x n)."""
@@ -30,4 +32,4 @@ def kinetic_energy(mass_matrix, q, qd):
 
 def acceleration(mass_matrix, q, qd, tau):
     """Solve ``M qdd = tau - C qd`` for qdd."""
-    return jnp.linalg.solve(mass_matrix(q), tau - coriolis_matrix(mass_matrix, q, qd) @ qd)
+    return linalg.solve(mass_matrix(q), tau - coriolis_matrix(mass_matrix, q, qd) @ qd)

@@ -1,0 +1,130 @@
+"""Chapter 7's digging task: an operator model producing Tq, soil below a ground line and
+a stiff buried obstacle (the "wooden box"), all smooth.
+
+Environment. Forces act on the bucket tip ``p(x)`` (``backhoe.tip_position``). Soil and
+box are each a conservative spring with a smooth penetration depth plus a damper scaled
+by that depth:
+``U = 1/2 k_s d_s^2 + 1/2 k_b d_b^2 w(p_x)``, ``F_damp = (c_s d_s + c_b d_b w) p'``, where
+``d_s = softplus(y_ground - p_y)``, ``d_b = softplus(y_box - p_y)`` and ``w`` a smooth
+window over the box's horizontal extent. The force along the cylinders is
+``Fe = J^T (grad U + C p')`` (``J = dp/dx``), so ``x'^T Fe = dU/dt + p'^T C p' >= dU/dt``:
+the environment is passive (it stores U and dissipates), which the tests check.
+
+Operator. An impedance tracking a digging-cycle reference in joystick angles,
+``Tq = K_h (q_ref(t) - q) + B_h (q_ref'(t) - q')``: the human is the energy source of the
+task, not a prescribed torque, so Tq reacts to what the operator feels. ``q_ref`` is
+smooth (a sum of sinusoids), so every derivative the controllers need exists.
+"""
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from hydrojax import smooth
+from hydrojax.models import backhoe
+from hydrojax.params import INCH, check_field, pytree_dataclass
+
+
+@pytree_dataclass
+class Soil:
+    """Ground line ``y_ground`` (m), soil stiffness ``k`` (N/m) and depth-scaled damping
+    ``c`` (N s/m^2); the buried box: top ``y_box`` (m), horizontal extent
+    ``[box_x0, box_x1]`` (m), stiffness ``k_box`` (N/m), damping ``c_box`` (N s/m^2),
+    and the smoothing ``width`` (m) of penetrations and window edges."""
+
+    y_ground: Any = -0.50
+    k: Any = 3.0e3
+    c: Any = 1.0e4
+    y_box: Any = -0.54
+    box_x0: Any = 1.15
+    box_x1: Any = 1.30
+    k_box: Any = 3.0e4
+    c_box: Any = 5.0e4
+    width: Any = 2e-3
+
+    def _validate(self):
+        for n in ("k", "c", "k_box", "c_box"):
+            check_field(self, n, low=0.0, strict=False, shape=())
+        check_field(self, "width", low=0.0, shape=())
+
+
+@pytree_dataclass
+class Operator:
+    """Operator impedance ``K_h`` (N m/rad), ``B_h`` (N m s/rad) per joystick link and the
+    digging-cycle reference
+    ``q_ref(t) = q_mean + a sin(2 pi t/T + phase1) + b sin(4 pi t/T + phase2)`` (rad, per
+    link) with period ``T`` (s). The default cycle starts with the bucket in the air, digs
+    about 6 cm into the soil, drags across the buried box and lifts out."""
+
+    K_h: Any = (20.0, 20.0)
+    B_h: Any = (0.5, 0.5)
+    q_mean: Any = (5.0 / 5.0, 3.0 / 5.0)
+    a: Any = (0.30, -0.35)
+    b: Any = (0.05, 0.10)
+    phase1: Any = (1.5707963267948966, 1.5707963267948966)
+    phase2: Any = (3.141592653589793, 4.141592653589793)
+    T: Any = 6.0
+
+    def _validate(self):
+        for n in ("K_h", "B_h"):
+            check_field(self, n, low=0.0, strict=False, shape=(2,))
+        check_field(self, "T", low=0.0, shape=())
+
+
+def depth(level, y, width):
+    return smooth.softplus(level - y, width)
+
+
+def _window(px, soil):
+    w = soil.width
+    return smooth.step(px - soil.box_x0, w) * smooth.step(soil.box_x1 - px, w)
+
+
+def potential(x, soil, bh):
+    """Environment storage U(x) (J)."""
+    p = backhoe.tip_position(x, bh)
+    ds = depth(soil.y_ground, p[1], soil.width)
+    db = depth(soil.y_box, p[1], soil.width)
+    return 0.5 * soil.k * ds**2 + 0.5 * soil.k_box * db**2 * _window(p[0], soil)
+
+
+def damping(x, soil, bh):
+    """Depth-scaled damping coefficient (N s/m) at the tip."""
+    p = backhoe.tip_position(x, bh)
+    ds = depth(soil.y_ground, p[1], soil.width)
+    db = depth(soil.y_box, p[1], soil.width)
+    return soil.c * ds + soil.c_box * db * _window(p[0], soil)
+
+
+def force(x, xd, soil, bh):
+    """Fe along the cylinders (N): what the soil and box resist with; x'^T Fe is the power
+    delivered to the environment."""
+    J = jax.jacfwd(lambda r: backhoe.tip_position(r, bh))(x)
+    grad_u = jax.grad(lambda r: potential(r, soil, bh))(x)
+    return grad_u + damping(x, soil, bh) * (J.T @ (J @ xd))
+
+
+def dissipation(x, xd, soil, bh):
+    """p'^T C p' >= 0 (W)."""
+    J = jax.jacfwd(lambda r: backhoe.tip_position(r, bh))(x)
+    v = J @ xd
+    return damping(x, soil, bh) * (v @ v)
+
+
+def reference(t, op):
+    """q_ref(t) (rad) and its time derivative."""
+    w = 2 * jnp.pi / op.T
+    q = op.q_mean + op.a * jnp.sin(w * t + op.phase1) + op.b * jnp.sin(2 * w * t + op.phase2)
+    qd = (op.a * w * jnp.cos(w * t + op.phase1)
+          + op.b * 2 * w * jnp.cos(2 * w * t + op.phase2))
+    return q, qd
+
+
+def operator_torque(q, qd, t, op):
+    """Tq (N m) of the operator impedance."""
+    qr, qrd = reference(t, op)
+    return op.K_h * (qr - q) + op.B_h * (qrd - qd)
+
+
+DEFAULT_ALPHA = 5.0 * INCH  # m/rad, chapter 7

@@ -1,0 +1,397 @@
+"""The closed-loop teleoperator: joystick (3.1) + controller (ch. 4 or 5) + passified
+valves (3.17) + compressible actuators (3.18) + boom-locked backhoe (3.23) + the digging
+environment and operator (``hydrojax.environment``), as one pure vector field, and
+``simulate`` returning the trajectory logged at the 1 kHz sample rate.
+
+Controllers (``Controller.kind``): ``kinematic`` (ch. 4), ``locked4`` (4th-order locked
+system, (5.16)-(5.22)), ``locked2`` (2nd-order, (5.28)-(5.35)). ``model="perfect"`` uses the
+true parameters in the controller; ``model="imperfect"`` uses ``estimate`` (its own
+pytree, so mismatch can be swept) and the robust terms. ``derivative="exact"`` evaluates
+the laws continuously with Lie derivatives along the controller's model of the loop;
+``sampled=True`` (default) runs the laws as a sampled-data controller at the 1 kHz sample
+rate, inputs held over the sample, as the xPC target did; ``sampled=False`` evaluates them
+at every integrator stage (the continuous-time design, for verification; ~40x the cost).
+``derivative="fd"`` replaces the exact Lie derivatives by first-order-filtered backward
+differences (time constant ``fd_tau``), as a real-time implementation would.
+
+State ``TeleopState(q, qd, slave, fly, ledger)``: ``fly`` is the kinematic controller's
+flywheel rate (unused otherwise); ``ledger`` integrates, in the same scan as the dynamics,
+the powers named in ``LEDGER``: the scaled operator power ``rho q'^T Tq``, the power into
+the environment ``x'^T Fe``, the controller's supply (3.27) and the locked system's supply
+``qL'^T (rho Tq - alpha Fe)`` (Fe including gravity and friction, as in (5.10)).
+"""
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from hydrojax import environment, integrate, smooth
+from hydrojax.controllers import bondgraph, kinematic
+from hydrojax.models import actuator, backhoe, joystick, slave, valve
+from hydrojax.params import Params, pytree_dataclass
+
+LEDGER = ("operator", "environment", "controller_supply", "locked_supply")
+KINDS = ("kinematic", "locked4", "locked2")
+
+
+class TeleopState(NamedTuple):
+    q: jax.Array
+    qd: jax.Array
+    slave: slave.SlaveState
+    fly: jax.Array
+    ledger: jax.Array
+
+
+@pytree_dataclass
+class Scenario:
+    """The task: operator model and soil/obstacle environment."""
+
+    operator: environment.Operator
+    soil: environment.Soil
+
+
+def digging() -> Scenario:
+    return Scenario(operator=environment.Operator(), soil=environment.Soil())
+
+
+@dataclasses.dataclass(frozen=True)
+class Controller:
+    """Static description of the controller (hashable; changes it recompile)."""
+
+    kind: str = "locked2"
+    model: str = "perfect"
+    derivative: str = "exact"
+    sampled: bool = True
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"Controller.kind: expected one of {KINDS}, got {self.kind!r}")
+        if self.model not in ("perfect", "imperfect"):
+            raise ValueError(f"Controller.model: expected 'perfect' or 'imperfect', got "
+                             f"{self.model!r}")
+        if self.derivative not in ("exact", "fd"):
+            raise ValueError(f"Controller.derivative: expected 'exact' or 'fd', got "
+                             f"{self.derivative!r}")
+        if self.kind == "kinematic" and self.derivative == "fd":
+            raise ValueError("Controller.derivative: the kinematic controller needs no "
+                             "derivative estimates; use 'exact'")
+        if self.derivative == "fd" and not self.sampled:
+            raise ValueError("Controller.sampled: finite differences need a sample rate; "
+                             "use sampled=True with derivative='fd'")
+
+    @property
+    def continuous(self):
+        """Laws evaluated at every integrator stage (the kinematic controller's flywheel is
+        part of the continuous state, so it is always continuous)."""
+        return self.kind == "kinematic" or not self.sampled
+
+    @property
+    def order(self):
+        return 4 if self.kind == "locked4" else 2
+
+
+class Setup(NamedTuple):
+    """Everything traced: true plant, controller estimates, gains, scenario."""
+
+    params: Params
+    estimate: Params
+    gains: Any
+    scenario: Scenario
+
+
+# --- plant ------------------------------------------------------------------------------
+
+
+def exogenous(X, t, p, scen):
+    """Operator torque Tq and environment force Fe (true models)."""
+    Tq = environment.operator_torque(X.q, X.qd, t, scen.operator)
+    Fe = environment.force(X.slave.x, X.slave.xd, scen.soil, p.backhoe)
+    return Tq, Fe
+
+
+def plant_rate(X, Fq, Fx, Tq, Fe, p):
+    """d/dt of the joystick and slave parts of X (fly and ledger rates left 0)."""
+    qdd = joystick.acceleration(X.q, X.qd, Fq, Tq, p.joystick)
+    srate = slave.vector_field(X.slave, Fx, Fe, p)
+    z = jnp.zeros_like(X.fly)
+    return TeleopState(X.qd, qdd, srate, z, jnp.zeros_like(X.ledger))
+
+
+# --- controllers --------------------------------------------------------------------------
+
+
+def _bondgraph_parts(X, t, setup):
+    """Fq and the locked-system signal g = Psi^T D, from the controller's model."""
+    est, g, scen = setup.estimate, setup.gains, setup.scenario
+    s = X.slave
+    Tq, Fe = exogenous(X, t, est, scen)
+    FL = slave.load_force(s, est)
+    dec = bondgraph.decomposition(X.q, X.qd, s.x, s.xd, est, g)
+    Fq = bondgraph.coordination_torque(X.q, X.qd, s.x, s.xd, FL, Tq, Fe, est, g, dec)
+    D = bondgraph.locked_disturbance(X.q, X.qd, s.x, s.xd, FL, Fq, est, g, dec)
+    return dict(Tq=Tq, Fe=Fe, FL=FL, dec=dec, Fq=Fq, gD=dec["Psi"].T @ D)
+
+
+def _model_rate0(X, t, setup):
+    """The controller's model of the closed loop with Fx = 0 (Fx enters only xv')."""
+    parts = _bondgraph_parts(X, t, setup)
+    return plant_rate(X, parts["Fq"], jnp.zeros(2), parts["Tq"], parts["Fe"], setup.estimate)
+
+
+def _lie(fn, X, t, setup):
+    """d/dt fn(X, t) along the controller's model of the loop (exact where Fx is absent)."""
+    return jax.jvp(fn, (X, t), (_model_rate0(X, t, setup), jnp.ones_like(t)))[1]
+
+
+def _w(X, t, setup, order):
+    parts = _bondgraph_parts(X, t, setup)
+    dgD = _lie(lambda Y, s: _bondgraph_parts(Y, s, setup)["gD"], X, t, setup)
+    w = bondgraph.w_signal(order, parts["dec"], X.slave.xv, parts["FL"], parts["gD"], dgD,
+                           setup.estimate, setup.gains)
+    return w, parts
+
+
+def bondgraph_exact(X, t, setup, order):
+    """(Fq, Fx, info) of the locked-system controller with exact Lie derivatives."""
+    est, g = setup.estimate, setup.gains
+    w, parts = _w(X, t, setup, order)
+    dw0 = _lie(lambda Y, s: _w(Y, s, setup, order)[0], X, t, setup)
+
+    # w depends on xv only through KT(xv, FL) Psi^T D: dw/dxv is diagonal
+    v = est.valve
+    dKT = jax.jvp(lambda xv: valve.shunt_conductance(xv, parts["FL"], v, est.actuator,
+                                                     est.smoothing),
+                  (X.slave.xv,), (jnp.ones(2),))[1]
+    b = dKT * parts["gD"] / v.KQ
+    z1 = parts["FL"] + parts["gD"]
+    z = X.slave.xv + w
+    rhs = (-v.Gamma * (z1 - parts["FL"]) - v.Omega1 * w - dw0
+           - v.Gamma / v.KQ * g.gx * smooth.sign(z, g.width))
+    Fx = rhs / (1.0 + b)
+    margin = jnp.min(jnp.abs(1.0 + b))
+    return parts["Fq"], Fx, dict(parts, z1=z1, z=z, w=w, solve_margin=margin)
+
+
+def kinematic_law(X, t, setup):
+    est, g = setup.estimate, setup.gains
+    s = X.slave
+    Tq, Fe = exogenous(X, t, est, setup.scenario)
+    FL = slave.load_force(s, est)
+    dFL = kinematic.load_force_rate(s.xv, FL, s.xd, est)
+    Fq, Fx, Ff = kinematic.control(X.q, X.qd, s.x, s.xd, FL, dFL, s.xv, X.fly, Tq, est, g)
+    return Fq, Fx, dict(Tq=Tq, Fe=Fe, FL=FL, Ff=Ff)
+
+
+# --- closed loop ----------------------------------------------------------------------------
+
+
+def _powers(X, t, Fq, Fx, Tq, Fe, setup):
+    """The LEDGER integrands (W)."""
+    p, est, g = setup.params, setup.estimate, setup.gains
+    s = X.slave
+    op = g.rho * X.qd @ Tq
+    env = s.xd @ Fe
+    ctrl = kinematic.controller_supply(X.qd, s.xv, Fq, Fx, est, g)
+    if isinstance(g, bondgraph.BondgraphGains):
+        dec = bondgraph.decomposition(X.q, X.qd, s.x, s.xd, p, g)
+        Fe_tot = bondgraph.load_force_total(s.x, s.xd, Fe, p)
+        locked = dec["qLd"] @ (g.rho * Tq - g.alpha * Fe_tot)
+    else:
+        locked = jnp.zeros(())
+    return jnp.stack([op, env, ctrl, locked])
+
+
+def field(t, X, u, ctx):
+    """The closed-loop vector field; u = held (Fq, Fx) for the sampled-data controller."""
+    controller, setup = ctx
+    p = setup.params
+    Tq, Fe = exogenous(X, t, p, setup.scenario)
+    ffly = jnp.zeros_like(X.fly)
+    if u is not None:
+        Fq, Fx = u
+    elif controller.kind == "kinematic":
+        Fq, Fx, info = kinematic_law(X, t, setup)
+        ffly = info["Ff"] / jnp.asarray(setup.gains.Mf)
+    else:
+        Fq, Fx, _ = bondgraph_exact(X, t, setup, controller.order)
+    r = plant_rate(X, Fq, Fx, Tq, Fe, p)
+    return r._replace(fly=ffly, ledger=_powers(X, t, Fq, Fx, Tq, Fe, setup))
+
+
+# --- sampled-data (finite-difference) controller ------------------------------------------------
+
+
+class FDState(NamedTuple):
+    gD: jax.Array
+    dgD: jax.Array
+    w: jax.Array
+    dw: jax.Array
+    started: jax.Array
+
+
+def _fd_init():
+    z = jnp.zeros(2)
+    return FDState(z, z, z, z, jnp.zeros((), bool))
+
+
+def fd_control(X, t, c, setup, order, dt, tau):
+    """One sample of the real-time implementation: derivatives of Psi^T D and w by
+    first-order-filtered backward differences; returns (Fq, Fx) held over the sample."""
+    est, g = setup.estimate, setup.gains
+    parts = _bondgraph_parts(X, t, setup)
+    gD = parts["gD"]
+    k = dt / (tau + dt)
+    raw = jnp.where(c.started, (gD - c.gD) / dt, 0.0)
+    dgD = jnp.where(c.started, c.dgD + k * (raw - c.dgD), 0.0)
+    w = bondgraph.w_signal(order, parts["dec"], X.slave.xv, parts["FL"], gD, dgD, est, g)
+    raw_w = jnp.where(c.started, (w - c.w) / dt, 0.0)
+    dw = jnp.where(c.started, c.dw + k * (raw_w - c.dw), 0.0)
+    z1 = parts["FL"] + gD
+    z = X.slave.xv + w
+    v = est.valve
+    Fx = (-v.Gamma * (z1 - parts["FL"]) - v.Omega1 * w - dw
+          - v.Gamma / v.KQ * g.gx * smooth.sign(z, g.width))
+    return (parts["Fq"], Fx), FDState(gD, dgD, w, dw, jnp.ones((), bool))
+
+
+# --- set-up and simulation ---------------------------------------------------------------------
+
+
+def initial_state(setup, E0=(0.0, 0.0), t0=0.0):
+    """Joystick on the operator's reference at t0, backhoe at x = alpha q - E0 at rest,
+    chamber pressures holding gravity and the environment's static force."""
+    p, g, scen = setup.params, setup.gains, setup.scenario
+    q0, _ = environment.reference(jnp.asarray(t0), scen.operator)
+    x0 = g.alpha * q0 - jnp.asarray(E0)
+    FL = backhoe.gravity(x0, p.backhoe) + environment.force(x0, jnp.zeros(2), scen.soil,
+                                                           p.backhoe)
+    P1, P2 = actuator.pressures_for_load(FL, p.actuator)
+    z = jnp.zeros(2)
+    s0 = slave.SlaveState(x0, z, P1, P2, z)
+    fly = kinematic.initial_flywheel_rate(g) if isinstance(g, kinematic.KinematicGains) else z
+    return TeleopState(q0, z, s0, fly, jnp.zeros(len(LEDGER)))
+
+
+def default_gains(kind):
+    return kinematic.KinematicGains() if kind == "kinematic" else bondgraph.BondgraphGains()
+
+
+def make_setup(controller=None, params=None, estimate=None, gains=None, scenario=None,
+               rho=None, alpha=None):
+    controller = controller or Controller()
+    params = params or __import__("hydrojax").default_params()
+    gains = gains or default_gains(controller.kind)
+    if rho is not None:
+        gains = dataclasses.replace(gains, rho=jnp.asarray(float(rho)))
+    if alpha is not None:
+        gains = dataclasses.replace(gains, alpha=jnp.asarray(float(alpha)))
+    if controller.model == "perfect":
+        estimate = params
+    elif estimate is None:
+        estimate = mismatched_estimate(params)
+    return Setup(params, estimate, gains, scenario or digging())
+
+
+def mismatched_estimate(params, inertia=0.9, volume=1.1, flow=0.95, friction=0.8):
+    """An estimate with the errors a careful identification leaves: inertia, hose volumes,
+    flow gain and friction off by the given factors."""
+    b = dataclasses.replace(params.backhoe, psi=params.backhoe.psi * inertia,
+                            phi=params.backhoe.phi * inertia,
+                            viscous=params.backhoe.viscous * friction,
+                            coulomb=params.backhoe.coulomb * friction)
+    j = dataclasses.replace(params.joystick, m11=params.joystick.m11 * inertia,
+                            m22=params.joystick.m22 * inertia, h=params.joystick.h * inertia)
+    a = dataclasses.replace(params.actuator, V1=params.actuator.V1 * volume,
+                            V2=params.actuator.V2 * volume)
+    v = dataclasses.replace(params.valve, KQ=params.valve.KQ * flow)
+    return dataclasses.replace(params, backhoe=b, joystick=j, actuator=a, valve=v)
+
+
+def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integrate.SAMPLE_DT,
+             substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), fd_tau=0.0, t0=0.0,
+             checkpoint=True):
+    """Simulate the closed loop for ``duration`` s; returns an ``integrate.Trajectory`` of
+    ``TeleopState`` at the sample rate (jit this function with ``controller`` static)."""
+    integrate.check_step(dt, substeps, "teleop.simulate")
+    n = int(round(duration / dt))
+    X0 = initial_state(setup, E0, t0)
+    ctx = (controller, setup)
+    t0 = jnp.asarray(t0, dtype=float)
+    if controller.continuous:
+        def body(X, k):
+            return integrate.advance(field, t0 + k * dt, X, None, ctx, dt, substeps)
+        step = jax.checkpoint(body) if checkpoint else body
+        _, ys = jax.lax.scan(lambda X, k: (step(X, k),) * 2, X0, jnp.arange(n))
+    else:
+        def body(carry, k):
+            X, c = carry
+            t = t0 + k * dt
+            if controller.derivative == "fd":
+                u, c = fd_control(X, t, c, setup, controller.order, dt, fd_tau)
+            else:  # exact Lie derivatives at the sample instant, held over the sample
+                u = bondgraph_exact(X, t, setup, controller.order)[:2]
+            X = integrate.advance(field, t, X, u, ctx, dt, substeps)
+            return (X, c), X
+        step = jax.checkpoint(body) if checkpoint else body
+        _, ys = jax.lax.scan(step, (X0, _fd_init()), jnp.arange(n))
+    ys = integrate.stack_with_initial(X0, ys)
+    return integrate.Trajectory(t0 + dt * jnp.arange(n + 1), ys, integrate.all_finite(ys))
+
+
+def coordination_error(traj, setup):
+    """E = alpha q - x along a trajectory (m)."""
+    return setup.gains.alpha * traj.y.q - traj.y.slave.x
+
+
+
+# --- outputs ---------------------------------------------------------------------------------
+
+
+def storage(X, setup):
+    """Physical energy of the teleoperator (J): rho-scaled joystick kinetic energy, valves,
+    fluid, backhoe kinetic + gravitational, environment springs and the flywheel."""
+    p, g = setup.params, setup.gains
+    W = (g.rho * joystick.storage(X.q, X.qd, p.joystick) + slave.storage(X.slave, p)
+         + environment.potential(X.slave.x, setup.scenario.soil, p.backhoe))
+    if isinstance(g, kinematic.KinematicGains):
+        W = W + kinematic.flywheel_storage(X.fly, g)
+    return W
+
+
+def signals(traj, setup):
+    """Per-sample signals for plots and summaries: Tq, Fe, the locked-system force
+    ``rho Tq - alpha Fe`` (Fe with gravity and friction), E, and the supply integral
+    ``int (rho q'^T Tq - x'^T Fe)``."""
+    p, g = setup.params, setup.gains
+
+    def one(X, t):
+        Tq, Fe = exogenous(X, t, p, setup.scenario)
+        Fe_tot = bondgraph.load_force_total(X.slave.x, X.slave.xd, Fe, p)
+        return dict(Tq=Tq, Fe=Fe, locked_force=g.rho * Tq - g.alpha * Fe_tot,
+                    W=storage(X, setup))
+
+    out = jax.vmap(one)(traj.y, traj.t)
+    out["E"] = g.alpha * traj.y.q - traj.y.slave.x
+    out["supply_integral"] = traj.y.ledger[:, 0] - traj.y.ledger[:, 1]
+    return out
+
+
+def summary(traj, setup):
+    """The JSON fields of ``hydrojax simulate`` (DESIGN.md), without wall_s."""
+    import numpy as np
+
+    from hydrojax.params import INCH
+
+    sig = signals(traj, setup)
+    E = np.asarray(sig["E"]) / INCH
+    return {
+        "duration_s": float(traj.t[-1] - traj.t[0]),
+        "steps": int(traj.t.shape[0] - 1),
+        "finite": bool(traj.finite),
+        "max_abs_coordination_error_in": np.max(np.abs(E), axis=0).tolist(),
+        "rms_coordination_error_in": np.sqrt(np.mean(E**2, axis=0)).tolist(),
+        "supply_integral_min": float(np.min(np.asarray(sig["supply_integral"]))),
+        "initial_storage": float(sig["W"][0]),
+    }
