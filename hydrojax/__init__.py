@@ -5,7 +5,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from hydrojax import integrate, models, smooth  # noqa: E402
+from hydrojax import controllers, environment, integrate, models, smooth, teleop  # noqa: E402
 from hydrojax.integrate import SimulationError, Trajectory, check_finite, simulate  # noqa: E402
 from hydrojax.models.slave import SlaveState  # noqa: E402
 from hydrojax.params import (  # noqa: E402
@@ -26,5 +26,6 @@ __version__ = "0.1.0"
 __all__ = [
     "ActuatorParams", "BackhoeParams", "JoystickParams", "Params", "SimulationError",
     "SlaveState", "Smoothing", "SpoolParams", "Trajectory", "ValveParams", "check_finite",
-    "default_params", "default_spool", "integrate", "models", "sharp", "simulate", "smooth",
+    "controllers", "default_params", "default_spool", "environment", "integrate", "models",
+    "sharp", "simulate", "smooth", "teleop",
 ]

@@ -52,14 +52,15 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact"):
     from hydrojax import teleop
     from hydrojax.params import INCH
 
-    fast = kind == "locked4"  # its locked-system mode (~1 kHz here) needs a 10 kHz loop
-    dt, sub = (1e-4, 1) if fast else (1e-3, 10)
-    ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative)
+    # the 4th-order locked system's coupling mode (~1.7 kHz with these parameters) is beyond
+    # a 1 kHz (or 10 kHz) sampled loop: it runs in continuous time (docs/teleoperation.md)
+    ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative,
+                             sampled=(kind != "locked4"))
     base = teleop.make_setup(ctrl, alpha=alpha_in * INCH)
 
     def one(rho):
         s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
-        return teleop.simulate(ctrl, s, duration, dt=dt, substeps=sub)
+        return teleop.simulate(ctrl, s, duration)
 
     trajs = jax.jit(jax.vmap(one))(jnp.asarray(rhos, dtype=float))
     out = []

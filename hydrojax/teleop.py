@@ -134,15 +134,18 @@ def _bondgraph_parts(X, t, setup):
     return dict(Tq=Tq, Fe=Fe, FL=FL, dec=dec, Fq=Fq, gD=dec["Psi"].T @ D)
 
 
-def _model_rate0(X, t, setup):
-    """The controller's model of the closed loop with Fx = 0 (Fx enters only xv')."""
+def _rate0(X, t, setup):
+    """The true closed loop's rate with Fx = 0 (Fx enters only xv'): derivatives of the
+    controller's signals are those of the measured signals (a perfect differentiator; the
+    ``fd`` implementation approximates it), while the formulas use the estimates."""
     parts = _bondgraph_parts(X, t, setup)
-    return plant_rate(X, parts["Fq"], jnp.zeros(2), parts["Tq"], parts["Fe"], setup.estimate)
+    Tq, Fe = exogenous(X, t, setup.params, setup.scenario)
+    return plant_rate(X, parts["Fq"], jnp.zeros(2), Tq, Fe, setup.params)
 
 
 def _lie(fn, X, t, setup):
-    """d/dt fn(X, t) along the controller's model of the loop (exact where Fx is absent)."""
-    return jax.jvp(fn, (X, t), (_model_rate0(X, t, setup), jnp.ones_like(t)))[1]
+    """d/dt fn(X, t) along the closed loop (exact where Fx is absent from fn)."""
+    return jax.jvp(fn, (X, t), (_rate0(X, t, setup), jnp.ones_like(t)))[1]
 
 
 def _w(X, t, setup, order):
@@ -294,7 +297,7 @@ def make_setup(controller=None, params=None, estimate=None, gains=None, scenario
     return Setup(params, estimate, gains, scenario or digging())
 
 
-def mismatched_estimate(params, inertia=0.9, volume=1.1, flow=0.95, friction=0.8):
+def mismatched_estimate(params, inertia=0.9, volume=1.1, flow=1.05, friction=0.8):
     """An estimate with the errors a careful identification leaves: inertia, hose volumes,
     flow gain and friction off by the given factors."""
     b = dataclasses.replace(params.backhoe, psi=params.backhoe.psi * inertia,

@@ -61,8 +61,10 @@ from hydrojax.params import check_field, pytree_dataclass
 @pytree_dataclass
 class BondgraphGains:
     """``alpha`` (m/rad), ``rho`` (W/W), coordination stiffness ``KE`` (N/m) and damping
-    ``BE`` (N s/m) per link (diagonal), robust gains ``ge`` (N) and ``gx`` (W/V... as KQ
-    Gamma^-1 Fx), and the smooth-sign ``width`` (m/s for E', signal units for z)."""
+    ``BE`` (N s/m) per link (diagonal), robust gains ``ge`` (N, on E') and ``gx`` (W/V, in
+    units of KQ Gamma^-1 Fx, on z), extra locked-system dissipation ``Kz`` (m/(s N)) on
+    z1 (0 = the thesis's locked systems; a design freedom of (5.15)/(5.27)), and the
+    smooth-sign ``width``."""
 
     alpha: Any = 5.0 * 0.0254
     rho: Any = 12.0
@@ -70,6 +72,7 @@ class BondgraphGains:
     BE: Any = (6.0e2, 1.5e2)
     ge: Any = (0.0, 0.0)
     gx: Any = (0.0, 0.0)
+    Kz: Any = (0.0, 0.0)
     width: Any = 1e-3
 
     def _validate(self):
@@ -77,7 +80,7 @@ class BondgraphGains:
         check_field(self, "rho", low=0.0, shape=())
         for n in ("KE", "BE"):
             check_field(self, n, low=0.0, shape=(2,))
-        for n in ("ge", "gx"):
+        for n in ("ge", "gx", "Kz"):
             check_field(self, n, low=0.0, strict=False, shape=(2,))
         check_field(self, "width", low=0.0, shape=())
 
@@ -144,7 +147,8 @@ def locked_disturbance(q, qd, x, xd, FL, Fq, est, g, dec=None):
 
 
 def w_signal(order, dec, xv, FL, gD, dgD, est, g):
-    """w = z - xv of the 4th (5.16) or 2nd (5.28) order locked system (V)."""
+    """w = z - xv of the 4th (5.16) or 2nd (5.28) order locked system (V), for the desired
+    z1 row ``Delta1 z1' = [-Psi^-1 qL'] - (KT + Kz) z1 + KQ z``."""
     v, a_ = est.valve, est.actuator
     KT = valve.shunt_conductance(xv, FL, v, a_, est.smoothing)
     delta1 = 1.0 / actuator.stiffness(a_)
@@ -153,4 +157,5 @@ def w_signal(order, dec, xv, FL, gD, dgD, est, g):
         coupling = (linalg.inv(dec["Psi"]) - g.alpha * I) @ dec["qLd"]
     else:
         coupling = -g.alpha * dec["qLd"]
-    return (coupling + KT * gD + delta1 * dgD + (I - g.alpha * dec["Psi"]) @ dec["Ed"]) / v.KQ
+    return (coupling + KT * gD + g.Kz * (FL + gD) + delta1 * dgD
+            + (I - g.alpha * dec["Psi"]) @ dec["Ed"]) / v.KQ

@@ -1,0 +1,244 @@
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hydrojax as hj
+from hydrojax import environment, teleop
+from hydrojax.controllers import bondgraph, kinematic
+from hydrojax.models import backhoe, joystick
+from hydrojax.params import INCH
+
+N = 500
+
+
+@pytest.fixture(scope="module")
+def setup2():
+    return teleop.make_setup(teleop.Controller(kind="locked2"))
+
+
+def _random_states(rng, setup, n=N):
+    a = float(setup.gains.alpha)
+    q = rng.uniform(0.3, 1.2, (n, 2))
+    x = a * q + rng.uniform(-0.01, 0.01, (n, 2))
+    return (jnp.asarray(q), jnp.asarray(rng.uniform(-1, 1, (n, 2))), jnp.asarray(x),
+            jnp.asarray(rng.uniform(-0.1, 0.1, (n, 2))))
+
+
+def test_decomposition_splits_energy_and_keeps_skew_structure(setup2, rng):
+    """(5.3) with the corrected Psi decouples ME and ML; ME'-2CE, ML'-2CL skew; CEL=-CLE^T."""
+    est, g = setup2.estimate, setup2.gains
+    q, qd, x, xd = _random_states(rng, setup2)
+
+    def check(q, qd, x, xd):
+        d = bondgraph.decomposition(q, qd, x, xd, est, g)
+        ke = 0.5 * g.rho * qd @ d["Mq"] @ qd + 0.5 * xd @ d["Mx"] @ xd
+        ke_split = 0.5 * d["qLd"] @ d["ML"] @ d["qLd"] + 0.5 * d["Ed"] @ d["ME"] @ d["Ed"]
+
+        def mats(q, x):
+            dd = bondgraph.decomposition(q, qd, x, xd, est, g)
+            return dd["ME"], dd["ML"]
+
+        (ME, ML), (dME, dML) = jax.jvp(mats, (q, x), (qd, xd))
+        sE = dME - 2 * d["CE"]
+        sL = dML - 2 * d["CL"]
+        return (jnp.abs(ke - ke_split) / ke, jnp.max(jnp.abs(sE + sE.T)),
+                jnp.max(jnp.abs(sL + sL.T)), jnp.max(jnp.abs(d["CEL"] + d["CLE"].T)))
+
+    rel, skE, skL, cel = jax.vmap(check)(q, qd, x, xd)
+    assert float(jnp.max(rel)) < 1e-12
+    assert float(jnp.max(skE)) < 1e-10 and float(jnp.max(skL)) < 1e-10
+    assert float(jnp.max(cel)) < 1e-10
+    # the printed Psi (its transpose) does not decouple them
+    Mq = joystick.mass_matrix(q[0], est.joystick)
+    Mx = backhoe.mass_matrix(x[0], est.backhoe)
+    P = bondgraph.psi_matrix(Mq, Mx, g.alpha, g.rho)
+    cross = g.rho * Mq @ P + g.alpha * Mx @ (g.alpha * P - jnp.eye(2))
+    cross_print = g.rho * Mq @ P.T + g.alpha * Mx @ (g.alpha * P.T - jnp.eye(2))
+    assert float(jnp.max(jnp.abs(cross))) < 1e-12 < float(jnp.max(jnp.abs(cross_print)))
+
+
+def test_coordination_law_gives_5_13_pointwise(setup2, rng):
+    """With (5.12), ME E'' + CE E' + BE E' + KE E = 0 at random states and forces."""
+    p, g = setup2.params, setup2.gains
+    q, qd, x, xd = _random_states(rng, setup2)
+    FL = jnp.asarray(rng.uniform(-3e3, 3e3, (N, 2)))
+    Tq = jnp.asarray(rng.uniform(-3, 3, (N, 2)))
+    Fe = jnp.asarray(rng.uniform(-500, 500, (N, 2)))
+
+    def residual(q, qd, x, xd, FL, Tq, Fe):
+        Fq = bondgraph.coordination_torque(q, qd, x, xd, FL, Tq, Fe, p, g)
+        qdd = joystick.acceleration(q, qd, Fq, Tq, p.joystick)
+        xdd = backhoe.acceleration(x, xd, FL, Fe, p.backhoe, p.smoothing)
+        d = bondgraph.decomposition(q, qd, x, xd, p, g)
+        E, Ed, Edd = g.alpha * q - x, d["Ed"], g.alpha * qdd - xdd
+        r = d["ME"] @ Edd + d["CE"] @ Ed + g.BE * Ed + g.KE * E
+        return jnp.max(jnp.abs(r)) / (jnp.max(jnp.abs(g.KE * E)) + jnp.max(jnp.abs(FL)))
+
+    assert float(jnp.max(jax.vmap(residual)(q, qd, x, xd, FL, Tq, Fe))) < 1e-10
+
+
+def test_coordination_error_converges_from_nonzero_start(setup2):
+    c = teleop.Controller(kind="locked2")
+    tr = jax.jit(lambda s: teleop.simulate(c, s, 1.0, E0=(0.2 * INCH, -0.2 * INCH)))(setup2)
+    E = np.asarray(teleop.coordination_error(tr, setup2))
+    assert bool(tr.finite)
+    assert np.max(np.abs(E[-100:])) < 1e-3 * np.max(np.abs(E[0]))
+
+
+def _locked_residuals(X, t, setup, order):
+    """Rows of the desired locked dynamics (5.20) (order 4) or (5.32) (order 2) along the
+    true closed-loop vector field with the exact continuous controller."""
+    p, g = setup.params, setup.gains
+    c = teleop.Controller(kind="locked4" if order == 4 else "locked2", sampled=False)
+    f = teleop.field(t, X, None, (c, setup))
+
+    def zs(Y, s):
+        Fq, Fx, info = teleop.bondgraph_exact(Y, s, setup, order)
+        return info["z1"], info["z"], info["dec"]["qLd"]
+
+    (z1, z, qLd), (dz1, dz, dqLd) = jax.jvp(zs, (X, t), (f, jnp.ones_like(t)))
+    _, _, info = teleop.bondgraph_exact(X, t, setup, order)
+    d = info["dec"]
+    v, a_ = p.valve, p.actuator
+    KT = hj.models.valve.shunt_conductance(X.slave.xv, info["FL"], v, a_, p.smoothing)
+    delta1 = 1.0 / hj.models.actuator.stiffness(a_)
+    Fe_tot = bondgraph.load_force_total(X.slave.x, X.slave.xd, info["Fe"], p)
+    r_q = (d["ML"] @ dqLd + d["CL"] @ qLd - d["PsiinvT"] @ z1
+           - (g.rho * info["Tq"] - g.alpha * Fe_tot))
+    coupling = jnp.linalg.inv(d["Psi"]) @ qLd if order == 4 else 0.0
+    r_1 = delta1 * dz1 + coupling + KT * z1 - v.KQ * z
+    r_2 = v.KQ / v.Gamma * dz + v.KQ * z1 + v.KQ / v.Gamma * v.Omega1 * z
+    scale = (jnp.max(jnp.abs(d["ML"] @ dqLd)) + jnp.max(jnp.abs(z1)) * 1e-6
+             + jnp.max(jnp.abs(v.KQ * z)) + 1e-12)
+    return jnp.max(jnp.abs(r_q)) / (jnp.max(jnp.abs(d["ML"] @ dqLd)) + 1e-9), \
+        jnp.max(jnp.abs(r_1)) / (jnp.max(jnp.abs(delta1 * dz1)) + jnp.max(jnp.abs(v.KQ * z))
+                                 + 1e-12), \
+        jnp.max(jnp.abs(r_2)) / (jnp.max(jnp.abs(v.KQ / v.Gamma * dz)) + 1e-12), scale
+
+
+@pytest.mark.parametrize("order", [2, pytest.param(4, marks=pytest.mark.slow)])
+def test_states_follow_the_desired_locked_dynamics(order):
+    """Along a simulated digging trajectory, the transformed states obey (5.20) / (5.32):
+    row residuals of the desired locked dynamics, with z' along the closed-loop field."""
+    kind = "locked4" if order == 4 else "locked2"
+    c = teleop.Controller(kind=kind, sampled=(order == 2))
+    setup = teleop.make_setup(c)
+    tr = jax.jit(lambda s: teleop.simulate(c, s, 0.3 if order == 4 else 1.0,
+                                           E0=(0.05 * INCH, 0.0)))(setup)
+    assert bool(tr.finite)
+    idx = np.linspace(10, tr.t.shape[0] - 1, 6).astype(int)
+    res = jax.jit(lambda X, t: _locked_residuals(X, t, setup, order))
+    for k in idx:
+        X = jax.tree_util.tree_map(lambda a, k=k: a[k], tr.y)
+        rq, r1, r2, _ = res(X, tr.t[k])
+        assert float(rq) < 1e-8 and float(r1) < 1e-8 and float(r2) < 1e-8, (k, rq, r1, r2)
+
+
+def test_kinematic_controller_is_lossless_against_its_flywheel():
+    """(3.27): the controller's supply equals the flywheel's storage rate, pointwise and
+    integrated along a simulated trajectory."""
+    c = teleop.Controller(kind="kinematic")
+    setup = teleop.make_setup(c)
+    tr = jax.jit(lambda s: teleop.simulate(c, s, 2.0, E0=(0.1 * INCH, -0.1 * INCH)))(setup)
+    assert bool(tr.finite)
+    Wf = jax.vmap(lambda f: kinematic.flywheel_storage(f, setup.gains))(tr.y.fly)
+    supply_int = tr.y.ledger[:, teleop.LEDGER.index("controller_supply")]
+    np.testing.assert_allclose(Wf - Wf[0], supply_int, atol=1e-9 * float(Wf[0]))
+    assert float(jnp.max(jnp.abs(supply_int))) > 1e-3  # the controller did work
+    # pointwise: s_c = d/dt W_flywheel at the logged states
+    def excess(X, t):
+        Fq, Fx, info = teleop.kinematic_law(X, t, setup)
+        sc = kinematic.controller_supply(X.qd, X.slave.xv, Fq, Fx, setup.estimate,
+                                         setup.gains)
+        return sc - X.fly @ info["Ff"]
+    e = jax.vmap(excess)(tr.y, tr.t)
+    assert float(jnp.max(jnp.abs(e))) < 1e-9
+
+
+def test_environment_is_passive(setup2, rng):
+    soil, bh = setup2.scenario.soil, setup2.params.backhoe
+    x = jnp.asarray(rng.uniform(0, 8, (N, 2)) * INCH)
+    xd = jnp.asarray(rng.uniform(-0.2, 0.2, (N, 2)))
+
+    def excess(x, xd):
+        dU = jax.jvp(lambda r: environment.potential(r, soil, bh), (x,), (xd,))[1]
+        return xd @ environment.force(x, xd, soil, bh) - dU, environment.dissipation(x, xd,
+                                                                                      soil, bh)
+
+    s_minus_dU, D = jax.vmap(excess)(x, xd)
+    np.testing.assert_allclose(s_minus_dU, D, atol=1e-9)
+    assert float(jnp.min(D)) >= 0 and float(jnp.max(D)) > 0  # really in contact somewhere
+
+
+def test_controller_validation():
+    with pytest.raises(ValueError, match="Controller.kind"):
+        teleop.Controller(kind="locked3")
+    with pytest.raises(ValueError, match="Controller.sampled"):
+        teleop.Controller(derivative="fd", sampled=False)
+    with pytest.raises(ValueError, match=r"BondgraphGains\.rho"):
+        bondgraph.BondgraphGains(rho=-1.0)
+    with pytest.raises(ValueError, match=r"KinematicGains\.Mf"):
+        kinematic.KinematicGains(Mf=(1.0, 0.0))
+
+
+def _max_error(kind, model, rhos, duration):
+    c = teleop.Controller(kind=kind, model=model)
+    base = teleop.make_setup(c)
+
+    def one(rho):
+        s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
+        tr = teleop.simulate(c, s, duration)
+        return jnp.max(jnp.abs(teleop.coordination_error(tr, s)), axis=0), tr.finite
+
+    return jax.jit(jax.vmap(one))(jnp.asarray(rhos))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["kinematic", "locked2"])
+def test_imperfect_model_digging_is_finite_for_rho_1_to_24(kind):
+    """Two digging cycles with the imperfect-model controllers, batched over rho."""
+    e, fin = _max_error(kind, "imperfect", [1.0, 6.0, 12.0, 18.0, 24.0], 12.0)
+    assert bool(jnp.all(fin))
+    assert float(jnp.max(e)) < 0.05 * INCH  # coordinated to within 0.05 in
+
+
+def _max_growth(flow):
+    """Largest real part of the closed loop's eigenvalues at rest (locked2, imperfect)."""
+    from jax.flatten_util import ravel_pytree
+
+    p = hj.default_params()
+    c = teleop.Controller(kind="locked2", model="imperfect", sampled=False)
+    est = teleop.mismatched_estimate(p, inertia=1.0, volume=1.0, flow=flow, friction=1.0)
+    s = teleop.make_setup(c, estimate=est)
+    y0, unravel = ravel_pytree(teleop.initial_state(s))
+    f = lambda y: ravel_pytree(teleop.field(jnp.asarray(0.0), unravel(y), None, (c, s)))[0]  # noqa: E731
+    A = np.asarray(jax.jit(jax.jacfwd(f))(y0))[:14, :14]  # without flywheel and ledger
+    return float(np.max(np.linalg.eigvals(A).real))
+
+
+@pytest.mark.slow
+def test_flow_gain_underestimate_destabilises_the_2nd_order_locked_system():
+    """Finding (docs/teleoperation.md): an under-estimated KQ closes the cubic loop
+    qL' -> z1 -> qL' through the one-way Psi^-T z1 coupling (a positive real pole);
+    over-estimating it leaves the loop stable."""
+    assert _max_growth(1.0) < 1e-6
+    assert _max_growth(1.05) < 1e-6
+    assert _max_growth(0.95) > 100.0
+
+
+@pytest.mark.slow
+def test_finite_differences_agree_with_exact_as_the_step_shrinks():
+    diffs = []
+    for dt, sub in ((1e-3, 10), (5e-4, 5), (2.5e-4, 3)):
+        out = []
+        for deriv in ("exact", "fd"):
+            c = teleop.Controller(kind="locked2", derivative=deriv)
+            s = teleop.make_setup(c)
+            tr = jax.jit(lambda s, c=c, dt=dt, sub=sub: teleop.simulate(
+                c, s, 1.0, dt=dt, substeps=sub))(s)
+            out.append(np.asarray(tr.y.slave.x)[:: int(round(1e-3 / dt))])
+        diffs.append(np.max(np.abs(out[0] - out[1])))
+    assert diffs[0] > diffs[1] > diffs[2], diffs
