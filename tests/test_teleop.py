@@ -242,3 +242,20 @@ def test_finite_differences_agree_with_exact_as_the_step_shrinks():
             out.append(np.asarray(tr.y.slave.x)[:: int(round(1e-3 / dt))])
         diffs.append(np.max(np.abs(out[0] - out[1])))
     assert diffs[0] > diffs[1] > diffs[2], diffs
+
+
+def test_model_mismatch_can_be_swept_with_vmap():
+    """The estimate is its own pytree: vmap over flow-gain estimates in one call."""
+    c = teleop.Controller(kind="locked2", model="imperfect")
+    p = hj.default_params()
+    base = teleop.make_setup(c, estimate=p)
+
+    def one(k):
+        est = dataclasses.replace(p, valve=dataclasses.replace(p.valve, KQ=p.valve.KQ * k))
+        tr = teleop.simulate(c, base._replace(estimate=est), 0.3, E0=(0.01 * INCH, 0.0))
+        return jnp.max(jnp.abs(teleop.coordination_error(tr, base)[-50:])), tr.finite
+
+    err, fin = jax.jit(jax.vmap(one))(jnp.array([1.0, 1.05, 1.10]))
+    assert bool(jnp.all(fin))
+    assert float(err[0]) < 1e-4 * INCH  # exact estimate: coordinated
+    assert float(err[2]) > float(err[0])  # mismatch shows up in the coordination error
