@@ -297,9 +297,11 @@ def make_setup(controller=None, params=None, estimate=None, gains=None, scenario
     return Setup(params, estimate, gains, scenario or digging())
 
 
-def mismatched_estimate(params, inertia=0.9, volume=1.1, flow=1.05, friction=0.8):
-    """An estimate with the errors a careful identification leaves: inertia, hose volumes,
-    flow gain and friction off by the given factors."""
+def mismatched_estimate(params, inertia=0.9, volume=1.0, flow=1.0, friction=0.8):
+    """An estimate with inertia and friction off by the given factors (defaults -10 %,
+    -20 %). That is the thesis's imperfect model (5.39): uncertain Mq, Mx and disturbance
+    forces (TE, here friction), hydraulic parameters known. ``volume`` and ``flow`` scale
+    the hose volumes and KQ too, for sweeps beyond it (docs/teleoperation.md, finding 2)."""
     b = dataclasses.replace(params.backhoe, psi=params.backhoe.psi * inertia,
                             phi=params.backhoe.phi * inertia,
                             viscous=params.backhoe.viscous * friction,

@@ -185,7 +185,8 @@ def test_controller_validation():
 
 
 def _max_error(kind, model, rhos, duration):
-    c = teleop.Controller(kind=kind, model=model)
+    # the 4th-order locked system runs in continuous time (docs/teleoperation.md, finding 1)
+    c = teleop.Controller(kind=kind, model=model, sampled=(kind != "locked4"))
     base = teleop.make_setup(c)
 
     def one(rho):
@@ -197,10 +198,12 @@ def _max_error(kind, model, rhos, duration):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", ["kinematic", "locked2"])
+@pytest.mark.parametrize("kind", ["kinematic", "locked2", "locked4"])
 def test_imperfect_model_digging_is_finite_for_rho_1_to_24(kind):
-    """Two digging cycles with the imperfect-model controllers, batched over rho."""
-    e, fin = _max_error(kind, "imperfect", [1.0, 6.0, 12.0, 18.0, 24.0], 12.0)
+    """Digging with the imperfect-model controllers, batched over rho: two cycles (one for
+    the continuous-time 4th-order system)."""
+    e, fin = _max_error(kind, "imperfect", [1.0, 6.0, 12.0, 18.0, 24.0],
+                        6.0 if kind == "locked4" else 12.0)
     assert bool(jnp.all(fin))
     assert float(jnp.max(e)) < 0.05 * INCH  # coordinated to within 0.05 in
 
