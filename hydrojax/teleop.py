@@ -30,7 +30,7 @@ import jax.numpy as jnp
 from hydrojax import environment, integrate, smooth
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
-from hydrojax.params import Params, pytree_dataclass
+from hydrojax.params import Params, default_params, pytree_dataclass
 
 LEDGER = ("operator", "environment", "controller_supply", "locked_supply")
 KINDS = ("kinematic", "locked4", "locked2")
@@ -283,8 +283,11 @@ def default_gains(kind):
 
 def make_setup(controller=None, params=None, estimate=None, gains=None, scenario=None,
                rho=None, alpha=None):
+    """A ``Setup`` with defaults: Tables 3.1-3.2 plant, the controller kind's default gains,
+    the digging task; the estimate is the plant itself for ``model="perfect"`` and
+    ``mismatched_estimate(params)`` for ``"imperfect"`` unless given."""
     controller = controller or Controller()
-    params = params or __import__("hydrojax").default_params()
+    params = params or default_params()
     gains = gains or default_gains(controller.kind)
     if rho is not None:
         gains = dataclasses.replace(gains, rho=jnp.asarray(float(rho)))
@@ -320,6 +323,9 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     """Simulate the closed loop for ``duration`` s; returns an ``integrate.Trajectory`` of
     ``TeleopState`` at the sample rate (jit this function with ``controller`` static)."""
     integrate.check_step(dt, substeps, "teleop.simulate")
+    if not duration > 0:
+        raise ValueError(f"teleop.simulate: duration: expected a positive time (s), got "
+                         f"{duration!r}")
     n = int(round(duration / dt))
     X0 = initial_state(setup, E0, t0)
     ctx = (controller, setup)

@@ -182,6 +182,8 @@ def test_controller_validation():
         bondgraph.BondgraphGains(rho=-1.0)
     with pytest.raises(ValueError, match=r"KinematicGains\.Mf"):
         kinematic.KinematicGains(Mf=(1.0, 0.0))
+    with pytest.raises(ValueError, match="duration"):
+        teleop.simulate(teleop.Controller(), teleop.make_setup(), 0.0)
 
 
 def _max_error(kind, model, rhos, duration):

@@ -117,7 +117,7 @@ def decomposition(q, qd, x, xd, est, g):
         CEL=rho * Psi.T @ Cq + a * A.T @ Cx,
         CL=rho * Cq + a**2 * Cx,
         CLE=rho * Cq @ Psi + a * Cx @ A + ML @ Psid,
-        Ed=Ed, qLd=qLd, E=None,
+        Ed=Ed, qLd=qLd,
     )
 
 
