@@ -6,11 +6,12 @@ environment and operator (``hydrojax.environment``), as one pure vector field, a
 Controllers (``Controller.kind``): ``kinematic`` (ch. 4), ``locked4`` (4th-order locked
 system, (5.16)-(5.22)), ``locked2`` (2nd-order, (5.28)-(5.35)). ``model="perfect"`` uses the
 true parameters in the controller; ``model="imperfect"`` uses ``estimate`` (its own
-pytree, so mismatch can be swept) and the robust terms. ``derivative="exact"`` evaluates
-the laws continuously with Lie derivatives along the controller's model of the loop;
+pytree, so mismatch can be swept) and the robust terms. ``derivative="exact"`` takes the
+time derivatives of the controller's signals as Lie derivatives along the true closed loop
+(a perfect differentiator of the measured signals; the formulas use the estimates);
 ``sampled=True`` (default) runs the laws as a sampled-data controller at the 1 kHz sample
 rate, inputs held over the sample, as the xPC target did; ``sampled=False`` evaluates them
-at every integrator stage (the continuous-time design, for verification; ~40x the cost).
+at every integrator stage (the continuous-time design, for verification; ~24x the cost).
 ``derivative="fd"`` replaces the exact Lie derivatives by first-order-filtered backward
 differences (time constant ``fd_tau``), as a real-time implementation would.
 
@@ -123,7 +124,7 @@ def plant_rate(X, Fq, Fx, Tq, Fe, p):
 
 
 def _bondgraph_parts(X, t, setup):
-    """Fq and the locked-system signal g = Psi^T D, from the controller's model."""
+    """Fq and the locked-system signal g = Psi^T D, computed with the estimates."""
     est, g, scen = setup.estimate, setup.gains, setup.scenario
     s = X.slave
     Tq, Fe = exogenous(X, t, est, scen)

@@ -40,8 +40,9 @@ hence Fx: ``w' = w'_0 + B Fx`` with ``B = dw/dxv``. Fx solves the linear equatio
 is the robustifying term of (5.51)/(5.68), 0 for the perfect model);
 ``min |1 + eig(B)|`` is reported as ``solve_margin``.
 
-Derivatives. ``d/dt (Psi^T D)`` and ``w'_0`` are Lie derivatives along the controller's
-model of the closed loop (exact for the perfect model), computed with ``jax.jvp``; the
+Derivatives. ``d/dt (Psi^T D)`` and ``w'_0`` are Lie derivatives along the true closed
+loop (what a perfect differentiator of the measured signals returns), computed with
+``jax.jvp`` in ``hydrojax.teleop``; the
 sampled-data alternative (filtered finite differences at the loop rate) is in
 ``hydrojax.teleop``. The imperfect-model controller is the same law evaluated with an
 estimated parameter pytree (``estimate``), plus the robust terms ``ge s(E')`` and
