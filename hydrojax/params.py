@@ -443,18 +443,3 @@ def default_params() -> Params:
 def sharp(params: Params) -> Params:
     """The same parameters with every smoothing width 0 (the sharp model)."""
     return dataclasses.replace(params, smoothing=Smoothing(xv=0.0, force=0.0, velocity=0.0))
-
-
-def replace(obj, **changes):
-    """``dataclasses.replace`` that also accepts nested ``group__field`` keys."""
-    nested: dict[str, dict] = {}
-    flat = {}
-    for k, v in changes.items():
-        if "__" in k:
-            g, f = k.split("__", 1)
-            nested.setdefault(g, {})[f] = v
-        else:
-            flat[k] = v
-    for g, fields in nested.items():
-        flat[g] = replace(getattr(obj, g), **fields)
-    return dataclasses.replace(obj, **flat)

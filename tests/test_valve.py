@@ -197,3 +197,12 @@ def test_least_energy_pressures(params, rng):
     W = jax.vmap(lambda u, w: actuator.storage(u, w, a))(P1, P2)
     np.testing.assert_allclose(W, 0.5 * jnp.sum(FL**2 / actuator.stiffness(a), axis=1),
                                rtol=1e-12)
+
+
+def test_passifying_command_gives_3_17(params, rng):
+    """(3.16): Omega12 U = Fx - Gamma FL turns xv' = -Omega1 xv + Omega12 U into (3.17)."""
+    d = _hydraulic_samples(rng, params)
+    U = valve.passifying_command(d["Fx"], d["FL"], params.valve)
+    np.testing.assert_allclose(valve.spool_rate_unpassified(d["xv"], U, params.valve),
+                               valve.spool_rate(d["xv"], d["Fx"], d["FL"], params.valve),
+                               rtol=1e-12, atol=1e-9)

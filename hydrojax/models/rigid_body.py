@@ -11,8 +11,6 @@ Coriolis entry can disagree with its mass matrix.
 import jax
 import jax.numpy as jnp
 
-from hydrojax import linalg
-
 
 def coriolis_matrix(mass_matrix, q, qd):
     """Christoffel-symbol C(q, qd) of ``mass_matrix(q)`` (n x n)."""
@@ -28,8 +26,3 @@ def mass_matrix_rate(mass_matrix, q, qd):
 
 def kinetic_energy(mass_matrix, q, qd):
     return 0.5 * qd @ mass_matrix(q) @ qd
-
-
-def acceleration(mass_matrix, q, qd, tau):
-    """Solve ``M qdd = tau - C qd`` for qdd."""
-    return linalg.solve(mass_matrix(q), tau - coriolis_matrix(mass_matrix, q, qd) @ qd)
