@@ -332,22 +332,21 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     ctx = (controller, setup)
     t0 = jnp.asarray(t0, dtype=float)
     if controller.continuous:
-        def body(X, k):
-            return integrate.advance(field, t0 + k * dt, X, None, ctx, dt, substeps)
-        step = jax.checkpoint(body) if checkpoint else body
-        _, ys = jax.lax.scan(lambda X, k: (step(X, k),) * 2, X0, jnp.arange(n))
-    else:
-        def body(carry, k):
-            X, c = carry
-            t = t0 + k * dt
-            if controller.derivative == "fd":
-                u, c = fd_control(X, t, c, setup, controller.order, dt, fd_tau)
-            else:  # exact Lie derivatives at the sample instant, held over the sample
-                u = bondgraph_exact(X, t, setup, controller.order)[:2]
-            X = integrate.advance(field, t, X, u, ctx, dt, substeps)
-            return (X, c), X
-        step = jax.checkpoint(body) if checkpoint else body
-        _, ys = jax.lax.scan(step, (X0, _fd_init()), jnp.arange(n))
+        return integrate.simulate(field, X0, ctx, None, dt=dt, substeps=substeps, n_steps=n,
+                                  t0=t0, checkpoint=checkpoint)
+
+    def body(carry, k):
+        X, c = carry
+        t = t0 + k * dt
+        if controller.derivative == "fd":
+            u, c = fd_control(X, t, c, setup, controller.order, dt, fd_tau)
+        else:  # exact Lie derivatives at the sample instant, held over the sample
+            u = bondgraph_exact(X, t, setup, controller.order)[:2]
+        X = integrate.advance(field, t, X, u, ctx, dt, substeps)
+        return (X, c), X
+
+    step = jax.checkpoint(body) if checkpoint else body
+    _, ys = jax.lax.scan(step, (X0, _fd_init()), jnp.arange(n))
     ys = integrate.stack_with_initial(X0, ys)
     return integrate.Trajectory(t0 + dt * jnp.arange(n + 1), ys, integrate.all_finite(ys))
 
