@@ -12,6 +12,8 @@ time derivatives of the controller's signals as Lie derivatives along the true c
 ``sampled=True`` (default) runs the laws as a sampled-data controller at the 1 kHz sample
 rate, inputs held over the sample, as the xPC target did; ``sampled=False`` evaluates them
 at every integrator stage (the continuous-time design, for verification; ~24x the cost).
+``load`` (kinematic controller only): ``"model"`` designs on the kinematic model's FL = Fe
+(4.8), ``"measured"`` feeds it the FL of the pressures.
 ``derivative="fd"`` replaces the exact Lie derivatives by first-order-filtered backward
 differences (time constant ``fd_tau``), as a real-time implementation would.
 
@@ -65,6 +67,7 @@ class Controller:
     model: str = "perfect"
     derivative: str = "exact"
     sampled: bool = True
+    load: str = "model"
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -75,6 +78,9 @@ class Controller:
         if self.derivative not in ("exact", "fd"):
             raise ValueError(f"Controller.derivative: expected 'exact' or 'fd', got "
                              f"{self.derivative!r}")
+        if self.load not in ("model", "measured"):
+            raise ValueError(f"Controller.load: expected 'model' (FL = Fe, (4.8)) or "
+                             f"'measured' (FL from the pressures), got {self.load!r}")
         if self.kind == "kinematic" and self.derivative == "fd":
             raise ValueError("Controller.derivative: the kinematic controller needs no "
                              "derivative estimates; use 'exact'")
@@ -178,12 +184,19 @@ def bondgraph_exact(X, t, setup, order):
     return parts["Fq"], Fx, dict(parts, z1=z1, z=z, w=w, solve_margin=margin)
 
 
-def kinematic_law(X, t, setup):
+def kinematic_law(X, t, setup, load="model"):
+    """(4.10)-(4.12). ``load="model"``: the kinematic model's FL = Fe (4.8), with Fe' along
+    the true loop; ``"measured"``: FL from the pressures and its rate from (3.18)."""
     est, g = setup.estimate, setup.gains
     s = X.slave
     Tq, Fe = exogenous(X, t, est, setup.scenario)
-    FL = slave.load_force(s, est)
-    dFL = kinematic.load_force_rate(s.xv, FL, s.xd, est)
+    if load == "model":
+        xdd = slave.vector_field(s, jnp.zeros(2), Fe, setup.params).xd
+        FL, dFL = jax.jvp(lambda x, xd: environment.force(x, xd, setup.scenario.soil,
+                                                           est.backhoe), (s.x, s.xd), (s.xd, xdd))
+    else:
+        FL = slave.load_force(s, est)
+        dFL = kinematic.load_force_rate(s.xv, FL, s.xd, est)
     Fq, Fx, Ff = kinematic.control(X.q, X.qd, s.x, s.xd, FL, dFL, s.xv, X.fly, Tq, est, g)
     return Fq, Fx, dict(Tq=Tq, Fe=Fe, FL=FL, Ff=Ff)
 
@@ -216,7 +229,7 @@ def field(t, X, u, ctx):
     if u is not None:
         Fq, Fx = u
     elif controller.kind == "kinematic":
-        Fq, Fx, info = kinematic_law(X, t, setup)
+        Fq, Fx, info = kinematic_law(X, t, setup, controller.load)
         ffly = info["Ff"] / jnp.asarray(setup.gains.Mf)
     else:
         Fq, Fx, _ = bondgraph_exact(X, t, setup, controller.order)

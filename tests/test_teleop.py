@@ -1,4 +1,5 @@
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -186,28 +187,56 @@ def test_controller_validation():
         teleop.simulate(teleop.Controller(), teleop.make_setup(), 0.0)
 
 
-def _max_error(kind, model, rhos, duration):
-    # the 4th-order locked system runs in continuous time (docs/teleoperation.md, finding 1)
-    c = teleop.Controller(kind=kind, model=model, sampled=(kind != "locked4"))
+RHOS = (1.0, 6.0, 12.0, 18.0, 24.0)
+
+
+@functools.lru_cache(maxsize=None)
+def _imperfect_digging(kind):
+    """Max |E| per rho and link, and finiteness, for the imperfect-model controller in the
+    digging task, batched over RHOS: two cycles (one for the continuous-time 4th-order
+    system, docs/teleoperation.md finding 1; its maximum is reached in the first)."""
+    c = teleop.Controller(kind=kind, model="imperfect", sampled=(kind != "locked4"))
     base = teleop.make_setup(c)
+    duration = 6.0 if kind == "locked4" else 12.0
 
     def one(rho):
         s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
         tr = teleop.simulate(c, s, duration)
         return jnp.max(jnp.abs(teleop.coordination_error(tr, s)), axis=0), tr.finite
 
-    return jax.jit(jax.vmap(one))(jnp.asarray(rhos))
+    e, fin = jax.jit(jax.vmap(one))(jnp.asarray(RHOS))
+    return np.asarray(e), np.asarray(fin)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["kinematic", "locked2", "locked4"])
 def test_imperfect_model_digging_is_finite_for_rho_1_to_24(kind):
-    """Digging with the imperfect-model controllers, batched over rho: two cycles (one for
-    the continuous-time 4th-order system)."""
-    e, fin = _max_error(kind, "imperfect", [1.0, 6.0, 12.0, 18.0, 24.0],
-                        6.0 if kind == "locked4" else 12.0)
-    assert bool(jnp.all(fin))
-    assert float(jnp.max(e)) < 0.05 * INCH  # coordinated to within 0.05 in
+    e, fin = _imperfect_digging(kind)
+    assert fin.all()
+    assert e.max() < 0.05 * INCH  # coordinated to within 0.05 in
+
+
+@pytest.mark.slow
+def test_kinematic_controller_coordinates_worst():
+    """Ch. 7: the kinematic controller, designed on FL = Fe (4.8), coordinates worse than
+    both dynamic controllers (imperfect models, rho = 12). docs/teleoperation.md, finding 3,
+    has the numbers beside the thesis's."""
+    i = RHOS.index(12.0)
+    worst = {k: _imperfect_digging(k)[0][i].max() for k in ("kinematic", "locked2", "locked4")}
+    assert worst["kinematic"] > worst["locked2"] and worst["kinematic"] > worst["locked4"], worst
+
+
+def test_kinematic_load_reading_is_selectable():
+    """(4.8) FL = Fe is the default; the measured FL (pressures) is the alternative. They
+    differ by the neglected inertia, gravity and friction, so the laws differ."""
+    X = teleop.initial_state(teleop.make_setup(teleop.Controller(kind="kinematic")))
+    s = teleop.make_setup(teleop.Controller(kind="kinematic"))
+    t = jnp.asarray(0.3)
+    Fx_model = teleop.kinematic_law(X, t, s, "model")[1]
+    Fx_meas = teleop.kinematic_law(X, t, s, "measured")[1]
+    assert float(jnp.max(jnp.abs(Fx_model - Fx_meas))) > 1e-6 * float(jnp.max(jnp.abs(Fx_meas)))
+    with pytest.raises(ValueError, match="Controller.load"):
+        teleop.Controller(kind="kinematic", load="pressure")
 
 
 def _max_growth(flow):
