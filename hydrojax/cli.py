@@ -1,5 +1,5 @@
-"""Command line: ``hydrojax {demo, simulate, info}`` (argparse). ``--json`` prints exactly one JSON
-object on stdout; progress and logs go to stderr."""
+"""Command line: ``hydrojax {demo, simulate, verify, info}`` (argparse). ``--json`` prints
+exactly one JSON object on stdout; progress and logs go to stderr."""
 
 import argparse
 import json
@@ -22,6 +22,8 @@ def _finite_json(obj):
         return {k: _finite_json(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [_finite_json(v) for v in obj]
+    if hasattr(obj, "tolist"):  # numpy / jax scalars and arrays
+        return _finite_json(obj.tolist())
     return obj
 
 
@@ -118,6 +120,75 @@ def cmd_demo(args):
     return 0 if summary["finite"] else 1
 
 
+def _verify_subsystem(args):
+    from hydrojax.passivity import adversary, certificate
+
+    cert = certificate.certificate(args.subsystem, n=args.samples)
+    out = {"target": args.subsystem, "certificate": cert}
+    violated = not cert["passive"]
+    margin, unit = cert["tolerance"] - cert["max_excess"], "W"
+    witness = {"pointwise": cert["witness"]} if violated else None
+    if args.subsystem in ("valve", "valve-unpassified") and args.steps > 0:
+        _log(args, f"adversary: {args.steps} optax steps on {args.subsystem} ...")
+        adv = adversary.adversary(args.subsystem, steps=args.steps, seed=args.seed)
+        out["adversary"] = {k: adv[k] for k in ("worst", "refined", "tolerance", "violation")}
+        margin, unit = adv["refined"] + adv["tolerance"], "J"
+        if adv["violation"]:
+            violated = True
+            witness = dict(witness or {}, trajectory=adv["witness"])
+    out.update(verdict="violation" if violated else "passive", margin=margin,
+               margin_unit=unit, ledger_residual=None, witness=witness)
+    return out
+
+
+def _verify_controller(args):
+    import dataclasses
+
+    from hydrojax import plots, teleop
+    from hydrojax.passivity import ledger, verify
+
+    sampled = args.sampled if args.controller != "locked4" else False
+    ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
+    setup = teleop.make_setup(ctrl, alpha=args.alpha * 0.0254)
+    if args.valve_feedback != 1.0:
+        p = setup.params
+        setup = setup._replace(params=dataclasses.replace(
+            p, valve=dataclasses.replace(p.valve, feedback=args.valve_feedback)))
+    _log(args, f"verifying {args.controller} ({args.model}, "
+               f"{'sampled 1 kHz' if sampled else 'continuous-time'}), rho = {args.rho}, "
+               f"{args.duration} s, step and step/2 ...")
+    verdicts, rows = verify.closed_loop(ctrl, setup, args.rho, args.duration,
+                                        supply=args.supply)
+    runs = [dict(r, **v.to_json()) for r, v in zip(rows, verdicts)]
+    order = {"passive": 0, "numerical-leak": 1, "nearly-passive": 2, "violation": 3}
+    worst = max(runs, key=lambda r: (order[r["verdict"]], -r["margin"]))
+    out = {"target": args.controller, "model": args.model, "sampled": sampled,
+           "supply": args.supply, "verdict": worst["verdict"], "margin": worst["margin"],
+           "margin_unit": "J", "ledger_residual": max(r["ledger_residual"] for r in runs),
+           "witness": worst["witness"], "runs": runs}
+    if args.plot:
+        import jax
+
+        os.makedirs(args.plot, exist_ok=True)
+        s = setup._replace(gains=dataclasses.replace(setup.gains, rho=float(args.rho[0])))
+        tr = jax.jit(lambda s: teleop.simulate(ctrl, s, args.duration))(s)
+        led = ledger.energy_ledger(tr, ctrl, s)
+        out["figures"] = [
+            plots.ledger_figure(led, os.path.join(args.plot, "ledger.png")),
+            plots.supply_figure(ledger.record(tr, ctrl, s, args.supply),
+                                os.path.join(args.plot, "supply.png"))]
+    return out
+
+
+def cmd_verify(args):
+    t0 = time.perf_counter()
+    out = _verify_subsystem(args) if args.subsystem else _verify_controller(args)
+    out["wall_s"] = time.perf_counter() - t0
+    human = "\n".join(f"{k}: {v}" for k, v in out.items() if k not in ("runs", "certificate"))
+    _emit(args, out, human)
+    return 0 if out["verdict"] in ("passive", "nearly-passive") else 1
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="hydrojax", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -140,6 +211,31 @@ def build_parser():
     s.add_argument("--out", default=None, help="write the trajectory to this .npz")
     s.set_defaults(func=cmd_simulate)
 
+    v = sub.add_parser("verify", parents=[common],
+                       help="numerical passivity verdict for a controller or a subsystem")
+    g = v.add_mutually_exclusive_group(required=True)
+    g.add_argument("--controller", choices=["kinematic", "locked4", "locked2"])
+    g.add_argument("--subsystem", choices=["joystick", "valve", "valve-unpassified",
+                                           "actuator", "backhoe", "slave", "closed-loop"])
+    v.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
+    v.add_argument("--rho", type=float, nargs="+", default=[12.0],
+                   help="power scaling(s) (W/W), verified in one vmapped batch")
+    v.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
+    v.add_argument("--duration", type=float, default=1.0, help="simulated seconds")
+    v.add_argument("--supply", default="default", choices=["default", "2port"],
+                   help="(3.25)/(5.10) (default) or the 2-port (5.26)")
+    v.add_argument("--sampled", action="store_true",
+                   help="verify the 1 kHz sampled-data implementation of a locked-system "
+                        "controller instead of the continuous-time design")
+    v.add_argument("--valve-feedback", type=float, default=1.0,
+                   help="fraction of the valve's passifying feedback Gamma FL (1 = (3.17), "
+                        "0 = unpassified (3.16): a deliberately broken controller)")
+    v.add_argument("--samples", type=int, default=4096, help="certificate samples")
+    v.add_argument("--steps", type=int, default=30, help="adversary optimiser steps")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--plot", default=None, help="write ledger and supply figures here")
+    v.set_defaults(func=cmd_verify)
+
     i = sub.add_parser("info", parents=[common],
                        help="default parameters' physics: holding loads, valve bandwidth, modes")
     i.set_defaults(func=cmd_info)
@@ -151,8 +247,12 @@ def main(argv=None):
     if getattr(args, "duration", 1.0) <= 0:
         print("hydrojax: --duration: expected a positive number of seconds", file=sys.stderr)
         return 2
+    if args.command == "verify" and not 0.0 <= args.valve_feedback <= 1.0:
+        print("hydrojax: --valve-feedback: expected a number in [0, 1]", file=sys.stderr)
+        return 2
     for name in ("rho", "alpha"):
-        if getattr(args, name, 1.0) <= 0:
+        val = getattr(args, name, 1.0)
+        if min(val) <= 0 if isinstance(val, list) else val <= 0:
             print(f"hydrojax: --{name}: expected a positive number", file=sys.stderr)
             return 2
     import hydrojax  # noqa: F401  (enables float64 before any array is made)

@@ -16,6 +16,7 @@ task, not a prescribed torque, so Tq reacts to what the operator feels. ``q_ref`
 smooth (a sum of sinusoids), so every derivative the controllers need exists.
 """
 
+import dataclasses
 from typing import Any
 
 import jax
@@ -70,6 +71,48 @@ class Operator:
         for n in ("K_h", "B_h"):
             check_field(self, n, low=0.0, strict=False, shape=(2,))
         check_field(self, "T", low=0.0, shape=())
+
+
+@pytree_dataclass
+class Forcing:
+    """Band-limited extra operator torque and environment force, added to the operator's
+    Tq (N m) and to Fe (N) (the adversary's and the linearisation's inputs):
+    ``bias + sum_k cos_k cos(omega_k t) + sin_k sin(omega_k t)`` per link, with
+    ``omega`` (rad/s, shape (K,)) and coefficients of shape (K, 2). K = 0 (default) is no
+    forcing. Adding it keeps the environment passive only if the caller says so: a forcing
+    is an energy source, which is the point of the adversary."""
+
+    omega: Any = ()
+    Tq_cos: Any = dataclasses.field(default_factory=lambda: jnp.zeros((0, 2)))
+    Tq_sin: Any = dataclasses.field(default_factory=lambda: jnp.zeros((0, 2)))
+    Fe_cos: Any = dataclasses.field(default_factory=lambda: jnp.zeros((0, 2)))
+    Fe_sin: Any = dataclasses.field(default_factory=lambda: jnp.zeros((0, 2)))
+    Tq_bias: Any = (0.0, 0.0)
+    Fe_bias: Any = (0.0, 0.0)
+
+    def _validate(self):
+        K = jnp.shape(self.omega)[0] if jnp.ndim(self.omega) else 0
+        for n in ("Tq_cos", "Tq_sin", "Fe_cos", "Fe_sin"):
+            check_field(self, n, shape=(K, 2))
+        for n in ("Tq_bias", "Fe_bias"):
+            check_field(self, n, shape=(2,))
+
+    @staticmethod
+    def band_limited(omega):
+        """Zero coefficients on the given angular frequencies (rad/s)."""
+        omega = jnp.asarray(omega, dtype=float).reshape(-1)
+        z = jnp.zeros((omega.shape[0], 2))
+        return Forcing(omega, z, z, z, z, jnp.zeros(2), jnp.zeros(2))
+
+    def torque(self, t):
+        return self.Tq_bias + self._series(t, self.Tq_cos, self.Tq_sin)
+
+    def force(self, t):
+        return self.Fe_bias + self._series(t, self.Fe_cos, self.Fe_sin)
+
+    def _series(self, t, c, s):
+        wt = jnp.asarray(self.omega, dtype=float) * t
+        return jnp.cos(wt) @ c + jnp.sin(wt) @ s
 
 
 def depth(level, y, width):

@@ -201,6 +201,10 @@ class ValveParams:
              keeps the valve passive w.r.t. (3.13); this value keeps the pressure-feedback
              loop well damped (see ``hydrojax info``).
       Ps     supply pressure (Pa), Table 3.1: 1000 psi.
+      feedback  fraction of the passifying pressure feedback ``Gamma FL`` applied
+             (dimensionless, [0, 1]): 1 is the passified valve (3.17); 0 the unpassified
+             Vickers valve (3.16) driven by ``Omega12 U = Fx``, which is not passive
+             (``hydrojax verify --subsystem valve-unpassified``).
     """
 
     KQ: Any
@@ -208,9 +212,14 @@ class ValveParams:
     Omega12: Any
     Gamma: Any
     Ps: Any
+    feedback: Any = 1.0
 
     def _validate(self):
         _check_per_link(self, ["KQ", "Omega1", "Omega12", "Gamma", "Ps"])
+        v = check_field(self, "feedback", low=0.0, strict=False)
+        if np.any(v > 1.0):
+            raise ValueError(f"ValveParams.feedback: expected values in [0, 1], got "
+                             f"{v.tolist()}")
 
 
 @pytree_dataclass

@@ -56,3 +56,45 @@ def digging_figures(runs, out_dir):
     plt.close(fig)
     paths.append(p)
     return paths
+
+
+def ledger_figure(led, path):
+    """Energy ledger of one run: stored energy per element stacked against time, the
+    dissipated energies stacked above it, and the net energy in through the ports (J)."""
+    t = np.asarray(led["t"])
+    stored = {k: np.asarray(v) - np.asarray(v)[0] for k, v in led["stored"].items()
+              if k not in ("locked", "coordination")}
+    dis = {f"dissipated: {k}": np.asarray(v) for k, v in led["dissipated"].items()}
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    layers = {**{f"stored: {k}": v for k, v in stored.items()}, **dis}
+    ax.stackplot(t, *layers.values(), labels=list(layers.keys()), alpha=0.8)
+    net = (np.asarray(led["ports"]["operator"]["net"]) + np.asarray(
+        led["ports"]["environment"]["net"]) + np.asarray(led["ports"]["controller"]["net"]))
+    ax.plot(t, net, "k--", lw=1.5, label="net in: operator + environment + controller")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("energy since t = 0 (J)")
+    ax.legend(fontsize=6, loc="upper left")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def supply_figure(rec, path, label="∫ s dτ"):
+    """The passivity inequality (2.2): the supply integral against −c² = −W(0), and the
+    dissipation inequality's ΔW (J)."""
+    t = np.asarray(rec.t)
+    S, W = np.asarray(rec.supply), np.asarray(rec.storage)
+    fig, ax = plt.subplots(figsize=(7, 3.0))
+    ax.plot(t, S, label=label)
+    ax.plot(t, W - W[0], "--", label="W(t) − W(0)")
+    ax.axhline(-W[0], color="r", lw=1, label="−c² = −W(0)")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("J")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

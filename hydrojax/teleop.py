@@ -19,9 +19,10 @@ differences (time constant ``fd_tau``), as a real-time implementation would.
 
 State ``TeleopState(q, qd, slave, fly, ledger)``: ``fly`` is the kinematic controller's
 flywheel rate (unused otherwise); ``ledger`` integrates, in the same scan as the dynamics,
-the powers named in ``LEDGER``: the scaled operator power ``rho q'^T Tq``, the power into
-the environment ``x'^T Fe``, the controller's supply (3.27) and the locked system's supply
-``qL'^T (rho Tq - alpha Fe)`` (Fe including gravity and friction, as in (5.10)).
+the powers named in ``LEDGER``: every supply rate of the thesis (ports (3.25)/(5.26),
+locked (5.10), controller (3.27), joystick, valve (3.13), actuator (3.19), backhoe (3.24)),
+the dissipation of each lossy element, and the energy in through each port
+(``hydrojax.passivity.ledger`` turns them into an energy ledger).
 """
 
 import dataclasses
@@ -35,7 +36,22 @@ from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
 from hydrojax.params import Params, default_params, pytree_dataclass
 
-LEDGER = ("operator", "environment", "controller_supply", "locked_supply")
+LEDGER = (
+    "operator",           # rho q'^T Tq: scaled operator power into the teleoperator (3.25)
+    "environment",        # x'^T Fe: power delivered to the environment (Fe: soil/box/forcing)
+    "controller_supply",  # (3.27), power into the controller
+    "locked_supply",      # (5.10) qL'^T (rho Tq - alpha Fe_tot)
+    "teleop_supply",      # (5.26) rho q'^T Tq - x'^T Fe_tot (the thesis's Fe)
+    "joystick_supply",    # rho q'^T (Fq + Tq) (below (3.1), rho-weighted)
+    "valve_supply",       # (3.13)
+    "actuator_supply",    # (3.19)
+    "backhoe_supply",     # (3.24) x'^T (FL - Fe)
+    "valve_dissipation",  # Omega1 and shunt KT losses, >= 0
+    "friction_dissipation",     # -x'^T Ff >= 0
+    "environment_dissipation",  # p'^T C p' >= 0 in the soil and box
+    "operator_in",        # max(rho q'^T Tq, 0): energy in through the operator port
+    "environment_in",     # max(-x'^T Fe, 0): energy in through the environment port
+)
 KINDS = ("kinematic", "locked4", "locked2")
 
 
@@ -49,14 +65,25 @@ class TeleopState(NamedTuple):
 
 @pytree_dataclass
 class Scenario:
-    """The task: operator model and soil/obstacle environment."""
+    """The task: operator model, soil/obstacle environment and an optional extra forcing
+    (``environment.Forcing``: the adversary's torques and forces)."""
 
     operator: environment.Operator
     soil: environment.Soil
+    forcing: environment.Forcing = dataclasses.field(default_factory=environment.Forcing)
 
 
 def digging() -> Scenario:
     return Scenario(operator=environment.Operator(), soil=environment.Soil())
+
+
+def ports_scenario(Tq=(0.0, 0.0), Fe=(0.0, 0.0)) -> Scenario:
+    """The teleoperator with its two ports open: operator impedance and soil off, Tq (N m)
+    and Fe (N) entering as the forcing's biases (certificates, linearisation)."""
+    f = dataclasses.replace(environment.Forcing.band_limited([]), Tq_bias=jnp.asarray(Tq),
+                            Fe_bias=jnp.asarray(Fe))
+    return Scenario(environment.Operator(K_h=(0.0, 0.0), B_h=(0.0, 0.0)),
+                    environment.Soil(k=0.0, c=0.0, k_box=0.0, c_box=0.0), f)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,9 +139,10 @@ class Setup(NamedTuple):
 
 
 def exogenous(X, t, p, scen):
-    """Operator torque Tq and environment force Fe (true models)."""
-    Tq = environment.operator_torque(X.q, X.qd, t, scen.operator)
-    Fe = environment.force(X.slave.x, X.slave.xd, scen.soil, p.backhoe)
+    """Operator torque Tq and environment force Fe (true models, plus the forcing)."""
+    Tq = environment.operator_torque(X.q, X.qd, t, scen.operator) + scen.forcing.torque(t)
+    Fe = (environment.force(X.slave.x, X.slave.xd, scen.soil, p.backhoe)
+          + scen.forcing.force(t))
     return Tq, Fe
 
 
@@ -205,19 +233,32 @@ def kinematic_law(X, t, setup, load="model"):
 
 
 def _powers(X, t, Fq, Fx, Tq, Fe, setup):
-    """The LEDGER integrands (W)."""
+    """The LEDGER integrands (W), true parameters except the controller's own supply."""
     p, est, g = setup.params, setup.estimate, setup.gains
     s = X.slave
     op = g.rho * X.qd @ Tq
     env = s.xd @ Fe
     ctrl = kinematic.controller_supply(X.qd, s.xv, Fq, Fx, est, g)
+    Fe_tot = bondgraph.load_force_total(s.x, s.xd, Fe, p)
     if isinstance(g, bondgraph.BondgraphGains):
         dec = bondgraph.decomposition(X.q, X.qd, s.x, s.xd, p, g)
-        Fe_tot = bondgraph.load_force_total(s.x, s.xd, Fe, p)
         locked = dec["qLd"] @ (g.rho * Tq - g.alpha * Fe_tot)
     else:
         locked = jnp.zeros(())
-    return jnp.stack([op, env, ctrl, locked])
+    FL = slave.load_force(s, p)
+    Q1, Q2 = slave.flows(s, p)
+    sm = p.smoothing
+    return jnp.stack([
+        op, env, ctrl, locked, op - s.xd @ Fe_tot,
+        g.rho * joystick.supply(X.qd, Fq, Tq),
+        valve.supply(s.xv, Fx, s.P1, Q1, s.P2, Q2, p.valve),
+        actuator.supply(s.P1, Q1, s.P2, Q2, FL, s.xd),
+        backhoe.supply(s.xd, FL, Fe),
+        valve.dissipation(s.xv, FL, p.valve, p.actuator, sm),
+        backhoe.dissipation(s.xd, p.backhoe, sm),
+        environment.dissipation(s.x, s.xd, setup.scenario.soil, p.backhoe),
+        jnp.maximum(op, 0.0), jnp.maximum(-env, 0.0),
+    ])
 
 
 def field(t, X, u, ctx):

@@ -1,0 +1,110 @@
+"""Closed-loop verification end to end: simulate (batched over ρ in one vmap) at the base
+and a refined step, build each run's ``Record`` and energy ledger, and return a verdict per
+member (``hydrojax verify``)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hydrojax import integrate, teleop
+from hydrojax.passivity import ledger, verdict
+
+
+def _with_rho(setup, rho):
+    return setup._replace(gains=dataclasses.replace(setup.gains, rho=rho))
+
+
+def closed_loop(controller, setup, rhos, duration, *, substeps=integrate.SUBSTEPS, refine=2,
+                supply="default", E0=(0.0, 0.0), eps=None, family=None):
+    """Verdicts for the closed loop at each ρ in ``rhos`` (one vmapped simulation per step
+    level). ``family(setup, eps) -> setup`` with ``eps`` (largest first) gives the
+    parameter a nearly-passive deficit should shrink with (e.g. the model error).
+    Returns ``(verdicts, ledgers)``: one ``Verdict`` and one ledger summary per ρ."""
+    rhos = jnp.asarray(rhos, dtype=float).reshape(-1)
+    if family is None and eps is not None:
+        raise ValueError("closed_loop: eps: given without a family(setup, eps) function")
+    cache = {}
+
+    def batch(level, e):
+        key = (level, e)
+        if key not in cache:
+            base = setup if e is None else family(setup, e)
+
+            def one(rho):
+                s = _with_rho(base, rho)
+                tr = teleop.simulate(controller, s, duration, substeps=substeps * refine**level,
+                                     E0=E0)
+                L = ledger.energy_ledger(tr, controller, s)
+                res = jnp.max(jnp.abs(L["residual"]["teleoperator"]))
+                return ledger.record(tr, controller, s, supply), res, tr.finite
+
+            cache[key] = jax.jit(jax.vmap(one))(rhos)
+        return cache[key]
+
+    steps = int(round(duration / integrate.SAMPLE_DT)) * substeps
+    out, summaries = [], []
+    for i in range(rhos.shape[0]):
+        def run(level, e, i=i):
+            rec = batch(level, e)[0]
+            return jax.tree_util.tree_map(lambda a: a[i], rec)
+
+        rec0, res0, fin0 = batch(0, None if eps is None else eps[0])
+        if not bool(fin0[i]):
+            raise ValueError(f"closed_loop: the simulation at rho = {float(rhos[i])} is not "
+                             "finite; shorten the step or check the parameters")
+        v = verdict.assess(run, steps=steps, refine=refine, eps=eps,
+                           witness={"controller": dataclasses.asdict(controller),
+                                    "rho": float(rhos[i]), "duration": float(duration),
+                                    "substeps": int(substeps), "E0": list(map(float, E0))})
+        out.append(v)
+        summaries.append({"rho": float(rhos[i]), "ledger_residual": float(res0[i]),
+                          "supply_integral_min": float(np.min(np.asarray(rec0.supply[i]))),
+                          "initial_storage": float(rec0.storage[i][0])})
+    return out, summaries
+
+
+def joystick(rhos, duration, *, dt=integrate.SAMPLE_DT, substeps=integrate.SUBSTEPS,
+             refine=2, operator=None):
+    """Verdicts for the master joystick (3.1)–(3.2) as the operator's port sees it —
+    storage ``ρ ½q̇ᵀMq q̇``, supply ``ρq̇ᵀTq`` (Fq = 0) — driven by the operator impedance
+    on the digging reference, batched over ρ. The joystick is lossless, so at a coarse
+    ``dt`` the integrator's energy error is all the deficit there is (``numerical-leak``)."""
+    from hydrojax import environment
+    from hydrojax.models import joystick as js
+    from hydrojax.params import default_params
+
+    p = default_params().joystick
+    op = operator or environment.Operator()
+    rhos = jnp.asarray(rhos, dtype=float).reshape(-1)
+    n = int(round(duration / dt))
+
+    def field(t, y, _, args):
+        q, qd = y[:2], y[2:4]
+        Tq = environment.operator_torque(q, qd, t, op)
+        qdd = js.acceleration(q, qd, jnp.zeros(2), Tq, p)
+        return jnp.concatenate([qd, qdd, (qd @ Tq)[None]])
+
+    q0, _ = environment.reference(jnp.asarray(0.0), op)
+    y0 = jnp.concatenate([q0, jnp.zeros(2), jnp.zeros(1)])
+    cache = {}
+
+    def batch(level):
+        if level not in cache:
+            tr = jax.jit(lambda: integrate.simulate(field, y0, None, None, dt=dt,
+                                                    substeps=substeps * refine**level,
+                                                    n_steps=n))()
+            W1 = jax.vmap(lambda y: js.storage(y[:2], y[2:4], p))(tr.y)
+            # the rho-weighted port: one simulation serves every rho
+            cache[level] = jax.vmap(lambda r: ledger.Record(tr.t, r * tr.y[:, 4], r * W1))(rhos)
+        return cache[level]
+
+    out = []
+    for i in range(rhos.shape[0]):
+        def run(level, e, i=i):
+            return jax.tree_util.tree_map(lambda a: a[i], batch(level))
+        out.append(verdict.assess(run, steps=n * substeps, refine=refine,
+                                  witness={"target": "joystick", "rho": float(rhos[i]),
+                                           "dt": dt, "substeps": substeps}))
+    return out
