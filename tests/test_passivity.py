@@ -170,3 +170,19 @@ def test_adversary_breaks_the_broken_controller_only():
     good = adversary.adversary((c, s), **kw)
     assert bad["violation"], bad["worst"]
     assert not good["violation"] and good["worst"] >= -good["tolerance"]
+
+
+@pytest.mark.slow
+def test_unpassified_valve_in_the_loop_is_a_violation_for_every_rho():
+    """The kinematic controller on valves without the passifying feedback, pushed by a
+    steady 300 N environment force: the pump's power KQ xv FL is a real, growing deficit
+    (not integration error), with a witness; the passified loop under the same forces is
+    passive."""
+    c = teleop.Controller(kind="kinematic")
+    s = teleop.make_setup(c)
+    s = s._replace(scenario=teleop.ports_scenario((0.5, 0.5), (300.0, 300.0)))
+    bad, _ = verify.closed_loop(c, adversary.broken(s), RHOS, 0.3)
+    good, _ = verify.closed_loop(c, s, RHOS, 0.3)
+    assert [v.verdict for v in bad] == ["violation"] * len(RHOS), bad
+    assert all(v.witness["deficit"] > 1e3 * v.tolerance for v in bad)
+    assert [v.verdict for v in good] == ["passive"] * len(RHOS), good

@@ -175,8 +175,22 @@ class SpringDamperMass:
 # --- the thesis's slave blocks (Fig. 3.1) as two-ports with unit scaling ----------------------
 
 
+class _SlaveBlock:
+    """Shared by the slave's blocks: unit power scaling, per-link arrays at rest."""
+
+    @property
+    def gamma(self):
+        return 1.0
+
+    def _zeros(self):
+        return jnp.zeros_like(jnp.asarray(self.params.actuator.A1))
+
+    def zero_state(self):
+        return (self._zeros(), self._zeros())
+
+
 @pytree_dataclass
-class ValveBlock:
+class ValveBlock(_SlaveBlock):
     """Passified valve (3.17) as Pi1 of (3.13): state xv; ``u1 = Fx``, ``y1 = (KQ/Gamma) xv``,
     ``u2 = (P1, P2)``, ``y2 = -(Q1, Q2)``; ``s1 = u1.y1 + u2.y2 = (KQ/Gamma) Fx xv - P.Q``.
     The flows depend on FL = A1 P1 - A2 P2, so y2 has feedthrough from u2."""
@@ -187,12 +201,8 @@ class ValveBlock:
     Y2_USES_U2 = True
     Y1_USES_U1 = False
 
-    @property
-    def gamma(self):
-        return 1.0
-
     def zero_state(self):
-        return jnp.zeros_like(jnp.asarray(self.params.valve.KQ))
+        return self._zeros()
 
     def _FL(self, u2):
         return actuator.load_force(u2[0], u2[1], self.params.actuator)
@@ -217,7 +227,7 @@ class ValveBlock:
 
 
 @pytree_dataclass
-class ActuatorBlock:
+class ActuatorBlock(_SlaveBlock):
     """Compressible cylinder (3.18) as Pi2 of (3.19): state (P1, P2); ``u1 = -(Q1, Q2)``,
     ``y1 = (P1, P2)``, ``u2 = x'``, ``y2 = -FL``; ``s2 = -u1.y1 + u2.y2 = P.Q - FL x'``.
     Lossless; both outputs are functions of the state alone."""
@@ -227,14 +237,6 @@ class ActuatorBlock:
     LEFT = -1
     Y2_USES_U2 = False
     Y1_USES_U1 = False
-
-    @property
-    def gamma(self):
-        return 1.0
-
-    def zero_state(self):
-        z = jnp.zeros_like(jnp.asarray(self.params.actuator.A1))
-        return (z, z)
 
     def rate(self, P, u1, u2):
         return actuator.pressure_rates(-u1[0], -u1[1], u2, self.params.actuator)
@@ -253,7 +255,7 @@ class ActuatorBlock:
 
 
 @pytree_dataclass
-class BackhoeBlock:
+class BackhoeBlock(_SlaveBlock):
     """Boom-locked backhoe (3.23) as Pi2 of (3.24): state (x, x'); ``u1 = -FL``, ``y1 = x'``,
     ``u2 = -Fe``, ``y2 = x'``; ``s2 = -u1.y1 + u2.y2 = x'^T (FL - Fe)``."""
 
@@ -262,14 +264,6 @@ class BackhoeBlock:
     LEFT = -1
     Y2_USES_U2 = False
     Y1_USES_U1 = False
-
-    @property
-    def gamma(self):
-        return 1.0
-
-    def zero_state(self):
-        z = jnp.zeros_like(jnp.asarray(self.params.actuator.A1))
-        return (z, z)
 
     def rate(self, s, u1, u2):
         x, xd = s
