@@ -216,7 +216,8 @@ def build_parser():
     g = v.add_mutually_exclusive_group(required=True)
     g.add_argument("--controller", choices=["kinematic", "locked4", "locked2"])
     g.add_argument("--subsystem", choices=["joystick", "valve", "valve-unpassified",
-                                           "actuator", "backhoe", "slave", "closed-loop"])
+                                           "actuator", "backhoe", "slave", "closed-loop",
+                                           "closed-loop-locked4", "closed-loop-locked2"])
     v.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
     v.add_argument("--rho", type=float, nargs="+", default=[12.0],
                    help="power scaling(s) (W/W), verified in one vmapped batch")

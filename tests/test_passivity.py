@@ -57,16 +57,25 @@ def test_verdict_rejects_bad_input():
         verdict.assess(_synthetic(lambda t, h, e: t * np.nan), steps=10)
 
 
-@pytest.mark.parametrize("target", certificate.TARGETS)
+NOT_PASSIVE_POINTWISE = ("valve-unpassified", "closed-loop-locked2")
+
+
+@pytest.mark.parametrize("target", [
+    pytest.param(t, marks=pytest.mark.slow) if t.endswith(("locked4", "locked2")) else t
+    for t in certificate.TARGETS])
 def test_pointwise_certificate(target):
-    """dW/dt <= s at random (state, input) samples for every passive block and the
-    kinematic closed loop; the unpassified valve has a witness where dW/dt > s."""
+    """dW/dt <= s at random (state, input) samples for every passive block, the kinematic
+    closed loop and the 4th-order locked loop (theorem 2: Omega4 <= 0); the unpassified valve
+    has a witness where dW/dt > s, and so has the 2nd-order locked loop, whose (5.37) keeps
+    qL'^T Psi^-T z1 (passive only once integrated, theorem 4)."""
     c = certificate.certificate(target, key=jax.random.PRNGKey(1), n=512)
-    if target == "valve-unpassified":
+    if target in NOT_PASSIVE_POINTWISE:
         assert not c["passive"] and c["max_excess"] > 1.0  # W, far beyond roundoff
         sample, excess = certificate._excess_fn(target, teleop.default_params())
-        wit = jax.tree_util.tree_map(jnp.asarray, tuple(c["witness"]),
-                                     is_leaf=lambda x: isinstance(x, list))
+        leaves, tree = jax.tree_util.tree_flatten(sample(jax.random.PRNGKey(0)))
+        wit = jax.tree_util.tree_unflatten(tree, [
+            jnp.asarray(v) for v in jax.tree_util.tree_leaves(
+                c["witness"], is_leaf=lambda x: isinstance(x, list))])
         assert float(excess(wit)[0]) == pytest.approx(c["max_excess"], rel=1e-9)
     else:
         assert c["passive"], c
@@ -186,3 +195,14 @@ def test_unpassified_valve_in_the_loop_is_a_violation_for_every_rho():
     assert [v.verdict for v in bad] == ["violation"] * len(RHOS), bad
     assert all(v.witness["deficit"] > 1e3 * v.tolerance for v in bad)
     assert [v.verdict for v in good] == ["passive"] * len(RHOS), good
+
+
+@pytest.mark.slow
+def test_cli_verify_controller_batched_with_plots(capsys, tmp_path):
+    rc = cli.main(["verify", "--controller", "kinematic", "--rho", "6", "12", "--duration",
+                   "0.3", "--plot", str(tmp_path), "--json", "--quiet"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["verdict"] == "passive" and out["margin"] >= 0
+    assert [r["rho"] for r in out["runs"]] == [6.0, 12.0]
+    assert out["ledger_residual"] < 1e-9
+    assert all((tmp_path / f).stat().st_size > 0 for f in ("ledger.png", "supply.png"))

@@ -13,7 +13,11 @@ inequality at that (state, input), returned as the witness. Targets (``TARGETS``
 * ``backhoe`` — (3.23), kinetic + gravitational storage, supply (3.24);
 * ``slave`` — valve + actuator + backhoe, supply ``(KQ/Γ)Fxᵀxv − ẋᵀFe``;
 * ``closed-loop`` — the kinematic controller's closed loop (ch. 4) with external Tq, Fe:
-  storage ``W_tele + W_flywheel``, supply (3.25).
+  storage ``W_tele + W_flywheel``, supply (3.25);
+* ``closed-loop-locked4`` / ``closed-loop-locked2`` — the continuous-time locked-system
+  loops (perfect model): storage ``W_locked + V`` (5.23)/(5.36) + (5.25), supply (5.10).
+  Theorem 2's ``Ω4 ≤ 0`` makes the 4th-order loop passive pointwise; the 2nd-order loop is
+  not — (5.37) leaves ``q̇LᵀΨ⁻ᵀz1``, bounded only once integrated (theorem 4).
 """
 
 import jax
@@ -23,9 +27,10 @@ import numpy as np
 from hydrojax import teleop
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
 from hydrojax.params import INCH, default_params
+from hydrojax.passivity import ledger
 
 TARGETS = ("joystick", "valve", "valve-unpassified", "actuator", "backhoe", "slave",
-           "closed-loop")
+           "closed-loop", "closed-loop-locked4", "closed-loop-locked2")
 EPS = float(np.finfo(np.float64).eps)
 
 
@@ -113,13 +118,15 @@ def _excess_fn(target, p):
             dW = jax.jvp(lambda y: slave.storage(y, p), (st,), (rate,))[1]
             s = slave.supply(st, Fx, Fe, p)
             return dW - s, jnp.abs(s) + slave.dissipation(st, p)
-    else:
+    elif target == "closed-loop":
         return _closed_loop_fn(p)
+    else:
+        return _closed_loop_fn(p, target.removeprefix("closed-loop-"))
     return sample, excess
 
 
-def _closed_loop_fn(p):
-    c = teleop.Controller(kind="kinematic")
+def _closed_loop_fn(p, kind="kinematic"):
+    c = teleop.Controller(kind=kind, sampled=False)
     base = teleop.make_setup(c, params=p)
     a = float(base.gains.alpha)
 
@@ -140,11 +147,15 @@ def _closed_loop_fn(p):
         t = jnp.asarray(0.0)
         rate = teleop.field(t, X, None, (c, setup))
 
-        def W(Y):
-            return teleop.storage(Y, setup)
-
+        if kind == "kinematic":
+            def W(Y):
+                return teleop.storage(Y, setup)
+            s = setup.gains.rho * X.qd @ Tq - X.slave.xd @ Fe
+        else:
+            def W(Y):
+                return sum(ledger.locked_storages(Y, t, c, setup).values())
+            s = rate.ledger[teleop.LEDGER.index("locked_supply")]
         dW = jax.jvp(W, (X,), (rate,))[1]
-        s = setup.gains.rho * X.qd @ Tq - X.slave.xd @ Fe
         return dW - s, jnp.abs(s) + jnp.sum(jnp.abs(rate.ledger[:3]))
     return sample, excess
 
