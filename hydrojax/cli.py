@@ -1,4 +1,4 @@
-"""Command line: ``hydrojax {demo, simulate, verify, info}`` (argparse). ``--json`` prints
+"""Command line: ``hydrojax {demo, simulate, verify, make-log, info}`` (argparse). ``--json`` prints
 exactly one JSON object on stdout; progress and logs go to stderr."""
 
 import argparse
@@ -189,6 +189,22 @@ def cmd_verify(args):
     return 0 if out["verdict"] in ("passive", "nearly-passive") else 1
 
 
+def cmd_make_log(args):
+    from hydrojax import logs, synthetic_logs
+
+    t0 = time.perf_counter()
+    _log(args, f"make-log: {args.scenario}, noise {args.noise}, {args.bits} bits, "
+               f"{args.rate:g} Hz -> {args.out} ...")
+    log = synthetic_logs.make(args.scenario, duration=args.duration, seed=args.seed,
+                              noise=args.noise, bits=args.bits, rate=args.rate)
+    logs.write(log, args.out)
+    out = {"out": args.out, "scenario": args.scenario, "rows": int(log.t.shape[0]),
+           "columns": ["t"] + sorted(log.signals), "rate_hz": args.rate,
+           "truth": sorted(log.meta["truth"]), "wall_s": time.perf_counter() - t0}
+    _emit(args, out, "\n".join(f"{k}: {v}" for k, v in out.items()))
+    return 0
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="hydrojax", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -237,6 +253,19 @@ def build_parser():
     v.add_argument("--plot", default=None, help="write ledger and supply figures here")
     v.set_defaults(func=cmd_verify)
 
+    m = sub.add_parser("make-log", parents=[common],
+                       help="write a synthetic log with its generating parameters as truth")
+    m.add_argument("--scenario", required=True, choices=["valve-prbs", "poses", "digging"])
+    m.add_argument("--out", required=True, help="a .csv or .npz path")
+    m.add_argument("--noise", type=float, default=0.0,
+                   help="Gaussian noise, as a fraction of each channel's std")
+    m.add_argument("--bits", type=int, default=0, help="quantisation bits (0: none)")
+    m.add_argument("--rate", type=float, default=1000.0,
+                   help="sample rate (Hz), a divisor of 1000")
+    m.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    m.add_argument("--seed", type=int, default=0)
+    m.set_defaults(func=cmd_make_log)
+
     i = sub.add_parser("info", parents=[common],
                        help="default parameters' physics: holding loads, valve bandwidth, modes")
     i.set_defaults(func=cmd_info)
@@ -245,9 +274,18 @@ def build_parser():
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    if getattr(args, "duration", 1.0) <= 0:
+    duration = getattr(args, "duration", 1.0)
+    if duration is not None and duration <= 0:
         print("hydrojax: --duration: expected a positive number of seconds", file=sys.stderr)
         return 2
+    if args.command == "make-log":
+        if os.path.splitext(args.out)[1].lower() not in (".csv", ".npz"):
+            print("hydrojax: --out: expected a .csv or .npz path", file=sys.stderr)
+            return 2
+        for name in ("noise", "bits"):
+            if getattr(args, name) < 0:
+                print(f"hydrojax: --{name}: expected a value >= 0", file=sys.stderr)
+                return 2
     if args.command == "verify" and not 0.0 <= args.valve_feedback <= 1.0:
         print("hydrojax: --valve-feedback: expected a number in [0, 1]", file=sys.stderr)
         return 2
@@ -257,7 +295,11 @@ def main(argv=None):
             print(f"hydrojax: --{name}: expected a positive number", file=sys.stderr)
             return 2
     import hydrojax  # noqa: F401  (enables float64 before any array is made)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except ValueError as e:  # bad input: our messages name the field; no traceback
+        print(f"hydrojax {args.command}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

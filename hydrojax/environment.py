@@ -105,14 +105,14 @@ class Forcing:
         return Forcing(omega, z, z, z, z, jnp.zeros(2), jnp.zeros(2))
 
     def torque(self, t):
-        return self.Tq_bias + self._series(t, self.Tq_cos, self.Tq_sin)
+        return jnp.asarray(self.Tq_bias) + self._series(t, self.Tq_cos, self.Tq_sin)
 
     def force(self, t):
-        return self.Fe_bias + self._series(t, self.Fe_cos, self.Fe_sin)
+        return jnp.asarray(self.Fe_bias) + self._series(t, self.Fe_cos, self.Fe_sin)
 
     def _series(self, t, c, s):
         wt = jnp.asarray(self.omega, dtype=float) * t
-        return jnp.cos(wt) @ c + jnp.sin(wt) @ s
+        return jnp.cos(wt) @ jnp.asarray(c) + jnp.sin(wt) @ jnp.asarray(s)
 
 
 def depth(level, y, width):

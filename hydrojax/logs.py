@@ -1,0 +1,277 @@
+"""Logged data: the schema, CSV/NPZ reading and writing, validation.
+
+Schema (decided once, here). A log is a table with a time column ``t`` (s; ``t_s`` is
+accepted) and signal columns named ``<quantity><link>[_<chamber>]_<unit>``:
+
+==========  =========================================  ==========================
+quantity    meaning                                    units accepted
+==========  =========================================  ==========================
+``q``       joystick angle                             rad, deg
+``qd``      joystick rate                              radps, degps
+``x``       cylinder stroke                            m, mm, in
+``xd``      stroke rate                                mps, ins
+``P``       chamber pressure, ``P<chamber>_<link>``    Pa, kPa, MPa, bar, psi
+``xv``      spool signal                               V (the unit may be omitted)
+``U``       valve command                              V (the unit may be omitted)
+``Tq``      operator torque                            Nm, lbfin
+``Fq``      joystick motor torque                      Nm, lbfin
+``Fe``      environment force                          N, lbf
+``FL``      cylinder load force                        N, lbf
+==========  =========================================  ==========================
+
+e.g. ``q1_rad``, ``x2_in``, ``P1_1_psi`` (cap chamber of link 1), ``xv1``, ``Tq1_Nm``. Links
+count from 1. Other columns are allowed when their unit suffix is known (``_V``, ``_N``,
+``_m`` …) and are kept in SI under their name. Values are converted to SI on reading
+(``Log.signals``) and the original units are kept (``Log.units``) so a log round-trips.
+
+Metadata (``Log.meta``, a JSON object): free, but ``truth`` (parameter name -> value, SI)
+is what ``hydrojax make-log`` writes and ``hydrojax fit`` compares against. In a CSV it is
+the first line, ``# {json}``; in an NPZ the 0-d string array ``__meta__`` (NPZ files are
+read with ``allow_pickle=False``).
+
+Validation (``LogError``, a ``ValueError``, always naming the column): missing ``t`` or a
+required column, duplicate column, unknown unit or a unit of the wrong kind, NaN/inf,
+time not strictly increasing, sampling not uniform within 1 %, columns of different
+lengths.
+"""
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import re
+from typing import Any
+
+import numpy as np
+
+from hydrojax.params import INCH, LBF, LBF_IN, PSI
+
+UNITS = {
+    "angle": {"rad": 1.0, "deg": math.pi / 180},
+    "rate": {"radps": 1.0, "degps": math.pi / 180},
+    "length": {"m": 1.0, "mm": 1e-3, "in": INCH},
+    "speed": {"mps": 1.0, "ins": INCH},
+    "pressure": {"Pa": 1.0, "kPa": 1e3, "MPa": 1e6, "bar": 1e5, "psi": PSI},
+    "volt": {"V": 1.0},
+    "torque": {"Nm": 1.0, "lbfin": LBF_IN},
+    "force": {"N": 1.0, "lbf": LBF},
+    "time": {"s": 1.0},
+}
+QUANTITIES = {"q": "angle", "qd": "rate", "x": "length", "xd": "speed", "P": "pressure",
+              "xv": "volt", "U": "volt", "Tq": "torque", "Fq": "torque", "Fe": "force",
+              "FL": "force"}
+UNITLESS_OK = ("xv", "U")
+UNIFORM_TOL = 0.01
+_NAME = re.compile(r"^(qd|q|xd|xv|x|P|U|Tq|Fq|Fe|FL)(\d+)(?:_(\d+))?(?:_([A-Za-z]+))?$")
+_ALL_UNITS = {u: (kind, f) for kind, d in UNITS.items() for u, f in d.items()}
+
+
+class LogError(ValueError):
+    """A log that does not meet the schema (the message names the column)."""
+
+
+@dataclasses.dataclass
+class Log:
+    """``t`` (s), ``signals`` (column name -> SI array), ``units`` (column name -> unit as
+    written), ``meta`` (JSON-able dict)."""
+
+    t: np.ndarray
+    signals: dict
+    units: dict
+    meta: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def dt(self):
+        return float(np.mean(np.diff(self.t)))
+
+    def __getitem__(self, name):
+        return self.signals[name]
+
+    def stack(self, quantity, links=(1, 2), chamber=None):
+        """The SI signals of one quantity for the given links as an (n, links) array, e.g.
+        ``log.stack("x")`` or ``log.stack("P", chamber=1)``; raises naming what is
+        missing."""
+        cols = []
+        for i in links:
+            name = self.find(quantity, i, chamber)
+            cols.append(self.signals[name])
+        return np.stack(cols, axis=-1)
+
+    def find(self, quantity, link, chamber=None):
+        """The column name of a quantity for a link (and chamber, for pressures)."""
+        for name in self.signals:
+            parts = _split(name)
+            if parts and parts[:3] == (quantity, link, chamber):
+                return name
+        want = (f"{quantity}{link}" if quantity != "P"
+                else f"P{chamber or 1}_{link}")
+        raise LogError(f"log: column {want}_<unit>: missing (columns: {sorted(self.signals)})")
+
+
+def _split(name):
+    """(quantity, link, chamber, unit) of a schema name, or None."""
+    m = _NAME.match(name)
+    if not m:
+        return None
+    q, a, b, unit = m.groups()
+    if q == "P":  # P<chamber>_<link>
+        return (q, int(b), int(a), unit) if b is not None else (q, None, int(a), unit)
+    return (q, int(a), None if b is None else int(b), unit)
+
+
+def parse_column(name):
+    """(quantity or None, kind, SI factor, unit) of a column name, or raise LogError."""
+    parts = _split(name)
+    if parts:
+        q, link, chamber, unit = parts
+        if (q == "P") != (link is not None and chamber is not None):
+            raise LogError(f"log: column {name!r}: pressures are named P<chamber>_<link>_"
+                           f"<unit> (e.g. P1_1_psi); other quantities take no chamber")
+        kind = QUANTITIES[q]
+        if unit is None:
+            if q in UNITLESS_OK:
+                return q, kind, 1.0, "V"
+            first = next(iter(UNITS[kind]))
+            raise LogError(f"log: column {name!r}: no unit; expected one of "
+                           f"{sorted(UNITS[kind])} as a suffix, e.g. {name}_{first}")
+        if unit not in UNITS[kind]:
+            raise LogError(f"log: column {name!r}: unit {unit!r} is not a {kind} unit; "
+                           f"expected one of {sorted(UNITS[kind])}")
+        return q, kind, UNITS[kind][unit], unit
+    unit = name.rsplit("_", 1)[-1] if "_" in name else None
+    if unit in _ALL_UNITS:
+        kind, f = _ALL_UNITS[unit]
+        return None, kind, f, unit
+    raise LogError(f"log: column {name!r}: unknown unit {unit!r}; name columns "
+                   f"<quantity><link>_<unit> with a unit among {sorted(_ALL_UNITS)}")
+
+
+def validate(columns, required=()):
+    """Check a dict of raw columns (name -> 1-D array) against the schema; returns a
+    ``Log`` in SI. ``required``: column names (or quantity prefixes like ``"x1"``) that
+    must be present."""
+    names = list(columns)
+    tname = "t" if "t" in columns else "t_s" if "t_s" in columns else None
+    if tname is None:
+        raise LogError(f"log: column 't': missing (the time column, s); columns: {names}")
+    n = None
+    for name in names:
+        v = np.asarray(columns[name])
+        if v.ndim != 1:
+            raise LogError(f"log: column {name!r}: expected a 1-D column, got shape {v.shape}")
+        if n is None:
+            n = v.shape[0]
+        elif v.shape[0] != n:
+            raise LogError(f"log: column {name!r}: {v.shape[0]} rows, expected {n} like "
+                           f"column {names[0]!r}")
+        if not np.issubdtype(v.dtype, np.number):
+            raise LogError(f"log: column {name!r}: expected numbers, got dtype {v.dtype}")
+        bad = ~np.isfinite(v.astype(float))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise LogError(f"log: column {name!r}: non-finite value {float(v[i])} at row {i}")
+    t = np.asarray(columns[tname], dtype=float)
+    if n < 2:
+        raise LogError(f"log: column {tname!r}: expected at least 2 samples, got {n}")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        i = int(np.argmax(dt <= 0))
+        raise LogError(f"log: column {tname!r}: time must increase strictly; row {i + 1} "
+                       f"({t[i + 1]:g} s) follows {t[i]:g} s")
+    mean = float(np.mean(dt))
+    worst = float(np.max(np.abs(dt - mean)) / mean)
+    if worst > UNIFORM_TOL:
+        raise LogError(f"log: column {tname!r}: sampling not uniform: steps deviate "
+                       f"{100 * worst:.1f} % from the mean {mean:g} s (allowed "
+                       f"{100 * UNIFORM_TOL:g} %); resample first")
+    signals, units = {}, {}
+    for name in names:
+        if name == tname:
+            continue
+        _, _, f, unit = parse_column(name)
+        signals[name] = np.asarray(columns[name], dtype=float) * f
+        units[name] = unit
+    for r in required:
+        if r not in signals and not any(k.startswith(r + "_") for k in signals):
+            raise LogError(f"log: column {r!r}: missing (required); columns: {names}")
+    return Log(t, signals, units)
+
+
+def _raw_columns(log):
+    cols = {"t": log.t}
+    for name, v in log.signals.items():
+        _, _, f, _ = parse_column(name)
+        cols[name] = v / f
+    return cols
+
+
+def write(log, path):
+    """Write a ``Log`` as CSV or NPZ (by extension), in its own units."""
+    cols = _raw_columns(log)
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".npz":
+        np.savez(path, __meta__=np.asarray(json.dumps(log.meta)), **cols)
+    elif ext == ".csv":
+        with open(path, "w", newline="") as f:
+            f.write("# " + json.dumps(log.meta) + "\n")
+            w = csv.writer(f)
+            w.writerow(list(cols))
+            for row in zip(*cols.values()):
+                w.writerow([repr(float(v)) for v in row])
+    else:
+        raise LogError(f"log: path {path!r}: expected a .csv or .npz file")
+    return path
+
+
+def read(path, required=()):
+    """Read and validate a CSV or NPZ log (module docstring); returns a ``Log`` in SI."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in (".csv", ".npz"):
+        raise LogError(f"log: path {path!r}: expected a .csv or .npz file")
+    if not os.path.exists(path):
+        raise LogError(f"log: path {path!r}: no such file")
+    meta: Any = {}
+    if ext == ".npz":
+        with np.load(path, allow_pickle=False) as z:
+            cols = {k: z[k] for k in z.files if k != "__meta__"}
+            if "__meta__" in z.files:
+                meta = json.loads(str(z["__meta__"]))
+    elif ext == ".csv":
+        with open(path, newline="") as f:
+            lines = f.read().splitlines()
+        if lines and lines[0].startswith("#"):
+            meta = json.loads(lines[0][1:].strip() or "{}")
+            lines = lines[1:]
+        rows = list(csv.reader(lines))
+        if not rows:
+            raise LogError(f"log: path {path!r}: empty file")
+        header = [h.strip() for h in rows[0]]
+        dup = sorted({h for h in header if header.count(h) > 1})
+        if dup:
+            raise LogError(f"log: column {dup[0]!r}: duplicate column")
+        body = rows[1:]
+        for i, r in enumerate(body):
+            if len(r) != len(header):
+                raise LogError(f"log: row {i + 1}: {len(r)} values for {len(header)} columns")
+        try:
+            data = np.array(body, dtype=float).reshape(len(body), len(header))
+        except ValueError as e:
+            raise LogError(f"log: path {path!r}: non-numeric value ({e})") from None
+        cols = {h: data[:, j] for j, h in enumerate(header)}
+    else:
+        raise LogError(f"log: path {path!r}: expected a .csv or .npz file")
+    log = validate(cols, required)
+    log.meta = meta
+    return log
+
+
+def from_si(t, signals, meta=None):
+    """A validated ``Log`` from SI arrays keyed by their column names (the unit suffix says
+    how they are written)."""
+    raw = {"t": np.asarray(t, dtype=float)}
+    for name, v in signals.items():
+        raw[name] = np.asarray(v, dtype=float) / parse_column(name)[2]
+    log = validate(raw)
+    log.meta = dict(meta or {})
+    return log
