@@ -1,5 +1,5 @@
-"""Command line: ``hydrojax {demo, simulate, verify, make-log, info}`` (argparse). ``--json`` prints
-exactly one JSON object on stdout; progress and logs go to stderr."""
+"""Command line: ``hydrojax {demo, simulate, verify, make-log, fit, info}`` (argparse).
+``--json`` prints exactly one JSON object on stdout; progress and logs go to stderr."""
 
 import argparse
 import json
@@ -205,6 +205,78 @@ def cmd_make_log(args):
     return 0
 
 
+def cmd_fit(args):
+    import numpy as np
+
+    from hydrojax import logs, plots
+    from hydrojax.params import default_params
+
+    try:
+        from identification import inertia, parameters, valve
+    except ImportError:
+        print("hydrojax fit: the identification package is not importable; run from the "
+              "repository (pip install -e .)", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    log = logs.read(args.log)
+    groups = [g.strip() for g in args.params.split(",") if g.strip()]
+    kinds = {"valve-prbs": (valve, ("valve", "actuator")),
+             "poses": (inertia, ("inertia", "friction"))}
+    scenario = log.meta.get("scenario") or ("valve-prbs" if "U1" in log.signals else
+                                            "poses" if "FL1_N" in log.signals else None)
+    if scenario not in kinds:
+        raise ValueError(f"--log: scenario {scenario!r}: fits exist for the valve PRBS test "
+                         "and the poses test (full-trajectory fits of digging logs are "
+                         "not implemented yet)")
+    module, allowed = kinds[scenario]
+    if groups == ["all"]:
+        groups = list(allowed)
+    bad = [g for g in groups if g not in allowed]
+    if bad:
+        raise ValueError(f"--params: {bad[0]!r}: a {scenario} log identifies {allowed}")
+    nominal = default_params()
+    start = nominal
+    if args.start_scale != 1.0:
+        for path in parameters.paths_of(groups):
+            start = parameters.put(start, path, np.asarray(parameters.get(start, path))
+                                   * args.start_scale)
+
+    def progress(it, loss):
+        _log(args, f"  iteration {it}: loss {loss:.6g}")
+
+    _log(args, f"fitting {', '.join(groups)} to {args.log} ({scenario}, {len(log.t)} "
+               f"samples) by {args.method} ...")
+    res = module.fit(log, nominal, start=start, groups=groups, method=args.method,
+                     steps=args.steps, checkpoint=args.checkpoint, progress=progress)
+    out = res.to_json()
+    out["wall_s"] = time.perf_counter() - t0
+    truth = log.meta.get("truth")
+    if truth:
+        rel = {}
+        for name, v in res.values.items():
+            path, _, i = name.partition("[")
+            tv = np.asarray(truth[path], dtype=float).ravel()[int(i[:-1]) if i else 0]
+            rel[name] = abs(v - tv) / abs(tv) if tv != 0 else abs(v)
+        out["truth_rel_error"] = rel
+    if args.plot:
+        os.makedirs(args.plot, exist_ok=True)
+        if module is valve:
+            om, H, fits = valve.bode(log, res.values)
+            out["figures"] = [plots.bode_figure(om, H, fits, os.path.join(args.plot,
+                                                                           "valve_bode.png"))]
+        else:
+            import jax
+
+            x, xd, xdd, FL = inertia.signals(log)
+            model = jax.vmap(lambda a, b, c: inertia.load_force(res.params, a, b, c))(x, xd,
+                                                                                      xdd)
+            out["figures"] = [plots.forces_figure(np.arange(len(FL)) * log.dt, FL,
+                                                  np.asarray(model),
+                                                  os.path.join(args.plot, "forces.png"))]
+    _emit(args, out, "\n".join(f"{k}: {v}" for k, v in out.items()))
+    return 0
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="hydrojax", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -258,13 +330,25 @@ def build_parser():
     m.add_argument("--scenario", required=True, choices=["valve-prbs", "poses", "digging"])
     m.add_argument("--out", required=True, help="a .csv or .npz path")
     m.add_argument("--noise", type=float, default=0.0,
-                   help="Gaussian noise, as a fraction of each channel's std")
+                   help="sensor noise, in units of a typical sensor's (1 = realistic)")
     m.add_argument("--bits", type=int, default=0, help="quantisation bits (0: none)")
     m.add_argument("--rate", type=float, default=1000.0,
                    help="sample rate (Hz), a divisor of 1000")
     m.add_argument("--duration", type=float, default=None, help="simulated seconds")
     m.add_argument("--seed", type=int, default=0)
     m.set_defaults(func=cmd_make_log)
+
+    f = sub.add_parser("fit", parents=[common], help="fit model parameters to a log")
+    f.add_argument("--log", required=True, help="a .csv or .npz log (docs/identification.md)")
+    f.add_argument("--params", required=True,
+                   help="comma list of valve, actuator, inertia, friction, all")
+    f.add_argument("--method", default="lm", choices=["lm", "gauss-newton", "adam", "lbfgs"])
+    f.add_argument("--steps", type=int, default=50, help="iterations at most")
+    f.add_argument("--start-scale", type=float, default=1.0,
+                   help="start from the Table 3.1-3.2 values times this factor")
+    f.add_argument("--checkpoint", default=None, help="checkpoint .npz (resumes if present)")
+    f.add_argument("--plot", default=None, help="write the Bode / force figure here")
+    f.set_defaults(func=cmd_fit)
 
     i = sub.add_parser("info", parents=[common],
                        help="default parameters' physics: holding loads, valve bandwidth, modes")

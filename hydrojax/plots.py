@@ -98,3 +98,43 @@ def supply_figure(rec, path, label="∫ s dτ"):
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def bode_figure(omega, H_data, fits, path, title="valve: U -> xv"):
+    """Fig. 3.5 analogue: magnitude and phase of the measured transfer function against
+    the fitted models (``fits``: label -> H(jω))."""
+    f = np.asarray(omega) / (2 * np.pi)
+    fig, ax = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    ax[0].semilogx(f, 20 * np.log10(np.abs(H_data)), ".", ms=3, label="data")
+    ax[1].semilogx(f, np.degrees(np.angle(H_data)), ".", ms=3)
+    for label, H in fits.items():
+        ax[0].semilogx(f, 20 * np.log10(np.abs(H)), label=label)
+        ax[1].semilogx(f, np.degrees(np.angle(H)))
+    ax[0].set_ylabel("magnitude (dB)")
+    ax[1].set_ylabel("phase (deg)")
+    ax[1].set_xlabel("frequency (Hz)")
+    ax[0].set_title(title)
+    ax[0].legend(fontsize=7)
+    for a in ax:
+        a.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def forces_figure(t, measured, modelled, path):
+    """Fig. 3.7 analogue: modelled vs measured load force per link (N)."""
+    t = np.asarray(t)
+    fig, ax = plt.subplots(measured.shape[1], 1, figsize=(7, 4), sharex=True)
+    for i, a in enumerate(np.atleast_1d(ax)):
+        a.plot(t, measured[:, i], lw=0.6, label="measured FL")
+        a.plot(t, modelled[:, i], lw=1.0, label="model FL")
+        a.set_ylabel(f"{LINKS[i]} (N)")
+        a.grid(alpha=0.3)
+    np.atleast_1d(ax)[0].legend(fontsize=7)
+    np.atleast_1d(ax)[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

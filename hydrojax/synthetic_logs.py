@@ -13,8 +13,10 @@ Scenarios (``SCENARIOS``):
 * ``digging`` — chapter 7's task with the 2nd-order locked controller: joystick angles,
   strokes, pressures, spool signals, operator torque and environment force.
 
-Measurement model: additive Gaussian noise of ``noise`` × each channel's standard deviation
-(seeded), uniform quantisation to ``bits`` over each channel's range (0 = none), and
+Measurement model: additive Gaussian noise of ``noise`` × a typical sensor's noise for the
+channel's kind (``SENSOR_NOISE``, SI: LVDT strokes 25 µm, encoders 1e-4 rad, pressure
+transducers 1 psi, load cells 5 N, …; ``noise = 1`` is a realistic bench, 0 is clean;
+seeded), uniform quantisation to ``bits`` over each channel's range (0 = none), and
 decimation to ``rate`` Hz (a divisor of the 1 kHz simulation rate).
 """
 
@@ -26,9 +28,11 @@ import numpy as np
 
 from hydrojax import integrate, logs, teleop
 from hydrojax.models import backhoe, slave
-from hydrojax.params import INCH, default_params
+from hydrojax.params import INCH, PSI, default_params
 
 SCENARIOS = ("valve-prbs", "poses", "digging")
+SENSOR_NOISE = {"angle": 1e-4, "rate": 1e-3, "length": 25e-6, "speed": 1e-3,
+                "pressure": PSI, "volt": 5e-3, "torque": 5e-3, "force": 5.0}
 
 
 def truth(params):
@@ -67,7 +71,7 @@ def _valve_prbs(params, duration, key, amplitude=0.3):
     return tr.t, cols, {}
 
 
-def _poses(params, duration, key, amplitude=0.5 * INCH, freq=1.0):
+def _poses(params, duration, key, amplitude=0.5 * INCH, freq=2.0):
     p = params.backhoe
     poses = np.array([[2.0, 2.0], [5.0, 3.0], [3.0, 6.0], [6.0, 5.0]]) * INCH
     seg = duration / len(poses)
@@ -126,7 +130,9 @@ def make(scenario, *, params=None, duration=None, seed=0, noise=0.0, bits=0, rat
     for pattern, v in cols.items():
         v = np.asarray(v)[::step]
         for j in range(v.shape[1]):
-            signals[pattern.format(j + 1)] = _measure(v[:, j], rng, noise, bits)
+            name = pattern.format(j + 1)
+            sigma = noise * SENSOR_NOISE[logs.parse_column(name)[1]]
+            signals[name] = _measure(v[:, j], rng, sigma, bits)
     if scenario == "digging":
         meta["controller"] = {"kind": "locked2", "model": "perfect"}
     meta = dict(meta, scenario=scenario, seed=seed, noise=noise, bits=bits, rate_hz=rate,
@@ -134,9 +140,9 @@ def make(scenario, *, params=None, duration=None, seed=0, noise=0.0, bits=0, rat
     return logs.from_si(np.asarray(t)[::step], signals, _plain(meta))
 
 
-def _measure(v, rng, noise, bits):
-    if noise > 0:
-        v = v + noise * np.std(v) * rng.standard_normal(v.shape)
+def _measure(v, rng, sigma, bits):
+    if sigma > 0:
+        v = v + sigma * rng.standard_normal(v.shape)
     if bits > 0:
         lo, hi = float(np.min(v)), float(np.max(v))
         q = (hi - lo) / (2**bits - 1) if hi > lo else 0.0

@@ -113,13 +113,13 @@ def test_measurement_model_noise_quantisation_and_rate():
     from hydrojax import synthetic_logs
 
     clean = synthetic_logs.make("poses", duration=2.0, rate=250.0)
-    noisy = synthetic_logs.make("poses", duration=2.0, rate=250.0, noise=0.05, seed=3)
+    noisy = synthetic_logs.make("poses", duration=2.0, rate=250.0, noise=2.0, seed=3)
     quant = synthetic_logs.make("poses", duration=2.0, rate=250.0, bits=6)
     assert clean.dt == pytest.approx(1 / 250.0) and clean.t.shape == (501,)
     e = noisy["FL1_N"] - clean["FL1_N"]
-    assert np.std(e) / np.std(clean["FL1_N"]) == pytest.approx(0.05, rel=0.15)
+    assert np.std(e) == pytest.approx(2.0 * synthetic_logs.SENSOR_NOISE["force"], rel=0.15)
     assert len(np.unique(quant["x1_in"])) <= 2**6
-    assert noisy.meta["noise"] == 0.05 and noisy.meta["poses"]["segments_s"][-1][1] == 2.0
+    assert noisy.meta["noise"] == 2.0 and noisy.meta["poses"]["segments_s"][-1][1] == 2.0
     with pytest.raises(ValueError, match="rate"):
         synthetic_logs.make("poses", rate=300.0)
     with pytest.raises(ValueError, match="scenario"):

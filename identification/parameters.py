@@ -1,0 +1,157 @@
+"""Which parameters a fit moves, and how: dotted paths into a parameter pytree, grouped as
+the thesis groups them, mapped to an unconstrained, nominally scaled vector.
+
+Transforms (per path): ``"positive"`` ``p = p0·exp(z)`` (the default: flow gains, poles,
+inertias, frictions, volumes and β are positive), ``"box"`` ``p = lo + (hi − lo)·σ(z)``
+with bounds, ``"free"`` ``p = p0·(1 + z)``. ``z = 0`` is the nominal ``p0``, so every entry
+of z is O(1) whatever the parameter's unit — the scaling Gauss–Newton and Adam need.
+Paths not listed are frozen at their values in the base pytree.
+"""
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+GROUPS = {
+    "valve": ("valve.KQ", "valve.Omega1", "valve.Omega12"),
+    "actuator": ("actuator.beta", "actuator.V1", "actuator.V2"),
+    "inertia": ("backhoe.phi", "backhoe.psi"),
+    "friction": ("backhoe.coulomb", "backhoe.viscous"),
+}
+GROUPS["all"] = sum(GROUPS.values(), ())
+TRANSFORMS = ("positive", "box", "free")
+
+
+def paths_of(groups):
+    """Expand group names (``GROUPS``) and dotted paths into a tuple of paths."""
+    out = []
+    for g in groups:
+        for p in GROUPS.get(g, (g,)):
+            if p not in out:
+                out.append(p)
+    return tuple(out)
+
+
+def get(params, path):
+    obj = params
+    for part in path.split("."):
+        if not dataclasses.is_dataclass(obj) or part not in {f.name for f in
+                                                             dataclasses.fields(obj)}:
+            raise ValueError(f"parameter path {path!r}: no field {part!r} in "
+                             f"{type(obj).__name__}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def put(params, path, value):
+    head, _, rest = path.partition(".")
+    if not rest:
+        return dataclasses.replace(params, **{head: value})
+    return dataclasses.replace(params, **{head: put(getattr(params, head), rest, value)})
+
+
+def _put_traced(params, path, value):
+    """``put`` without validation (values may be tracers, or transiently out of range
+    inside an optimiser step): replaces the leaf at ``path`` by key path."""
+    kl, tree = jax.tree_util.tree_flatten_with_path(params)
+    key = "." + path
+    leaves = [value if jax.tree_util.keystr(k) == key else v for k, v in kl]
+    if all(jax.tree_util.keystr(k) != key for k, _ in kl):
+        raise ValueError(f"parameter path {path!r}: not a leaf of {type(params).__name__}")
+    return jax.tree_util.tree_unflatten(tree, leaves)
+
+
+@dataclasses.dataclass(frozen=True)
+class Space:
+    """The free parameters: ``paths``, per-path ``transform`` and ``bounds`` (for "box"),
+    and the nominal values ``nominal`` (a pytree like the base). Build with ``space``."""
+
+    paths: tuple
+    transforms: tuple
+    bounds: tuple
+    nominal: Any
+    sizes: tuple
+
+    @property
+    def size(self):
+        return int(sum(self.sizes))
+
+    def names(self):
+        """One name per entry of z: ``path[i]`` for per-link arrays."""
+        out = []
+        for p, n in zip(self.paths, self.sizes):
+            out += [p] if n == 1 and np.ndim(get(self.nominal, p)) == 0 else [
+                f"{p}[{i}]" for i in range(n)]
+        return out
+
+    def to_params(self, z, base=None):
+        """The parameter pytree at z (base: the pytree the frozen values come from)."""
+        base = self.nominal if base is None else base
+        k = 0
+        for p, tf, b, n in zip(self.paths, self.transforms, self.bounds, self.sizes):
+            p0 = jnp.asarray(get(self.nominal, p), dtype=float)
+            zi = z[k:k + n].reshape(p0.shape)
+            k += n
+            if tf == "positive":
+                v = p0 * jnp.exp(zi)
+            elif tf == "free":
+                v = p0 * (1.0 + zi)
+            else:
+                lo, hi = b
+                v = lo + (hi - lo) * jax.nn.sigmoid(zi)
+            base = _put_traced(base, p, v)
+        return base
+
+    def to_z(self, params):
+        """z of a parameter pytree (the inverse of ``to_params``)."""
+        out = []
+        for p, tf, b in zip(self.paths, self.transforms, self.bounds):
+            v = np.asarray(get(params, p), dtype=float)
+            p0 = np.asarray(get(self.nominal, p), dtype=float)
+            if tf == "positive":
+                if np.any(v <= 0):
+                    raise ValueError(f"{p}: a positive parameter, got {v.tolist()}")
+                out.append(np.log(v / p0).ravel())
+            elif tf == "free":
+                out.append((v / p0 - 1.0).ravel())
+            else:
+                lo, hi = b
+                if np.any((v <= lo) | (v >= hi)):
+                    raise ValueError(f"{p}: expected values inside ({lo}, {hi}), got "
+                                     f"{v.tolist()}")
+                u = (v - lo) / (hi - lo)
+                out.append(np.log(u / (1 - u)).ravel())
+        return jnp.asarray(np.concatenate(out))
+
+    def values(self, z):
+        """``name -> value`` for each entry of z."""
+        params = self.to_params(z)
+        vals = np.concatenate([np.asarray(get(params, p), dtype=float).ravel()
+                               for p in self.paths])
+        return dict(zip(self.names(), vals.tolist()))
+
+
+def space(nominal, groups, transforms=None, bounds=None):
+    """A ``Space`` over ``groups`` (names in ``GROUPS`` or dotted paths) around the
+    ``nominal`` pytree; ``transforms``/``bounds``: dicts path -> transform / (lo, hi)."""
+    paths = paths_of(groups)
+    transforms = transforms or {}
+    bounds = bounds or {}
+    tfs, bds, sizes = [], [], []
+    for p in paths:
+        v = np.asarray(get(nominal, p), dtype=float)
+        tf = transforms.get(p, "positive")
+        if tf not in TRANSFORMS:
+            raise ValueError(f"transform for {p!r}: expected one of {TRANSFORMS}, got {tf!r}")
+        if tf == "positive" and np.any(v <= 0):
+            raise ValueError(f"{p}: the nominal value must be > 0 for a 'positive' "
+                             f"transform, got {v.tolist()}; give it 'free' or 'box'")
+        if tf == "box" and p not in bounds:
+            raise ValueError(f"{p}: a 'box' transform needs bounds (lo, hi)")
+        tfs.append(tf)
+        bds.append(tuple(bounds.get(p, (None, None))))
+        sizes.append(int(v.size))
+    return Space(paths, tuple(tfs), tuple(bds), nominal, tuple(sizes))

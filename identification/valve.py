@@ -1,0 +1,106 @@
+"""Valve identification from a PRBS test (Fig. 3.5): the Vickers valve (3.16)
+``xv' = −Ω1 xv + Ω12 U`` and the flow gains KQ of (3.3)–(3.4).
+
+* ``fit`` — output error: the slave (valve (3.16) with the pressure feedback off, as in the
+  test, + compressible actuators (3.18) + backhoe (3.23)) simulated from the logged U in
+  ``lax.scan``, against the logged spool signal, strokes and chamber pressures (each
+  channel scaled by its spread), by ``core.fit`` (Levenberg–Marquardt by default).
+* ``frequency_fit`` — the classical alternative: the empirical transfer function
+  ``H(jω) = X_v(jω)/U(jω)`` at the excited frequencies and Levy's linear least squares on
+  ``H(jω)(jω + Ω1) = Ω12``.
+* ``bode`` — data, both fits, for the Fig. 3.5 analogue (``hydrojax.plots``).
+"""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from hydrojax import integrate
+from hydrojax.models import slave
+from identification import core, parameters
+
+GROUPS = ("valve",)
+
+
+def _initial_state(log):
+    x = log.stack("x")[0]
+    P1, P2 = log.stack("P", chamber=1)[0], log.stack("P", chamber=2)[0]
+    return slave.SlaveState(jnp.asarray(x), jnp.zeros(2), jnp.asarray(P1), jnp.asarray(P2),
+                            jnp.asarray(log.stack("xv")[0]))
+
+
+def simulate(params, log):
+    """The slave driven by the log's U (held per sample), pressure feedback off."""
+    p = params  # fit() sets valve.feedback = 0 in the nominal: the test's open valve
+    U = jnp.asarray(log.stack("U"))[:-1]
+
+    def field(t, s, u, p):
+        return slave.vector_field(s, p.valve.Omega12 * u, jnp.zeros(2), p)
+
+    return integrate.simulate(field, _initial_state(log), p, U, dt=log.dt)
+
+
+def residual_fn(log):
+    meas = {"xv": log.stack("xv"), "x": log.stack("x"), "P1": log.stack("P", chamber=1),
+            "P2": log.stack("P", chamber=2)}
+    scale = {k: np.maximum(np.std(v, axis=0), 1e-12) for k, v in meas.items()}
+
+    def residual(params):
+        y = simulate(params, log).y
+        model = {"xv": y.xv, "x": y.x, "P1": y.P1, "P2": y.P2}
+        return jnp.concatenate([jnp.ravel((model[k] - meas[k]) / scale[k]) for k in meas])
+
+    return residual
+
+
+def fit(log, nominal, start=None, groups=GROUPS, method="lm", **kw):
+    """Output-error fit of the valve group (module docstring); ``core.FitResult``."""
+    if abs(np.log(log.dt / integrate.SAMPLE_DT)) > 0.01:
+        raise ValueError(f"valve.fit: log: expected the {1 / integrate.SAMPLE_DT:g} Hz "
+                         f"sample rate of the valve test, got {1 / log.dt:g} Hz")
+    nominal = dataclasses.replace(nominal, valve=dataclasses.replace(nominal.valve,
+                                                                     feedback=0.0))
+    sp = parameters.space(nominal, groups)
+    z0 = None if start is None else sp.to_z(dataclasses.replace(
+        start, valve=dataclasses.replace(start.valve, feedback=0.0)))
+    return core.fit(residual_fn(log), sp, z0=z0, method=method, **kw)
+
+
+def empirical_transfer(log, link=1):
+    """(ω (rad/s), H(jω)) from U to xv at the frequencies the PRBS excites (FFT ratio,
+    bins with at least 1 % of the peak input power, below Nyquist/2)."""
+    u = log.stack("U")[:, link - 1]
+    y = log.stack("xv")[:, link - 1]
+    n = len(u)
+    w = np.hanning(n)
+    U, Y = np.fft.rfft((u - u.mean()) * w), np.fft.rfft((y - y.mean()) * w)
+    f = np.fft.rfftfreq(n, log.dt)
+    power = np.abs(U) ** 2
+    keep = (f > 0) & (f < 0.25 / log.dt) & (power > 0.01 * power[1:].max())
+    return 2 * np.pi * f[keep], Y[keep] / U[keep]
+
+
+def frequency_fit(log, link=1):
+    """Levy's linear least squares for (Ω1, Ω12) on ``H(jω)(jω + Ω1) = Ω12``. The ZOH's
+    half-sample delay is removed from the data first."""
+    om, H = empirical_transfer(log, link)
+    H = H * np.exp(0.5j * om * log.dt)
+    A = np.column_stack([H, -np.ones_like(H)])  # H Omega1 - Omega12 = -j om H
+    b = -1j * om * H
+    A2 = np.vstack([A.real, A.imag])
+    b2 = np.concatenate([b.real, b.imag])
+    (w1, w12), *_ = np.linalg.lstsq(A2, b2, rcond=None)
+    return {"Omega1": float(w1), "Omega12": float(w12)}
+
+
+def bode(log, values, link=1):
+    """Data and model frequency responses of link ``link``: ``(ω, H_data, {label: H})``
+    for the output-error fit ``values`` (name -> value) and the frequency-domain fit."""
+    om, H = empirical_transfer(log, link)
+    i = link - 1
+    fits = {"output-error fit": (values[f"valve.Omega1[{i}]"], values[f"valve.Omega12[{i}]"])}
+    ff = frequency_fit(log, link)
+    fits["frequency-domain fit"] = (ff["Omega1"], ff["Omega12"])
+    zoh = np.exp(-0.5j * om * log.dt)
+    return om, H, {k: zoh * w12 / (1j * om + w1) for k, (w1, w12) in fits.items()}

@@ -1,0 +1,138 @@
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hydrojax as hj
+from hydrojax import synthetic_logs
+from identification import core, inertia, parameters
+
+BOOM = {"backhoe.phi[2]", "backhoe.psi[2]", "backhoe.coulomb[0]", "backhoe.viscous[0]"}
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return hj.default_params()
+
+
+@pytest.fixture(scope="module")
+def poses_log():
+    # realistic sensor noise (LVDT 25 um, load cells 5 N), one minute about four poses
+    return synthetic_logs.make("poses", duration=60.0, noise=1.0, seed=1)
+
+
+def _start(p):
+    b = p.backhoe
+    return dataclasses.replace(p, backhoe=dataclasses.replace(
+        b, phi=b.phi * 1.3, psi=b.psi * 0.7, coulomb=b.coulomb * 1.3, viscous=b.viscous * 0.7))
+
+
+def _truth_of(name, truth_dict):
+    path, _, i = name.partition("[")
+    v = truth_dict[path]
+    return v[int(i[:-1])] if i else v
+
+
+@pytest.fixture(scope="module")
+def inertia_fit(poses_log, truth):
+    return inertia.fit(poses_log, truth, start=_start(truth), steps=50)
+
+
+def test_inertia_and_friction_recovered_from_30_percent_off(inertia_fit, poses_log):
+    r = inertia_fit
+    tv = poses_log.meta["truth"]
+    assert set(r.identifiability["unidentifiable"]) == BOOM  # the locked boom's
+    assert r.identifiability["rank"] == 8
+    for name, v in r.values.items():
+        if name in BOOM:
+            assert r.std_err[name] == np.inf
+            continue
+        t = _truth_of(name, tv)
+        rel = abs(v - t) / abs(t)
+        assert rel < (0.01 if name.startswith(("backhoe.phi", "backhoe.psi")) else 0.03), name
+        assert abs(v - t) <= 3.0 * r.std_err[name], name  # the standard errors cover truth
+
+
+def test_gradient_fit_equals_least_squares_on_the_linear_problem(inertia_fit, poses_log, truth):
+    ls, rank = inertia.least_squares(poses_log, truth)
+    assert rank == 8
+    for name, v in inertia_fit.values.items():
+        if name not in BOOM:
+            assert v == pytest.approx(ls[name], rel=1e-7), name
+
+
+def test_lbfgs_reaches_the_same_optimum(poses_log, truth, inertia_fit):
+    r = inertia.fit(poses_log, truth, start=_start(truth), method="lbfgs", steps=300,
+                    tol=1e-14)
+    for name, v in inertia_fit.values.items():
+        if name not in BOOM:
+            assert r.values[name] == pytest.approx(v, rel=1e-4), name
+
+
+def test_fit_checkpoints_and_resumes_to_the_same_result(tmp_path, poses_log, truth):
+    ck = str(tmp_path / "fit.npz")
+    full = inertia.fit(poses_log, truth, start=_start(truth), steps=4)
+    part = inertia.fit(poses_log, truth, start=_start(truth), steps=2, checkpoint=ck)
+    assert part.iterations == 2
+    rest = inertia.fit(poses_log, truth, start=_start(truth), steps=4, checkpoint=ck)
+    assert rest.resumed_from == 2 and rest.iterations == full.iterations
+    np.testing.assert_allclose(np.asarray(rest.z), np.asarray(full.z), rtol=0, atol=1e-12)
+    assert rest.history == pytest.approx(full.history, rel=1e-12)
+
+
+def test_space_transforms_and_errors(truth):
+    sp = parameters.space(truth, ["valve", "backhoe.psi"],
+                          transforms={"backhoe.psi": "box"},
+                          bounds={"backhoe.psi": (0.0, 1.0)})
+    z = sp.to_z(truth)
+    assert np.allclose(np.asarray(sp.to_params(z).valve.KQ), np.asarray(truth.valve.KQ))
+    assert np.allclose(np.asarray(sp.to_params(z).backhoe.psi), np.asarray(truth.backhoe.psi))
+    assert np.all(np.asarray(sp.to_params(z + 50.0).backhoe.psi) <= 1.0)  # the box holds
+    assert np.all(np.asarray(sp.to_params(z - 50.0).valve.KQ) > 0)  # positivity holds
+    with pytest.raises(ValueError, match="valve.nope"):
+        parameters.space(truth, ["valve.nope"])
+    with pytest.raises(ValueError, match="bounds"):
+        parameters.space(truth, ["backhoe.psi"], transforms={"backhoe.psi": "box"})
+    with pytest.raises(ValueError, match="method"):
+        core.fit(lambda p: jnp.zeros(1), sp, method="newton")
+
+
+@pytest.mark.slow
+def test_valve_flow_gains_and_poles_recovered_from_prbs(truth):
+    from identification import valve
+
+    log = synthetic_logs.make("valve-prbs", duration=12.0, noise=1.0, seed=2)
+    v = truth.valve
+    start = dataclasses.replace(truth, valve=dataclasses.replace(
+        v, KQ=v.KQ * 1.3, Omega1=v.Omega1 * 0.7, Omega12=v.Omega12 * 1.3))
+    r = valve.fit(log, truth, start=start, steps=30)
+    assert r.identifiability["rank"] == 6 and not r.identifiability["unidentifiable"]
+    for name, val in r.values.items():
+        t = _truth_of(name, log.meta["truth"])
+        assert abs(val - t) / t < 0.01, name
+        assert abs(val - t) <= 3.0 * r.std_err[name], name
+    for link in (1, 2):  # the frequency-domain (Levy) fit, for comparison
+        ff = valve.frequency_fit(log, link)
+        assert ff["Omega1"] == pytest.approx(282.0, rel=0.02)
+        assert ff["Omega12"] == pytest.approx(280.0, rel=0.02)
+
+
+def test_cli_fit_reports_truth_errors_and_figures(tmp_path, capsys):
+    import json
+
+    from hydrojax import cli
+
+    log = tmp_path / "poses.npz"
+    assert cli.main(["make-log", "--scenario", "poses", "--out", str(log), "--duration", "8",
+                     "--noise", "1", "--quiet"]) == 0
+    capsys.readouterr()
+    rc = cli.main(["fit", "--log", str(log), "--params", "inertia,friction", "--start-scale",
+                   "1.3", "--plot", str(tmp_path), "--json", "--quiet"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert {"params", "std_err", "loss", "iterations", "wall_s", "truth_rel_error"} <= set(out)
+    assert out["truth_rel_error"]["backhoe.psi[1]"] < 0.05
+    assert out["truth_rel_error"]["backhoe.psi[2]"] == pytest.approx(0.3)  # locked boom
+    assert (tmp_path / "forces.png").stat().st_size > 0
+    assert cli.main(["fit", "--log", str(log), "--params", "valve", "--quiet"]) == 2
