@@ -136,3 +136,14 @@ def test_cli_fit_reports_truth_errors_and_figures(tmp_path, capsys):
     assert out["truth_rel_error"]["backhoe.psi[2]"] == pytest.approx(0.3)  # locked boom
     assert (tmp_path / "forces.png").stat().st_size > 0
     assert cli.main(["fit", "--log", str(log), "--params", "valve", "--quiet"]) == 2
+
+
+def test_real_hydraulic_actuator_grey_box_beats_arx_on_validation():
+    """Measured data (Sjoberg/Ljung actuator set): grey-box valve-chamber-arm model by
+    output error on the first half; free-run on the second half beside ARX(3, 2, 1)."""
+    from identification import real_data
+
+    out = real_data.worked_example(steps=200)
+    gb, arx = out["grey_box"], out["arx"]
+    assert gb["rms_validation"] < arx["rms_validation"] < out["rms_of_signal_validation"]
+    assert gb["rms_validation"] < 0.65 * out["rms_of_signal_validation"]
