@@ -13,6 +13,7 @@ quantity    meaning                                    units accepted
 ``P``       chamber pressure, ``P<chamber>_<link>``    Pa, kPa, MPa, bar, psi
 ``xv``      spool signal                               V (the unit may be omitted)
 ``U``       valve command                              V (the unit may be omitted)
+``Fx``      passified valve input (3.17)               Vps (V/s)
 ``Tq``      operator torque                            Nm, lbfin
 ``Fq``      joystick motor torque                      Nm, lbfin
 ``Fe``      environment force                          N, lbf
@@ -54,16 +55,17 @@ UNITS = {
     "speed": {"mps": 1.0, "ins": INCH},
     "pressure": {"Pa": 1.0, "kPa": 1e3, "MPa": 1e6, "bar": 1e5, "psi": PSI},
     "volt": {"V": 1.0},
+    "vrate": {"Vps": 1.0},
     "torque": {"Nm": 1.0, "lbfin": LBF_IN},
     "force": {"N": 1.0, "lbf": LBF},
     "time": {"s": 1.0},
 }
 QUANTITIES = {"q": "angle", "qd": "rate", "x": "length", "xd": "speed", "P": "pressure",
-              "xv": "volt", "U": "volt", "Tq": "torque", "Fq": "torque", "Fe": "force",
-              "FL": "force"}
+              "xv": "volt", "U": "volt", "Fx": "vrate", "Tq": "torque", "Fq": "torque",
+              "Fe": "force", "FL": "force"}
 UNITLESS_OK = ("xv", "U")
 UNIFORM_TOL = 0.01
-_NAME = re.compile(r"^(qd|q|xd|xv|x|P|U|Tq|Fq|Fe|FL)(\d+)(?:_(\d+))?(?:_([A-Za-z]+))?$")
+_NAME = re.compile(r"^(qd|q|xd|xv|x|P|U|Fx|Tq|Fq|Fe|FL)(\d+)(?:_(\d+))?(?:_([A-Za-z]+))?$")
 _ALL_UNITS = {u: (kind, f) for kind, d in UNITS.items() for u, f in d.items()}
 
 

@@ -11,7 +11,8 @@ Scenarios (``SCENARIOS``):
   the load force FL from the inverse dynamics (3.23) (what the pressure transducers
   measure); logs x, x', FL. ``meta["poses"]`` gives each pose and its time segment.
 * ``digging`` — chapter 7's task with the 2nd-order locked controller: joystick angles,
-  strokes, pressures, spool signals, operator torque and environment force.
+  strokes, pressures, spool signals, operator torque, environment force and the valve
+  input Fx the 1 kHz controller held over each sample (commands carry no noise).
 
 Measurement model: additive Gaussian noise of ``noise`` × a typical sensor's noise for the
 channel's kind (``SENSOR_NOISE``, SI: LVDT strokes 25 µm, encoders 1e-4 rad, pressure
@@ -32,7 +33,7 @@ from hydrojax.params import INCH, PSI, default_params
 
 SCENARIOS = ("valve-prbs", "poses", "digging")
 SENSOR_NOISE = {"angle": 1e-4, "rate": 1e-3, "length": 25e-6, "speed": 1e-3,
-                "pressure": PSI, "volt": 5e-3, "torque": 5e-3, "force": 5.0}
+                "pressure": PSI, "volt": 5e-3, "vrate": 0.0, "torque": 5e-3, "force": 5.0}
 
 
 def truth(params):
@@ -100,9 +101,11 @@ def _digging(setup, duration, key):
     tr = teleop.simulate(c, s, duration)
     sig = teleop.signals(tr, s)
     y = tr.y
+    # the sampled controller's valve input, held over each sample (a command: no noise)
+    Fx = jax.vmap(lambda X, t: teleop.bondgraph_exact(X, t, s, c.order)[1])(y, tr.t)
     cols = {"q{}_rad": y.q, "x{}_in": y.slave.x, "P1_{}_psi": y.slave.P1,
             "P2_{}_psi": y.slave.P2, "xv{}": y.slave.xv, "Tq{}_Nm": sig["Tq"],
-            "Fe{}_N": sig["Fe"]}
+            "Fe{}_N": sig["Fe"], "Fx{}_Vps": Fx}
     return tr.t, cols, {"rho": s.gains.rho, "alpha_m_per_rad": s.gains.alpha}
 
 

@@ -45,6 +45,7 @@ class FitResult:
     method: str
     wall_s: float
     resumed_from: int = 0
+    extra: Any = None
 
     def to_json(self):
         return {"params": self.values, "std_err": self.std_err, "loss": self.loss,
@@ -68,46 +69,62 @@ def _load(path):
 
 
 def fit(residual, space, *, base=None, z0=None, method="lm", steps=100, lr=1e-2,
-        tol=1e-12, checkpoint=None, checkpoint_every=1, progress=None):
+        tol=1e-12, checkpoint=None, checkpoint_every=1, progress=None, n_extra=0,
+        extra0=None, raw=False, jacobian=None):
     """Minimise ``½|residual(params)|²`` over ``space`` (module docstring); ``base``: the
-    pytree the frozen parameters come from (default: the space's nominal)."""
+    pytree the frozen parameters come from (default: the space's nominal). With
+    ``n_extra > 0`` the residual is ``residual(params, extra)`` and ``extra`` (a vector,
+    from ``extra0`` or zeros) is fitted too — multiple shooting's segment states; the
+    standard errors of the parameters then account for them. ``raw=True``: ``residual``
+    takes the whole vector z = [z_params, extra] instead; ``jacobian(z)``: a structured
+    Jacobian to use instead of ``jax.jacfwd`` (multiple shooting's block structure)."""
     if method not in METHODS:
         raise ValueError(f"fit: method: expected one of {METHODS}, got {method!r}")
     if not (isinstance(steps, int) and steps >= 0):
         raise ValueError(f"fit: steps: expected a non-negative integer, got {steps!r}")
     base = space.nominal if base is None else base
+    n = space.size
 
     def r_of(z):
-        return jnp.ravel(residual(space.to_params(z, base)))
+        if raw:
+            return jnp.ravel(residual(z))
+        p = space.to_params(z[:n], base)
+        return jnp.ravel(residual(p, z[n:]) if n_extra else residual(p))
+
+    jac_of = jacobian or jax.jacfwd(r_of)
 
     def loss_of(z):
         r = r_of(z)
         return 0.5 * r @ r
 
-    z = jnp.zeros(space.size) if z0 is None else jnp.asarray(z0, dtype=float)
+    z = jnp.zeros(n) if z0 is None else jnp.asarray(z0, dtype=float)
+    e = jnp.zeros(n_extra) if extra0 is None else jnp.asarray(extra0, dtype=float)
+    z = jnp.concatenate([z, e])
     it, history, extra = 0, [], None
     if checkpoint and os.path.exists(checkpoint):
         z, it, history, extra = _load(checkpoint)
     resumed_from = it
     t0 = time.perf_counter()
     if method in ("lm", "gauss-newton"):
-        z, it, history = _least_squares(r_of, z, it, history, extra, method, steps, tol,
-                                        checkpoint, checkpoint_every, progress)
+        z, it, history = _least_squares(r_of, jac_of, z, it, history, extra, method, steps,
+                                        tol, checkpoint, checkpoint_every, progress)
     else:
         z, it, history = _optax(loss_of, z, it, history, extra, method, steps, lr, tol,
                                 checkpoint, checkpoint_every, progress)
     r = r_of(z)
-    J = jax.jacfwd(r_of)(z)
+    J = jax.jit(jac_of)(z)
     std, ident = _uncertainty(space, z, np.asarray(r), np.asarray(J))
     loss = float(0.5 * r @ r)
-    return FitResult(space.values(z), std, loss, it, history, z, space.to_params(z, base),
-                     ident, method, time.perf_counter() - t0, resumed_from)
+    return FitResult(space.values(z[:n]), std, loss, it, history, z[:n],
+                     space.to_params(z[:n], base), ident, method, time.perf_counter() - t0,
+                     resumed_from, z[n:])
 
 
-def _least_squares(r_of, z, it, history, extra, method, steps, tol, ckpt, every, progress):
+def _least_squares(r_of, jac_of, z, it, history, extra, method, steps, tol, ckpt, every,
+                   progress):
     lm = method == "lm"
     lam = float(extra[0]) if extra else 1e-3
-    rj = jax.jit(lambda z: (r_of(z), jax.jacfwd(r_of)(z)))
+    rj = jax.jit(lambda z: (r_of(z), jac_of(z)))
     loss_j = jax.jit(lambda z: 0.5 * jnp.sum(r_of(z) ** 2))
     r, J = rj(z)
     loss = float(0.5 * r @ r)
@@ -187,6 +204,7 @@ def _optax(loss_of, z, it, history, extra, method, steps, lr, tol, ckpt, every, 
 def _uncertainty(space, z, r, J):
     m, n = J.shape
     names = space.names()
+    npar = space.size
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
     tol = (sv[0] if sv.size else 0.0) * max(m, n) * EPS
     rank = int(np.sum(sv > tol))
@@ -197,17 +215,18 @@ def _uncertainty(space, z, r, J):
     cov_z = s2 * inv
 
     def flat(z):
-        p = space.to_params(z)
+        p = space.to_params(z[:npar])
         return jnp.concatenate([jnp.ravel(jnp.asarray(get(p, q), dtype=float))
                                 for q in space.paths])
 
-    G = np.asarray(jax.jacfwd(flat)(jnp.asarray(z)))
+    G = np.asarray(jax.jacfwd(flat)(jnp.asarray(z)))  # zero on the extra variables
     std = np.sqrt(np.maximum(np.diag(G @ cov_z @ G.T), 0.0))
     null = Vt[rank:]
-    weak = [names[j] for j in range(n) if null.size and np.max(np.abs(null[:, j])) > 0.5]
-    if rank < n:
+    weak = [names[j] for j in range(npar)
+            if null.size and np.max(np.abs(null[:, j])) > 0.5]
+    if weak:
         std[[names.index(w) for w in weak]] = np.inf  # not determined by these data
-    ident = {"rank": rank, "parameters": n, "residuals": m,
+    ident = {"rank": rank, "parameters": npar, "unknowns": n, "residuals": m,
              "singular_values": sv.tolist(),
              "condition": float(sv[0] / sv[rank - 1]) if rank else float("inf"),
              "rank_tolerance": float(tol), "unidentifiable": weak}

@@ -15,6 +15,7 @@ import numpy as np
 
 from hydrojax.models import backhoe
 from identification import core, parameters
+from identification.filters import savgol
 
 GROUPS = ("inertia", "friction")
 
@@ -24,21 +25,6 @@ def load_force(params, x, xd, xdd):
     bh, sm = params.backhoe, params.smoothing
     return (backhoe.mass_matrix(x, bh) @ xdd + backhoe.coriolis_matrix(x, xd, bh) @ xd
             + backhoe.gravity(x, bh) - backhoe.friction(xd, bh, sm))
-
-
-def savgol(y, dt, window, order=5):
-    """Zero-phase Savitzky–Golay smoothing and first two derivatives of the columns of y
-    (a local least-squares polynomial; the ends, window // 2 samples, are dropped)."""
-    h = window // 2
-    k = np.arange(-h, h + 1) * dt
-    V = np.vander(k, order + 1, increasing=True)
-    P = np.linalg.pinv(V)  # rows: coefficients of 1, t, t^2 at the window centre
-    out = []
-    for row, fact in ((0, 1.0), (1, 1.0), (2, 2.0)):
-        c = fact * P[row][::-1]
-        out.append(np.stack([np.convolve(y[:, j], c, mode="valid")
-                             for j in range(y.shape[1])], axis=-1))
-    return out
 
 
 def signals(log, window=0.1):

@@ -147,3 +147,40 @@ def test_real_hydraulic_actuator_grey_box_beats_arx_on_validation():
     gb, arx = out["grey_box"], out["arx"]
     assert gb["rms_validation"] < arx["rms_validation"] < out["rms_of_signal_validation"]
     assert gb["rms_validation"] < 0.65 * out["rms_of_signal_validation"]
+
+
+@pytest.fixture(scope="module")
+def digging_log():
+    return synthetic_logs.make("digging", duration=2.0, noise=1.0, seed=4)
+
+
+def test_multiple_shooting_jacobian_is_the_residuals_jacobian(truth):
+    import jax
+
+    from identification import trajectory
+
+    log = synthetic_logs.make("digging", duration=0.4, noise=1.0, seed=5)
+    data = trajectory.prepare(log, segment=0.1)
+    sp = parameters.space(truth, ("valve.KQ", "actuator.beta", "backhoe.viscous"))
+    res, jac = trajectory.residual_and_jacobian(sp, data)
+    z = 0.05 * jnp.sin(jnp.arange(sp.size + data["K"] * trajectory.N_STATE, dtype=float))
+    np.testing.assert_allclose(np.asarray(jax.jit(jac)(z)),
+                               np.asarray(jax.jit(jax.jacfwd(res))(z)), rtol=1e-9,
+                               atol=1e-9)
+
+
+@pytest.mark.slow
+def test_full_trajectory_fit_recovers_the_valves_from_a_digging_log(digging_log, truth):
+    """Multiple shooting of the slave from the logged Fx, Fe (2 s, 8 segments, realistic
+    noise): KQ and Omega1 of both valves from 30 % off. (beta and the light arm's
+    inertia/friction are not recovered from 30 % off by this log: docs/identification.md.)"""
+    from identification import trajectory
+
+    v = truth.valve
+    start = dataclasses.replace(truth, valve=dataclasses.replace(v, KQ=v.KQ * 1.3,
+                                                                 Omega1=v.Omega1 * 0.7))
+    r = trajectory.fit(digging_log, truth, start=start, groups=("valve.KQ", "valve.Omega1"),
+                       steps=30)
+    for name, val in r.values.items():
+        t = _truth_of(name, digging_log.meta["truth"])
+        assert abs(val - t) / t < 0.01, (name, val, t)

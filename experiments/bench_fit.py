@@ -1,0 +1,70 @@
+"""Wall time of the identification fits (docs/identification.md), one process, from 30 %
+off with realistic sensor noise. Prints a table (stderr) and one JSON object (stdout).
+
+Run: ``python experiments/bench_fit.py [--quick]`` (``--quick``: shorter logs).
+"""
+
+import dataclasses
+import json
+import sys
+import time
+
+import numpy as np
+
+import hydrojax as hj
+from hydrojax import synthetic_logs
+from identification import inertia, trajectory, valve
+
+
+def _off(p, **groups):
+    out = p
+    for group, fields in groups.items():
+        sub = getattr(out, group)
+        sub = dataclasses.replace(sub, **{f: getattr(sub, f) * k for f, k in fields.items()})
+        out = dataclasses.replace(out, **{group: sub})
+    return out
+
+
+def _worst(res, log):
+    errs = []
+    for name, v in res.values.items():
+        if res.std_err[name] == np.inf:
+            continue
+        path, _, i = name.partition("[")
+        t = np.asarray(log.meta["truth"][path]).ravel()[int(i[:-1]) if i else 0]
+        errs.append(abs(v - t) / abs(t))
+    return max(errs)
+
+
+def main(quick=False):
+    p = hj.default_params()
+    cases = [
+        ("inertia+friction (poses, LM)", "poses", 20.0 if quick else 60.0, inertia,
+         ("inertia", "friction"),
+         _off(p, backhoe={"phi": 1.3, "psi": 0.7, "coulomb": 1.3, "viscous": 0.7})),
+        ("valve (PRBS, output error, LM)", "valve-prbs", 4.0 if quick else 12.0, valve,
+         ("valve",), _off(p, valve={"KQ": 1.3, "Omega1": 0.7, "Omega12": 1.3})),
+        ("valve (digging, multiple shooting, LM)", "digging", 1.0 if quick else 2.0,
+         trajectory, ("valve.KQ", "valve.Omega1"), _off(p, valve={"KQ": 1.3, "Omega1": 0.7})),
+    ]
+    rows = []
+    for label, scenario, T, module, groups, start in cases:
+        log = synthetic_logs.make(scenario, duration=T, noise=1.0, seed=1)
+        t0 = time.perf_counter()
+        r = module.fit(log, p, start=start, groups=groups, steps=30)
+        wall = time.perf_counter() - t0
+        rows.append({"case": label, "log_s": T, "parameters": len(r.values),
+                     "unknowns": r.identifiability.get("unknowns", len(r.values)),
+                     "iterations": r.iterations, "wall_s": wall,
+                     "wall_per_iteration_s": wall / max(r.iterations, 1),
+                     "worst_identifiable_rel_error": _worst(r, log)})
+    print(f"{'case':<42}{'log s':>6}{'unknowns':>9}{'iter':>6}{'wall s':>8}{'worst err':>11}",
+          file=sys.stderr)
+    for r in rows:
+        print(f"{r['case']:<42}{r['log_s']:>6.0f}{r['unknowns']:>9}{r['iterations']:>6}"
+              f"{r['wall_s']:>8.1f}{r['worst_identifiable_rel_error']:>11.1e}", file=sys.stderr)
+    print(json.dumps({"fit": rows}))
+
+
+if __name__ == "__main__":
+    main(quick="--quick" in sys.argv)
