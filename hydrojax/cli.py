@@ -212,7 +212,7 @@ def cmd_fit(args):
     from hydrojax.params import default_params
 
     try:
-        from identification import inertia, parameters, valve
+        from identification import inertia, parameters, trajectory, valve
     except ImportError:
         print("hydrojax fit: the identification package is not importable; run from the "
               "repository (pip install -e .)", file=sys.stderr)
@@ -221,13 +221,14 @@ def cmd_fit(args):
     log = logs.read(args.log)
     groups = [g.strip() for g in args.params.split(",") if g.strip()]
     kinds = {"valve-prbs": (valve, ("valve", "actuator")),
-             "poses": (inertia, ("inertia", "friction"))}
+             "poses": (inertia, ("inertia", "friction")),
+             "digging": (trajectory, ("valve", "actuator", "inertia", "friction"))}
     scenario = log.meta.get("scenario") or ("valve-prbs" if "U1" in log.signals else
-                                            "poses" if "FL1_N" in log.signals else None)
+                                            "poses" if "FL1_N" in log.signals else
+                                            "digging" if "Fx1_Vps" in log.signals else None)
     if scenario not in kinds:
-        raise ValueError(f"--log: scenario {scenario!r}: fits exist for the valve PRBS test "
-                         "and the poses test (full-trajectory fits of digging logs are "
-                         "not implemented yet)")
+        raise ValueError(f"--log: scenario {scenario!r}: fits exist for the valve PRBS test, "
+                         "the poses test and digging logs (multiple shooting)")
     module, allowed = kinds[scenario]
     if groups == ["all"]:
         groups = list(allowed)
@@ -258,7 +259,7 @@ def cmd_fit(args):
             tv = np.asarray(truth[path], dtype=float).ravel()[int(i[:-1]) if i else 0]
             rel[name] = abs(v - tv) / abs(tv) if tv != 0 else abs(v)
         out["truth_rel_error"] = rel
-    if args.plot:
+    if args.plot and module is not trajectory:
         os.makedirs(args.plot, exist_ok=True)
         if module is valve:
             om, H, fits = valve.bode(log, res.values)
