@@ -175,7 +175,7 @@ def _verify_controller(args):
         led = ledger.energy_ledger(tr, ctrl, s)
         out["figures"] = [
             plots.ledger_figure(led, os.path.join(args.plot, "ledger.png")),
-            plots.supply_figure(ledger.record(tr, ctrl, s, args.supply),
+            plots.supply_figure(ledger.record(tr, ctrl, s, args.supply, led),
                                 os.path.join(args.plot, "supply.png"))]
     return out
 

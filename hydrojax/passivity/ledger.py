@@ -128,18 +128,21 @@ def energy_scale(ledger):
     return jnp.max(jnp.stack(vals))
 
 
-def record(traj, controller, setup, supply="default"):
+def record(traj, controller, setup, supply="default", led=None):
     """The run as a ``Record`` for the passivity inequality (module docstring):
     ``supply="default"`` is (3.25) for the kinematic controller and (5.10) for the
-    locked-system controllers; ``"2port"`` is (3.25) / (5.26)."""
+    locked-system controllers; ``"2port"`` is (3.25) / (5.26). ``led``: the run's
+    ``energy_ledger``, whose storages are then reused rather than evaluated again."""
     if supply not in ("default", "2port"):
         raise ValueError(f"record: supply: expected 'default' or '2port', got {supply!r}")
     if controller.kind == "kinematic":
-        st = jax.vmap(lambda X: element_storages(X, setup))(traj.y)
+        st = led["stored"] if led is not None else jax.vmap(
+            lambda X: element_storages(X, setup))(traj.y)
         W = (st["joystick"] + st["valve"] + st["fluid"] + st["backhoe_kinetic"]
              + st["backhoe_potential"] + st["flywheel"])
         S = _col(traj, "operator") - _col(traj, "environment")
         return Record(traj.t, S, W)
-    st = jax.vmap(lambda X, s: locked_storages(X, s, controller, setup))(traj.y, traj.t)
+    st = led["stored"] if led is not None else jax.vmap(
+        lambda X, s: locked_storages(X, s, controller, setup))(traj.y, traj.t)
     S = _col(traj, "locked_supply" if supply == "default" else "teleop_supply")
     return Record(traj.t, S, st["locked"] + st["coordination"])

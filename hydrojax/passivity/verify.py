@@ -38,7 +38,7 @@ def closed_loop(controller, setup, rhos, duration, *, substeps=integrate.SUBSTEP
                                      E0=E0)
                 L = ledger.energy_ledger(tr, controller, s)
                 res = jnp.max(jnp.abs(L["residual"]["teleoperator"]))
-                return ledger.record(tr, controller, s, supply), res, tr.finite
+                return ledger.record(tr, controller, s, supply, L), res, tr.finite
 
             cache[key] = jax.jit(jax.vmap(one))(rhos)
         return cache[key]
