@@ -1,4 +1,4 @@
-"""Command line: ``hydrojax {demo, simulate, verify, make-log, fit, info}`` (argparse).
+"""Command line: ``hydrojax {demo, simulate, verify, sweep, make-log, fit, info}`` (argparse).
 ``--json`` prints exactly one JSON object on stdout; progress and logs go to stderr."""
 
 import argparse
@@ -189,6 +189,56 @@ def cmd_verify(args):
     return 0 if out["verdict"] in ("passive", "nearly-passive") else 1
 
 
+def cmd_sweep(args):
+    if args.coordinator:
+        from hydrojax import sweep as _sw
+
+        _sw.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    import jax
+
+    from hydrojax import plots, sweep, teleop
+    from hydrojax.params import INCH
+
+    t0 = time.perf_counter()
+    sampled = args.controller != "locked4" and not args.continuous
+    ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
+    setup = teleop.make_setup(ctrl, alpha=args.alpha * INCH)
+    axes = dict([sweep.parse_axis("rho=" + args.rho)] + [sweep.parse_axis(g)
+                                                          for g in args.gains])
+    if args.random:
+        design = sweep.random(args.random, {k: (v.min(), v.max()) for k, v in axes.items()},
+                              seed=args.seed)
+    else:
+        design = sweep.grid(axes)
+    devices = jax.devices()[:args.devices] if args.devices else None
+    nd = len(devices or jax.devices())
+    _log(args, f"sweep: {args.controller} ({args.model}), {len(design)} points over "
+               f"{', '.join(design.names)}, {args.duration} s each, chunks of {args.chunk} "
+               f"on {nd} device(s){'' if args.no_passivity else ', with passivity verdicts'}")
+    table = sweep.run(ctrl, design, args.duration, setup=setup, chunk=args.chunk,
+                      out=args.out, passivity=not args.no_passivity, devices=devices,
+                      progress=not args.quiet)
+    out = {"controller": args.controller, "model": args.model, "sampled": sampled,
+           "axes": list(design.names), "points": len(design), "batch": args.chunk,
+           "devices": nd, "processes": jax.process_count(), "rows": table.rows}
+    if args.out:
+        out["files"] = [os.path.join(args.out, f) for f in ("sweep.csv", "sweep.json")]
+        if args.plot and jax.process_index() == 0:
+            out["figures"] = plots.sweep_figures(table, design, args.out)
+    out["wall_s"] = time.perf_counter() - t0
+    bad = [r for r in table.rows if not r["finite"]]
+    human = (f"{len(design)} points in {out['wall_s']:.1f} s"
+             + (f"; written to {args.out}" if args.out else "")
+             + (f"; {len(bad)} not finite" if bad else ""))
+    if not args.json:
+        cols = [n for n in design.names] + ["max_abs_coordination_error_in", "margin",
+                                            "verdict"]
+        human += "\n" + "\n".join("  ".join(f"{k}={r.get(k)}" for k in cols if k in r)
+                                   for r in table.rows[:50])
+    _emit(args, out, human)
+    return 0 if not bad else 1
+
+
 def cmd_make_log(args):
     from hydrojax import logs, synthetic_logs
 
@@ -326,6 +376,35 @@ def build_parser():
     v.add_argument("--plot", default=None, help="write ledger and supply figures here")
     v.set_defaults(func=cmd_verify)
 
+    w = sub.add_parser("sweep", parents=[common],
+                       help="batched sweep over rho, gains, parameters and model mismatch")
+    w.add_argument("--controller", required=True, choices=["kinematic", "locked4", "locked2"])
+    w.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
+    w.add_argument("--rho", default="6:18:3", help="START:STOP:N or a comma list (W/W)")
+    w.add_argument("--gains", nargs="*", default=[], metavar="NAME=SPEC",
+                   help="more axes: a gain (KE[0]=1e4:4e4:4), a plant parameter "
+                        "(params.valve.KQ=0.04,0.05) or a model mismatch "
+                        "(mismatch.inertia=0.8:1:3); SPEC = START:STOP:N or V1,V2,…")
+    w.add_argument("--random", type=int, default=0, metavar="N",
+                   help="N Latin-hypercube points over the axes' ranges instead of the grid")
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
+    w.add_argument("--duration", type=float, default=3.0, help="simulated seconds per point")
+    w.add_argument("--continuous", action="store_true",
+                   help="locked-system laws in continuous time (default: sampled at 1 kHz)")
+    w.add_argument("--chunk", type=int, default=256, help="points per batched call")
+    w.add_argument("--out", default=None,
+                   help="folder for chunk files and sweep.csv/json; rerun to resume")
+    w.add_argument("--plot", action="store_true", help="write figures into --out")
+    w.add_argument("--no-passivity", action="store_true",
+                   help="skip the refined run and the passivity verdict (3x faster)")
+    w.add_argument("--devices", type=int, default=0, help="use the first N devices (0: all)")
+    w.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="multi-process sweep: jax.distributed coordinator address")
+    w.add_argument("--num-processes", type=int, default=1)
+    w.add_argument("--process-id", type=int, default=0)
+    w.set_defaults(func=cmd_sweep)
+
     m = sub.add_parser("make-log", parents=[common],
                        help="write a synthetic log with its generating parameters as truth")
     m.add_argument("--scenario", required=True, choices=["valve-prbs", "poses", "digging"])
@@ -374,8 +453,18 @@ def main(argv=None):
     if args.command == "verify" and not 0.0 <= args.valve_feedback <= 1.0:
         print("hydrojax: --valve-feedback: expected a number in [0, 1]", file=sys.stderr)
         return 2
+    if args.command == "sweep":
+        if args.plot and not args.out:
+            print("hydrojax: --plot: needs --out (the figures go there)", file=sys.stderr)
+            return 2
+        if args.chunk < 1 or args.random < 0 or args.devices < 0:
+            print("hydrojax: --chunk, --random, --devices: expected non-negative integers "
+                  "(--chunk >= 1)", file=sys.stderr)
+            return 2
     for name in ("rho", "alpha"):
         val = getattr(args, name, 1.0)
+        if isinstance(val, str):
+            continue
         if min(val) <= 0 if isinstance(val, list) else val <= 0:
             print(f"hydrojax: --{name}: expected a positive number", file=sys.stderr)
             return 2

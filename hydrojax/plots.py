@@ -138,3 +138,55 @@ def forces_figure(t, measured, modelled, path):
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def sweep_figures(table, design, out_dir):
+    """A sweep's figures: each metric against the first axis (one line per link, and per
+    value of a second axis when there are two), and for a 2-D grid a heatmap of the worst
+    link's max |E| over the two axes. Returns the written paths."""
+    import os
+
+    names = list(design.names)
+    x = design.values[:, 0]
+    metrics = [("max_abs_coordination_error_in", "max |E| (in)", True),
+               ("locked_force_range_N", "locked-force range (N)", True),
+               ("peak_pressure_psi", "peak pressure (psi)", True),
+               ("margin", "passivity margin (J)", False)]
+    metrics = [m for m in metrics if m[0] in table.rows[0]]
+    groups = ([(None, np.ones(len(design), bool))] if len(names) == 1 else
+              [(v, design.values[:, 1] == v) for v in np.unique(design.values[:, 1])][:6])
+    fig, ax = plt.subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True,
+                           squeeze=False)
+    for a, (key, label, per_link) in zip(ax[:, 0], metrics):
+        col = np.array([np.nan if r[key] is None else r[key] for r in table.rows], float)
+        for v, sel in groups:
+            order = np.argsort(x[sel])
+            tag = "" if v is None else f", {names[1]} = {v:g}"
+            if per_link:
+                for i, name in enumerate(LINKS):
+                    a.plot(x[sel][order], col[sel][order, i], "o-" if i == 0 else "s--",
+                           ms=3, label=name + tag)
+            else:
+                a.plot(x[sel][order], col[sel][order], "o-", ms=3, label=tag[2:] or None)
+        a.set_ylabel(label)
+        a.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=6)
+    ax[-1, 0].set_xlabel(names[0])
+    fig.tight_layout()
+    paths = [os.path.join(out_dir, "sweep_metrics.png")]
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    u0, u1 = (np.unique(design.values[:, k]) for k in (0, 1)) if len(names) == 2 else ((), ())
+    if len(names) == 2 and len(u0) * len(u1) == len(design) and len(u0) > 1 < len(u1):
+        E = np.array([max(r["max_abs_coordination_error_in"]) for r in table.rows])
+        Z = E.reshape(len(u0), len(u1))  # grid order: the first axis slowest
+        fig, a = plt.subplots(figsize=(6, 4.5))
+        m = a.pcolormesh(u1, u0, Z, shading="nearest")
+        fig.colorbar(m, ax=a, label="max |E| over links (in)")
+        a.set_xlabel(names[1])
+        a.set_ylabel(names[0])
+        fig.tight_layout()
+        paths.append(os.path.join(out_dir, "sweep_heatmap.png"))
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths

@@ -443,20 +443,33 @@ def signals(traj, setup):
     return out
 
 
-def summary(traj, setup):
-    """The JSON fields of ``hydrojax simulate`` (DESIGN.md), without wall_s."""
-    import numpy as np
-
-    from hydrojax.params import INCH
+def metrics(traj, setup):
+    """Per-run scalars and per-link arrays (jittable, vmappable; the sweep's table and
+    ``hydrojax simulate``'s JSON): coordination error E = alpha q - x (in) max |E| and RMS,
+    the locked-system force ``rho Tq - alpha Fe`` (N) min/max/range, the peak chamber
+    pressure (psi), min over t of the supply integral (J), the initial storage (J)."""
+    from hydrojax.params import INCH, PSI
 
     sig = signals(traj, setup)
-    E = np.asarray(sig["E"]) / INCH
+    E = sig["E"] / INCH
+    lf = sig["locked_force"]
+    P = jnp.maximum(traj.y.slave.P1, traj.y.slave.P2) / PSI
     return {
-        "duration_s": float(traj.t[-1] - traj.t[0]),
-        "steps": int(traj.t.shape[0] - 1),
-        "finite": bool(traj.finite),
-        "max_abs_coordination_error_in": np.max(np.abs(E), axis=0).tolist(),
-        "rms_coordination_error_in": np.sqrt(np.mean(E**2, axis=0)).tolist(),
-        "supply_integral_min": float(np.min(np.asarray(sig["supply_integral"]))),
-        "initial_storage": float(sig["W"][0]),
+        "max_abs_coordination_error_in": jnp.max(jnp.abs(E), axis=0),
+        "rms_coordination_error_in": jnp.sqrt(jnp.mean(E**2, axis=0)),
+        "locked_force_min_N": jnp.min(lf, axis=0),
+        "locked_force_max_N": jnp.max(lf, axis=0),
+        "locked_force_range_N": jnp.max(lf, axis=0) - jnp.min(lf, axis=0),
+        "peak_pressure_psi": jnp.max(P, axis=0),
+        "supply_integral_min": jnp.min(sig["supply_integral"]),
+        "initial_storage": sig["W"][0],
+        "finite": traj.finite,
     }
+
+
+def summary(traj, setup):
+    """The JSON fields of ``hydrojax simulate`` (DESIGN.md; ``metrics`` as lists), without
+    wall_s."""
+    m = {k: v.tolist() for k, v in metrics(traj, setup).items()}
+    return {"duration_s": float(traj.t[-1] - traj.t[0]), "steps": int(traj.t.shape[0] - 1),
+            **m}

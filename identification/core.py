@@ -201,14 +201,14 @@ def _optax(loss_of, z, it, history, extra, method, steps, lr, tol, ckpt, every, 
     return z, it, history
 
 
-def _uncertainty(space, z, r, J):
+def _uncertainty(space, z, r, J, s2=None):
     m, n = J.shape
     names = space.names()
     npar = space.size
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
     tol = (sv[0] if sv.size else 0.0) * max(m, n) * EPS
     rank = int(np.sum(sv > tol))
-    s2 = float(r @ r) / max(m - n, 1)
+    s2 = float(r @ r) / max(m - n, 1) if s2 is None else s2
     inv = np.zeros((n, n))
     for i in range(rank):
         inv += np.outer(Vt[i], Vt[i]) / sv[i] ** 2
@@ -231,3 +231,20 @@ def _uncertainty(space, z, r, J):
              "condition": float(sv[0] / sv[rank - 1]) if rank else float("inf"),
              "rank_tolerance": float(tol), "unidentifiable": weak}
     return dict(zip(names, std.tolist())), ident
+
+
+def cramer_rao(jacobian, space, z=None, *, n_extra=0, target=0.01):
+    """What an experiment can identify, before fitting: the Cramér–Rao bound
+    ``cov_z = (JᵀJ)⁺`` of residuals already in units of their noise (σ = 1), at ``z``
+    (default: the nominal, with ``n_extra`` extra unknowns at 0), as relative standard
+    deviations per parameter. ``poorly_identified``: parameters whose bound exceeds
+    ``target`` (relative) — no unbiased estimator recovers them to that precision from
+    these data; ``unidentifiable``: those on the Jacobian's null space."""
+    z = jnp.zeros(space.size + n_extra) if z is None else jnp.asarray(z)
+    J = np.asarray(jax.jit(jacobian)(z))
+    std, ident = _uncertainty(space, z, np.zeros(J.shape[0]), J, s2=1.0)
+    vals = space.values(z[:space.size])
+    rel = {k: (std[k] / abs(vals[k]) if vals[k] else float("inf")) for k in std}
+    return {"relative_std": rel, "target": target,
+            "poorly_identified": [k for k, v in rel.items() if not v <= target],
+            **{k: ident[k] for k in ("rank", "parameters", "condition", "unidentifiable")}}

@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hydrojax.paths import get, put, put_traced  # noqa: F401  (re-exported)
+
 GROUPS = {
     "valve": ("valve.KQ", "valve.Omega1", "valve.Omega12"),
     "actuator": ("actuator.beta", "actuator.V1", "actuator.V2"),
@@ -33,35 +35,6 @@ def paths_of(groups):
             if p not in out:
                 out.append(p)
     return tuple(out)
-
-
-def get(params, path):
-    obj = params
-    for part in path.split("."):
-        if not dataclasses.is_dataclass(obj) or part not in {f.name for f in
-                                                             dataclasses.fields(obj)}:
-            raise ValueError(f"parameter path {path!r}: no field {part!r} in "
-                             f"{type(obj).__name__}")
-        obj = getattr(obj, part)
-    return obj
-
-
-def put(params, path, value):
-    head, _, rest = path.partition(".")
-    if not rest:
-        return dataclasses.replace(params, **{head: value})
-    return dataclasses.replace(params, **{head: put(getattr(params, head), rest, value)})
-
-
-def _put_traced(params, path, value):
-    """``put`` without validation (values may be tracers, or transiently out of range
-    inside an optimiser step): replaces the leaf at ``path`` by key path."""
-    kl, tree = jax.tree_util.tree_flatten_with_path(params)
-    key = "." + path
-    leaves = [value if jax.tree_util.keystr(k) == key else v for k, v in kl]
-    if all(jax.tree_util.keystr(k) != key for k, _ in kl):
-        raise ValueError(f"parameter path {path!r}: not a leaf of {type(params).__name__}")
-    return jax.tree_util.tree_unflatten(tree, leaves)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +75,7 @@ class Space:
             else:
                 lo, hi = b
                 v = lo + (hi - lo) * jax.nn.sigmoid(zi)
-            base = _put_traced(base, p, v)
+            base = put_traced(base, p, v)
         return base
 
     def to_z(self, params):

@@ -158,3 +158,13 @@ def fit(log, nominal, start=None, groups=GROUPS, segment=0.25, continuity=1.0, s
     z0 = None if start is None else sp.to_z(start)
     return core.fit(res, sp, z0=z0, method=method, steps=steps, n_extra=data["K"] * N_STATE,
                     raw=True, jacobian=jac, **kw)
+
+
+def cramer_rao(log, nominal, groups=GROUPS, segment=0.25, continuity=1.0, target=0.01):
+    """``core.cramer_rao`` of this log's multiple-shooting residuals at ``nominal``: how
+    precisely the log can determine each parameter (relative standard deviation), whatever
+    the optimiser."""
+    data = prepare(log, segment)
+    sp = parameters.space(nominal, groups)
+    _, jac = residual_and_jacobian(sp, data, continuity)
+    return core.cramer_rao(jac, sp, n_extra=data["K"] * N_STATE, target=target)

@@ -1,5 +1,6 @@
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -184,3 +185,39 @@ def test_full_trajectory_fit_recovers_the_valves_from_a_digging_log(digging_log,
     for name, val in r.values.items():
         t = _truth_of(name, digging_log.meta["truth"])
         assert abs(val - t) / t < 0.01, (name, val, t)
+
+
+def test_cramer_rao_bound_is_the_linear_models_covariance(truth):
+    """On a linear model y = A theta + unit noise the bound is exactly (A^T A)^-1."""
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(40, 2))
+    sp = parameters.space(truth, ("valve.KQ",))
+    k0 = np.asarray(truth.valve.KQ)
+
+    def residual(z):
+        return jnp.asarray(A) @ (sp.to_params(z).valve.KQ - k0)
+
+    rep = core.cramer_rao(jax.jacfwd(residual), sp, target=1e-3)
+    want = np.sqrt(np.diag(np.linalg.inv(A.T @ A))) / k0
+    got = [rep["relative_std"][f"valve.KQ[{i}]"] for i in range(2)]
+    np.testing.assert_allclose(got, want, rtol=1e-10)
+    assert rep["poorly_identified"] == [n for n, g in zip(("valve.KQ[0]", "valve.KQ[1]"), got)
+                                        if g > 1e-3]
+
+
+@pytest.mark.slow
+def test_digging_log_bounds_what_any_fit_can_recover(digging_log, truth):
+    """The Cramér–Rao bound of the 2 s digging log at realistic noise: the valves are
+    determined to < 0.1 %, but no estimator gets beta, the arm's inertias or frictions to
+    1 % (the light arm's pressure swings, ~0.2 psi, are below a 1 psi transducer's noise;
+    docs/identification.md), and the locked boom is unidentifiable."""
+    from identification import trajectory
+
+    rep = trajectory.cramer_rao(digging_log, truth)
+    rel = rep["relative_std"]
+    for k in ("valve.KQ[0]", "valve.KQ[1]", "valve.Omega1[0]", "valve.Omega1[1]"):
+        assert rel[k] < 1e-3, (k, rel[k])
+    for k in ("actuator.beta[0]", "actuator.beta[1]", "backhoe.phi[0]", "backhoe.psi[1]",
+              "backhoe.viscous[1]"):
+        assert rel[k] > 1e-2 and k in rep["poorly_identified"], (k, rel[k])
+    assert BOOM <= set(rep["unidentifiable"])

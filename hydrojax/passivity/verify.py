@@ -16,6 +16,25 @@ def _with_rho(setup, rho):
     return setup._replace(gains=dataclasses.replace(setup.gains, rho=rho))
 
 
+def member(controller, setup, duration, *, substeps=integrate.SUBSTEPS, E0=(0.0, 0.0),
+           supply="default"):
+    """One closed-loop run for the verdict (jittable, vmappable): ``(trajectory, Record,
+    ledger residual)``, the residual being the teleoperator's energy-ledger closure (J)."""
+    tr = teleop.simulate(controller, setup, duration, substeps=substeps, E0=E0)
+    L = ledger.energy_ledger(tr, controller, setup)
+    res = jnp.max(jnp.abs(L["residual"]["teleoperator"]))
+    return tr, ledger.record(tr, controller, setup, supply, L), res
+
+
+def judge(records, i, *, steps, refine=2, eps=None, witness=None):
+    """The verdict on member ``i`` of batched records: ``records(level, e)`` returns the
+    batch's ``Record`` at step level ``level`` (0: base, 1: step / refine)."""
+    def run(level, e):
+        return jax.tree_util.tree_map(lambda a: a[i], records(level, e))
+
+    return verdict.assess(run, steps=steps, refine=refine, eps=eps, witness=witness)
+
+
 def closed_loop(controller, setup, rhos, duration, *, substeps=integrate.SUBSTEPS, refine=2,
                 supply="default", E0=(0.0, 0.0), eps=None, family=None):
     """Verdicts for the closed loop at each ρ in ``rhos`` (one vmapped simulation per step
@@ -33,29 +52,24 @@ def closed_loop(controller, setup, rhos, duration, *, substeps=integrate.SUBSTEP
             base = setup if e is None else family(setup, e)
 
             def one(rho):
-                s = _with_rho(base, rho)
-                tr = teleop.simulate(controller, s, duration, substeps=substeps * refine**level,
-                                     E0=E0)
-                L = ledger.energy_ledger(tr, controller, s)
-                res = jnp.max(jnp.abs(L["residual"]["teleoperator"]))
-                return ledger.record(tr, controller, s, supply, L), res, tr.finite
+                tr, rec, res = member(controller, _with_rho(base, rho), duration,
+                                      substeps=substeps * refine**level, E0=E0,
+                                      supply=supply)
+                return rec, res, tr.finite
 
             cache[key] = jax.jit(jax.vmap(one))(rhos)
         return cache[key]
 
     steps = int(round(duration / integrate.SAMPLE_DT)) * substeps
+    e0 = None if eps is None else eps[0]
     out, summaries = [], []
     for i in range(rhos.shape[0]):
-        def run(level, e, i=i):
-            rec = batch(level, e)[0]
-            return jax.tree_util.tree_map(lambda a: a[i], rec)
-
-        rec0, res0, fin0 = batch(0, None if eps is None else eps[0])
+        rec0, res0, fin0 = batch(0, e0)
         if not bool(fin0[i]):
             raise ValueError(f"closed_loop: the simulation at rho = {float(rhos[i])} is not "
                              "finite; shorten the step or check the parameters")
-        v = verdict.assess(run, steps=steps, refine=refine, eps=eps,
-                           witness={"controller": dataclasses.asdict(controller),
+        v = judge(lambda level, e: batch(level, e)[0], i, steps=steps, refine=refine,
+                  eps=eps, witness={"controller": dataclasses.asdict(controller),
                                     "rho": float(rhos[i]), "duration": float(duration),
                                     "substeps": int(substeps), "E0": list(map(float, E0))})
         out.append(v)
@@ -100,11 +114,7 @@ def joystick(rhos, duration, *, dt=integrate.SAMPLE_DT, substeps=integrate.SUBST
             cache[level] = jax.vmap(lambda r: ledger.Record(tr.t, r * tr.y[:, 4], r * W1))(rhos)
         return cache[level]
 
-    out = []
-    for i in range(rhos.shape[0]):
-        def run(level, e, i=i):
-            return jax.tree_util.tree_map(lambda a: a[i], batch(level))
-        out.append(verdict.assess(run, steps=n * substeps, refine=refine,
-                                  witness={"target": "joystick", "rho": float(rhos[i]),
-                                           "dt": dt, "substeps": substeps}))
-    return out
+    return [judge(lambda level, e: batch(level), i, steps=n * substeps, refine=refine,
+                  witness={"target": "joystick", "rho": float(rhos[i]), "dt": dt,
+                           "substeps": substeps})
+            for i in range(rhos.shape[0])]

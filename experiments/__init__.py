@@ -1,0 +1,1 @@
+"""Scripts reproducing the thesis's figures and the benchmarks (outputs under experiments/out/)."""

@@ -1,0 +1,100 @@
+"""Benchmark: batched sweep throughput, side by side in one process.
+
+``batch``: time per closed-loop trajectory (2nd-order locked controller sampled at 1 kHz,
+digging task, ``seconds`` simulated) for batch sizes 1 … 256, one jitted vmapped call per
+size, against the single trajectory; ``per_traj_speedup_at_256`` is the goal's ratio (≥ 30).
+``devices``: the same 256-point batch sharded over 2 CPU devices vs 1 (run in a
+subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, both in that one
+process); ``scaling_1_to_2`` (goal ≥ 1.7).
+
+Prints a table (stderr) and one JSON object (stdout). Quote the ratios, not the times.
+Run: ``python experiments/bench_sweep.py [seconds] [--quick]``.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hydrojax import sweep, teleop
+
+CTRL = teleop.Controller(kind="locked2")
+
+
+def _batched(seconds, devices=None):
+    """``fn(values)``: final states of the closed loop at each rho of ``values``."""
+    setup = teleop.make_setup(CTRL)
+
+    def one(v):
+        s = sweep.apply(setup, ("gains.rho",), v)
+        return teleop.simulate(CTRL, s, seconds).y.slave.x[-1]
+
+    if devices is None:
+        return jax.jit(jax.vmap(one))
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    f = jax.jit(jax.vmap(one), in_shardings=shard, out_shardings=shard)
+    return lambda v: f(jax.device_put(v, shard))
+
+
+def _time(fn, arg, repeat=3):
+    jax.block_until_ready(fn(arg))  # compile
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(arg))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def batch_section(seconds, sizes=(1, 4, 16, 64, 256)):
+    single = jax.jit(lambda r: _batched(seconds)(jnp.reshape(r, (1, 1))))
+    t1 = _time(single, jnp.asarray(12.0))
+    rows = []
+    for b in sizes:
+        vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
+        tb = _time(_batched(seconds), vals)
+        rows.append({"batch": b, "s_per_trajectory": tb / b, "speedup": t1 / (tb / b)})
+    return {"seconds": seconds, "single_s": t1, "rows": rows,
+            "per_traj_speedup_at_256": next((r["speedup"] for r in rows if r["batch"] == 256),
+                                            None)}
+
+
+def devices_section(seconds, batch=256):
+    """Runs in a 2-device subprocess (the device count is fixed at JAX's start)."""
+    if len(jax.devices()) < 2:
+        env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+        code = (f"import json, experiments.bench_sweep as b; "
+                f"print(json.dumps(b.devices_section({seconds!r}, {batch!r})))")
+        p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                           text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+        if p.returncode:
+            raise RuntimeError(p.stderr[-2000:])
+        return json.loads(p.stdout.splitlines()[-1])
+    vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
+    t1 = _time(_batched(seconds, jax.devices()[:1]), vals)
+    t2 = _time(_batched(seconds, jax.devices()[:2]), vals)
+    return {"batch": batch, "one_device_s": t1, "two_devices_s": t2, "scaling_1_to_2": t1 / t2}
+
+
+def main(seconds=1.0, quick=False):
+    sizes = (1, 16, 256) if quick else (1, 4, 16, 64, 256)
+    out = {"batch": batch_section(seconds, sizes), "devices": devices_section(seconds)}
+    print(f"{'batch':>6}{'s/trajectory':>14}{'speedup':>9}", file=sys.stderr)
+    for r in out["batch"]["rows"]:
+        print(f"{r['batch']:>6}{r['s_per_trajectory']:>14.4f}{r['speedup']:>9.1f}",
+              file=sys.stderr)
+    d = out["devices"]
+    print(f"1 -> 2 devices at batch {d['batch']}: {d['scaling_1_to_2']:.2f}x", file=sys.stderr)
+    print(json.dumps(out))
+    return out
+
+
+if __name__ == "__main__":
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    main(float(args[0]) if args else 1.0, quick="--quick" in sys.argv)

@@ -1,0 +1,372 @@
+"""Batched sweeps over ρ, gains, plant parameters and model mismatch (``hydrojax sweep``).
+
+A sweep is a ``Design`` — named axes and an (n, d) array of points, on a grid or a
+Latin-hypercube random design — evaluated by one jitted, vmapped closed-loop simulation
+per chunk of points. Each point yields one row of a tidy table: its design values, the
+coordination-error statistics, the locked-system force range and the peak pressures
+(``teleop.metrics``), and the passivity verdict and margin of [passivity]
+(``passivity.verify``: the run at the base step and at step/refine, ``verdict.assess``).
+
+Axes are dotted paths into ``teleop.Setup`` (``hydrojax.paths``): ``gains.rho``,
+``gains.KE[1]``, ``params.valve.KQ``, ``estimate.backhoe.phi`` …; a bare gain name
+(``rho``, ``alpha``, ``BE``, ``Lambda0``) means ``gains.<name>``; ``mismatch.<factor>``
+(``inertia``, ``friction``, ``volume``, ``flow``) makes the controller's estimate
+``teleop.mismatched_estimate(params, <factor>=value)`` of the (possibly swept) plant,
+the other factors exact. A value set on a per-link leaf without ``[i]`` sets every link.
+
+Batch layout. The simulation is vmapped over points inside one jit, so every operation of
+the loop body acts on a whole chunk at once (``docs/sweep.md`` measures what that buys).
+
+Scale-out. ``devices`` (default: all of ``jax.devices()``) form a 1-D mesh ``("batch",)``;
+each chunk is a global array sharded over it (``NamedSharding``), the points are
+independent, so the partitioned program needs no communication. Under
+``jax.distributed.initialize`` the mesh spans every process's devices, each process feeds
+its own shards, and the rows are gathered to every process; process 0 writes the files.
+
+Chunks and resume. With ``out``, each chunk's rows are written (atomically) to
+``out/chunks/<k>.json`` as soon as they are computed, next to ``out/spec.json`` that
+identifies the sweep; a rerun with the same spec loads the finished chunks and computes the
+rest, a different spec in the same folder is refused. The final table is ``sweep.csv`` and
+``sweep.json``.
+"""
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hydrojax import integrate, paths, teleop
+from hydrojax.passivity import verify
+
+MISMATCH = ("inertia", "friction", "volume", "flow")
+
+
+def initialize_distributed(coordinator, num_processes, process_id):
+    """``jax.distributed.initialize`` for a sweep over several processes or hosts (CPU
+    processes gather their rows over gloo); call it before anything else touches JAX."""
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU only; GPUs: NCCL
+    jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                               process_id=process_id)
+
+
+def canonical(name):
+    """The full path of an axis name (``"rho"`` -> ``"gains.rho"``)."""
+    head = paths.split(name)[0].split(".")[0]
+    if head in ("gains", "params", "estimate", "scenario", "mismatch"):
+        if head == "mismatch" and name.partition(".")[2] not in MISMATCH:
+            raise ValueError(f"sweep axis {name!r}: expected mismatch.<factor> with factor "
+                             f"one of {MISMATCH}")
+        return name
+    return "gains." + name
+
+
+@dataclasses.dataclass(frozen=True)
+class Design:
+    """Points of a sweep: ``names`` (axis paths) and ``values`` (n, len(names))."""
+
+    names: tuple
+    values: np.ndarray
+
+    def __post_init__(self):
+        v = np.asarray(self.values, dtype=float)
+        if v.ndim != 2 or v.shape[1] != len(self.names) or v.shape[0] == 0:
+            raise ValueError(f"Design.values: expected shape (n >= 1, {len(self.names)}), "
+                             f"got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("Design.values: NaN or inf in the design points")
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"Design.names: duplicate axes in {self.names}")
+        object.__setattr__(self, "names", tuple(canonical(n) for n in self.names))
+        object.__setattr__(self, "values", v)
+
+    def __len__(self):
+        return self.values.shape[0]
+
+    def point(self, i):
+        return dict(zip(self.names, self.values[i].tolist()))
+
+
+def grid(axes):
+    """The Cartesian product of ``axes`` (name -> values); the first axis varies slowest."""
+    if not axes:
+        raise ValueError("grid: axes: expected at least one axis")
+    names = tuple(axes)
+    vals = [np.atleast_1d(np.asarray(v, dtype=float)) for v in axes.values()]
+    return Design(names, np.array(list(itertools.product(*vals)), dtype=float))
+
+
+def random(n, ranges, seed=0, log=()):
+    """A Latin-hypercube design of ``n`` points over ``ranges`` (name -> (lo, hi)); axes
+    in ``log`` are sampled uniformly in log space."""
+    from scipy.stats import qmc
+
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"random: n: expected a positive integer, got {n!r}")
+    names = tuple(ranges)
+    lo = np.array([float(ranges[k][0]) for k in names])
+    hi = np.array([float(ranges[k][1]) for k in names])
+    for k, a, b in zip(names, lo, hi):
+        if not a < b:
+            raise ValueError(f"random: ranges[{k!r}]: expected lo < hi, got ({a}, {b})")
+        if k in log and a <= 0:
+            raise ValueError(f"random: ranges[{k!r}]: a log axis needs lo > 0, got {a}")
+    u = qmc.LatinHypercube(d=len(names), seed=seed).random(n)
+    islog = np.array([k in log for k in names])
+    v = np.where(islog, np.exp(np.log(np.where(islog, lo, 1.0))
+                               + u * np.log(np.where(islog, hi / lo, np.e))),
+                 lo + u * (hi - lo))
+    return Design(names, v)
+
+
+def parse_axis(text):
+    """``"rho=6:18:5"`` (linspace START:STOP:N) or ``"KE[0]=1e4,2e4"`` (a list)."""
+    name, eq, spec = text.partition("=")
+    if not eq or not spec:
+        raise ValueError(f"sweep axis {text!r}: expected NAME=START:STOP:N or NAME=V1,V2,…")
+    try:
+        if ":" in spec:
+            a, b, n = spec.split(":")
+            vals = np.linspace(float(a), float(b), int(n))
+            if int(n) < 1:
+                raise ValueError
+        else:
+            vals = np.array([float(v) for v in spec.split(",")])
+    except ValueError:
+        raise ValueError(f"sweep axis {text!r}: expected NAME=START:STOP:N (N >= 1) or "
+                         "NAME=V1,V2,… with numbers") from None
+    return name.strip(), vals
+
+
+def check(setup, design):
+    """Every axis addresses a leaf of ``setup`` and its extreme values are accepted by the
+    leaf's dataclass (``ValueError`` naming the axis and the field)."""
+    for k, name in enumerate(design.names):
+        lo, hi = design.values[:, k].min(), design.values[:, k].max()
+        if name.startswith("mismatch."):
+            if lo <= 0:
+                raise ValueError(f"sweep axis {name!r}: expected factors > 0, got {lo}")
+            continue
+        base, i = paths.split(name)
+        old = np.asarray(paths.get(setup, base), dtype=float)
+        for v in (lo, hi):
+            try:
+                paths.put(setup, name, v if i is not None else np.full(old.shape, v))
+            except ValueError as e:
+                raise ValueError(f"sweep axis {name!r} = {v}: {e}") from None
+    if any(n.startswith("mismatch.") for n in design.names) and any(
+            n.startswith("estimate.") for n in design.names):
+        raise ValueError("sweep: mismatch.* and estimate.* axes both set the controller's "
+                         "estimate; use one or the other")
+
+
+def apply(setup, names, v):
+    """The setup at one design point ``v`` (traced; ``names`` canonical)."""
+    factors = {}
+    for k, name in enumerate(names):
+        if name.startswith("mismatch."):
+            factors[name.partition(".")[2]] = v[k]
+            continue
+        base, i = paths.split(name)
+        old = paths.get(setup, base)
+        val = v[k] if i is not None else jnp.broadcast_to(v[k], jnp.shape(old))
+        setup = paths.put_traced(setup, name, val)
+    if factors:
+        setup = setup._replace(estimate=teleop.mismatched_estimate(setup.params, **factors))
+    return setup
+
+
+@dataclasses.dataclass
+class Table:
+    """The sweep's rows (one dict per point; per-link metrics are lists)."""
+
+    rows: list
+
+    def __len__(self):
+        return len(self.rows)
+
+    def column(self, name):
+        return np.array([r[name] for r in self.rows])
+
+    def flat(self):
+        """Rows with per-link lists spread over ``<name>_1``, ``<name>_2`` columns."""
+        out = []
+        for r in self.rows:
+            f = {}
+            for k, v in r.items():
+                if isinstance(v, list):
+                    f.update({f"{k}_{j + 1}": x for j, x in enumerate(v)})
+                else:
+                    f[k] = v
+            out.append(f)
+        return out
+
+    def to_csv(self, path):
+        import csv
+
+        flat = self.flat()
+        cols = list(dict.fromkeys(k for r in flat for k in r))
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            w.writerows(flat)
+        return path
+
+    def to_json(self, path):
+        with open(path, "w") as f:
+            json.dump({"rows": self.rows}, f, indent=1)
+        return path
+
+
+def _evaluator(controller, setup, names, duration, substeps, refine, passivity, E0, supply,
+               devices):
+    """``fn(values) -> (metrics, records0, records1)`` for one chunk, jitted and sharded."""
+    def one(v, level):
+        s = apply(setup, names, v)
+        tr, rec, res = verify.member(controller, s, duration,
+                                     substeps=substeps * refine**level, E0=E0, supply=supply)
+        if level:
+            return rec
+        return dict(teleop.metrics(tr, s), ledger_residual=res), rec
+
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    base = jax.jit(jax.vmap(lambda v: one(v, 0)), in_shardings=shard, out_shardings=shard)
+    fine = (jax.jit(jax.vmap(lambda v: one(v, 1)), in_shardings=shard, out_shardings=shard)
+            if passivity else None)
+
+    def to_global(values):
+        return jax.make_array_from_callback(values.shape, shard, lambda idx: values[idx])
+
+    def fetch(tree):
+        from jax.experimental import multihost_utils
+
+        return jax.tree_util.tree_map(
+            lambda a: np.asarray(a) if a.is_fully_addressable
+            else multihost_utils.process_allgather(a, tiled=True), tree)
+
+    def fn(values):
+        g = to_global(values)
+        m, r0 = fetch(base(g))
+        r1 = fetch(fine(g)) if passivity else None
+        return m, r0, r1
+
+    return fn
+
+
+def _rows(design, lo, m, r0, r1, controller, duration, substeps, refine, n_valid):
+    steps = int(round(duration / integrate.SAMPLE_DT)) * substeps
+    recs = (r0, r1)
+    rows = []
+    for j in range(n_valid):
+        row = design.point(lo + j)
+        if "gains.rho" in row:
+            row["rho"] = row["gains.rho"]
+        row.update({k: (np.asarray(v[j]).tolist()) for k, v in m.items()})
+        row["finite"] = bool(m["finite"][j])
+        if r1 is not None:
+            if row["finite"]:
+                v = verify.judge(lambda level, e: recs[level], j, steps=steps, refine=refine,
+                                 witness={"controller": dataclasses.asdict(controller),
+                                          **design.point(lo + j), "duration": duration,
+                                          "substeps": substeps})
+                row.update(verdict=v.verdict, margin=v.margin, deficit=v.deficit,
+                           tolerance=v.tolerance)
+            else:
+                row.update(verdict=None, margin=None, deficit=None, tolerance=None)
+        rows.append(row)
+    return rows
+
+
+def _spec(controller, design, setup, duration, substeps, refine, passivity, E0, supply, chunk):
+    leaves = [np.asarray(x).tolist() for x in jax.tree_util.tree_leaves(setup)]
+    digest = hashlib.sha256(json.dumps([leaves, design.values.tolist()]).encode()).hexdigest()
+    return {"controller": dataclasses.asdict(controller), "names": list(design.names),
+            "points": len(design), "duration": duration, "substeps": substeps,
+            "refine": refine, "passivity": passivity, "E0": list(map(float, E0)),
+            "supply": supply, "chunk": chunk, "digest": digest}
+
+
+def _write_atomic(path, obj):
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(obj, f)
+    os.replace(tmp, path)
+
+
+def _progress_stderr(done, total, elapsed):
+    eta = elapsed / max(done, 1) * (total - done)
+    print(f"\rsweep: {done}/{total} points, {elapsed:.0f} s elapsed, ~{eta:.0f} s left",
+          end="\n" if done == total else "", file=sys.stderr, flush=True)
+
+
+def run(controller, design, duration, *, setup=None, chunk=256, out=None, passivity=True,
+        refine=2, substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), supply="default", devices=None,
+        progress=None, stop_after=None):
+    """Evaluate every point of ``design``; returns a ``Table``. ``chunk``: points per
+    jitted call (a multiple of the device count; the last chunk is padded);
+    ``out``: folder for the chunk files, ``spec.json``, ``sweep.csv``/``sweep.json``
+    (resumes there); ``passivity=False`` skips the refined run and the verdict;
+    ``progress(done, total, elapsed_s)`` after each chunk (``True``: a line on stderr);
+    ``stop_after``: return after that many newly computed chunks (a partial table)."""
+    if not duration > 0:
+        raise ValueError(f"sweep: duration: expected a positive time (s), got {duration!r}")
+    if not (isinstance(chunk, int) and chunk >= 1):
+        raise ValueError(f"sweep: chunk: expected a positive integer, got {chunk!r}")
+    setup = setup or teleop.make_setup(controller)
+    check(setup, design)
+    devices = list(devices or jax.devices())
+    nd = len(devices)
+    chunk = max(nd, (chunk // nd) * nd)
+    progress = _progress_stderr if progress is True else progress
+    writer = jax.process_index() == 0
+    spec = _spec(controller, design, setup, duration, substeps, refine, passivity, E0,
+                 supply, chunk)
+    if out is not None:
+        os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
+        spec_path = os.path.join(out, "spec.json")
+        if os.path.exists(spec_path):
+            with open(spec_path) as f:
+                old = json.load(f)
+            if old != spec:
+                diff = sorted(k for k in spec if old.get(k) != spec[k])
+                raise ValueError(f"sweep: out: {out!r} holds a different sweep (differs in "
+                                 f"{', '.join(diff)}); use another folder or delete it")
+        elif writer:
+            _write_atomic(spec_path, spec)
+    fn = None
+    rows, t0, computed = [], time.perf_counter(), 0
+    n_chunks = -(-len(design) // chunk)
+    for k in range(n_chunks):
+        lo, hi = k * chunk, min((k + 1) * chunk, len(design))
+        path = None if out is None else os.path.join(out, "chunks", f"{k:06d}.json")
+        if path is not None and os.path.exists(path):
+            with open(path) as f:
+                rows += json.load(f)
+        else:
+            if stop_after is not None and computed >= stop_after:
+                break
+            fn = fn or _evaluator(controller, setup, design.names, duration, substeps,
+                                  refine, passivity, E0, supply, devices)
+            vals = design.values[lo:hi]
+            pad = chunk - (hi - lo)
+            vals = np.concatenate([vals, np.repeat(vals[-1:], pad, axis=0)]) if pad else vals
+            m, r0, r1 = fn(vals)
+            new = _rows(design, lo, m, r0, r1, controller, duration, substeps, refine, hi - lo)
+            if path is not None and writer:
+                _write_atomic(path, new)
+            rows += new
+            computed += 1
+        if progress:
+            progress(len(rows), len(design), time.perf_counter() - t0)
+    table = Table(rows)
+    if out is not None and writer and len(rows) == len(design):
+        table.to_csv(os.path.join(out, "sweep.csv"))
+        table.to_json(os.path.join(out, "sweep.json"))
+    return table

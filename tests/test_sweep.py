@@ -1,0 +1,153 @@
+"""Sweeps: designs, the setup at a point, points = single simulations, chunks and resume,
+sharded = unsharded (2 CPU devices, and 2 processes over 127.0.0.1)."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from hydrojax import paths, sweep, teleop
+
+CTRL = teleop.Controller(kind="locked2")
+T = 0.05  # s: the equalities hold sample by sample; a short run keeps the test fast
+
+
+def test_grid_random_and_axis_parsing():
+    d = sweep.grid({"rho": [6.0, 12.0], "KE[0]": [1e4, 2e4, 3e4]})
+    assert d.names == ("gains.rho", "gains.KE[0]") and len(d) == 6
+    np.testing.assert_array_equal(d.values[:3, 0], 6.0)  # first axis slowest
+    r = sweep.random(64, {"rho": (1.0, 24.0), "params.valve.KQ": (0.03, 0.06)}, seed=3,
+                     log=("rho",))
+    assert r.values.shape == (64, 2)
+    assert np.all((r.values[:, 0] >= 1) & (r.values[:, 0] <= 24))
+    # Latin hypercube: one point in each of the 64 strata of every axis
+    strata = np.floor(64 * np.log(r.values[:, 0]) / np.log(24.0)).astype(int)
+    assert sorted(strata) == list(range(64))
+    np.testing.assert_array_equal(sweep.random(64, {"rho": (1.0, 24.0)}, seed=3).values,
+                                  sweep.random(64, {"rho": (1.0, 24.0)}, seed=3).values)
+    assert sweep.parse_axis("rho=6:18:3")[1].tolist() == [6.0, 12.0, 18.0]
+    assert sweep.parse_axis("mismatch.inertia=0.8,1")[1].tolist() == [0.8, 1.0]
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: sweep.parse_axis("rho"), "NAME=START:STOP:N"),
+    (lambda: sweep.parse_axis("rho=1:2:x"), "with numbers"),
+    (lambda: sweep.grid({}), "at least one axis"),
+    (lambda: sweep.Design(("rho",), np.array([[np.nan]])), "NaN"),
+    (lambda: sweep.Design(("rho", "rho"), np.ones((2, 2))), "duplicate"),
+    (lambda: sweep.random(4, {"rho": (2.0, 1.0)}), r"lo < hi"),
+    (lambda: sweep.canonical("mismatch.colour"), "mismatch.<factor>"),
+    (lambda: sweep.check(teleop.make_setup(), sweep.grid({"rhoo": [1.0]})), "no field 'rhoo'"),
+    (lambda: sweep.check(teleop.make_setup(), sweep.grid({"params.valve.KQ[7]": [1.0]})),
+     "out of range"),
+    (lambda: sweep.run(CTRL, sweep.grid({"rho": [1.0]}), -1.0), "duration"),
+])
+def test_bad_sweeps_are_refused_naming_the_field(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def test_apply_builds_the_setup_of_a_point():
+    s = teleop.make_setup(CTRL)
+    names = ("gains.rho", "params.valve.KQ[1]", "gains.BE", "mismatch.inertia")
+    got = jax.jit(lambda v: sweep.apply(s, names, v))(np.array([7.0, 0.05, 300.0, 0.9]))
+    p = paths.put(s.params, "valve.KQ[1]", 0.05)
+    want = s._replace(params=p, gains=dataclasses.replace(s.gains, rho=7.0, BE=(300.0, 300.0)),
+                      estimate=teleop.mismatched_estimate(p, inertia=0.9))
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=0)
+
+
+@pytest.fixture(scope="module")
+def small_design():
+    return sweep.grid({"rho": [6.0, 18.0], "mismatch.friction": [0.8, 1.0]})
+
+
+@pytest.fixture(scope="module")
+def small_table(small_design):
+    return sweep.run(CTRL, small_design, T, chunk=4, passivity=True)
+
+
+def test_sweep_points_equal_single_simulations(small_design, small_table):
+    s0 = teleop.make_setup(CTRL)
+    sim = jax.jit(lambda s: teleop.metrics(teleop.simulate(CTRL, s, T), s))
+    for i in (0, 3):
+        s = sweep.apply(s0, small_design.names, small_design.values[i])
+        m = sim(s)
+        row = small_table.rows[i]
+        for k in ("max_abs_coordination_error_in", "locked_force_range_N",
+                  "peak_pressure_psi", "supply_integral_min"):
+            np.testing.assert_allclose(row[k], np.asarray(m[k]), rtol=1e-12, atol=0)
+    assert all(r["verdict"] == "passive" and r["margin"] >= 0 for r in small_table.rows)
+    assert [r["rho"] for r in small_table.rows] == [6.0, 6.0, 18.0, 18.0]
+
+
+def test_chunked_sweep_resumes_to_the_same_table(tmp_path, small_design, small_table):
+    out = str(tmp_path / "sw")
+    part = sweep.run(CTRL, small_design, T, chunk=2, out=out, stop_after=1)  # "killed"
+    assert len(part) == 2 and not os.path.exists(os.path.join(out, "sweep.csv"))
+    done = sweep.run(CTRL, small_design, T, chunk=2, out=out)
+    assert done.rows == small_table.rows
+    with open(os.path.join(out, "sweep.json")) as f:
+        assert json.load(f)["rows"] == small_table.rows
+    header = open(os.path.join(out, "sweep.csv")).readline()
+    assert "max_abs_coordination_error_in_2" in header and "verdict" in header
+    with pytest.raises(ValueError, match="holds a different sweep"):
+        sweep.run(CTRL, small_design, 2 * T, chunk=2, out=out)
+
+
+_SHARDED = textwrap.dedent("""
+    import json, sys
+    import jax
+    from hydrojax import sweep, teleop
+    if len(sys.argv) > 1:
+        sweep.initialize_distributed(sys.argv[1], 2, int(sys.argv[2]))
+    c = teleop.Controller(kind="locked2")
+    d = sweep.grid({"rho": [6.0, 9.0, 12.0, 18.0]})
+    rows = sweep.run(c, d, %r, chunk=4, passivity=False).rows
+    one = sweep.run(c, d, %r, chunk=4, passivity=False, devices=jax.local_devices()[:1]).rows
+    print(json.dumps({"devices": len(jax.devices()), "rows": rows, "one": one}))
+""") % (T, T)
+
+
+def _run(args, env):
+    return subprocess.run([sys.executable, "-c", _SHARDED, *args], env=env,
+                          capture_output=True, text=True, timeout=900)
+
+
+@pytest.mark.slow
+def test_sweep_sharded_over_two_devices_equals_unsharded():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    p = _run([], env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = json.loads(p.stdout.splitlines()[-1])
+    assert out["devices"] == 2
+    assert out["rows"] == out["one"]
+
+
+@pytest.mark.slow
+def test_sweep_across_two_processes_equals_one_process():
+    import socket
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    addr = f"127.0.0.1:{port}"
+    env = dict(os.environ, XLA_FLAGS="")
+    procs = [subprocess.Popen([sys.executable, "-c", _SHARDED, addr, str(i)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (_, e) in zip(procs, outs):
+        assert p.returncode == 0, e[-2000:]
+    res = [json.loads(o.splitlines()[-1]) for o, _ in outs]
+    assert res[0]["devices"] == 2 and res[0]["rows"] == res[1]["rows"]
+    p = _run([], dict(os.environ, XLA_FLAGS=""))
+    single = json.loads(p.stdout.splitlines()[-1])["rows"]
+    assert res[0]["rows"] == single
