@@ -5,7 +5,16 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from hydrojax import controllers, environment, integrate, models, passivity, smooth, teleop  # noqa: E402,E501
+from hydrojax import (  # noqa: E402
+    controllers,
+    environment,
+    integrate,
+    models,
+    passivity,
+    smooth,
+    sweep,
+    teleop,
+)
 from hydrojax.integrate import SimulationError, Trajectory, check_finite, simulate  # noqa: E402
 from hydrojax.models.slave import SlaveState  # noqa: E402
 from hydrojax.params import (  # noqa: E402
@@ -28,5 +37,5 @@ __all__ = [
     "SlaveState", "Smoothing", "SpoolParams", "Trajectory", "ValveParams", "check_finite",
     "controllers", "default_params", "default_spool", "environment", "integrate", "models",
     "passivity",
-    "sharp", "simulate", "smooth", "teleop",
+    "sharp", "simulate", "smooth", "sweep", "teleop",
 ]

@@ -22,7 +22,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from hydrojax import smooth
+from hydrojax import linalg, smooth
 from hydrojax.models import backhoe
 from hydrojax.params import INCH, check_field, pytree_dataclass
 
@@ -112,7 +112,7 @@ class Forcing:
 
     def _series(self, t, c, s):
         wt = jnp.asarray(self.omega, dtype=float) * t
-        return jnp.cos(wt) @ jnp.asarray(c) + jnp.sin(wt) @ jnp.asarray(s)
+        return linalg.vm(jnp.cos(wt), jnp.asarray(c)) + linalg.vm(jnp.sin(wt), jnp.asarray(s))
 
 
 def depth(level, y, width):
@@ -145,14 +145,14 @@ def force(x, xd, soil, bh):
     delivered to the environment."""
     J = jax.jacfwd(lambda r: backhoe.tip_position(r, bh))(x)
     grad_u = jax.grad(lambda r: potential(r, soil, bh))(x)
-    return grad_u + damping(x, soil, bh) * (J.T @ (J @ xd))
+    return grad_u + damping(x, soil, bh) * linalg.mv(linalg.T(J), linalg.mv(J, xd))
 
 
 def dissipation(x, xd, soil, bh):
     """p'^T C p' >= 0 (W)."""
     J = jax.jacfwd(lambda r: backhoe.tip_position(r, bh))(x)
-    v = J @ xd
-    return damping(x, soil, bh) * (v @ v)
+    v = linalg.mv(J, xd)
+    return damping(x, soil, bh) * linalg.dot(v, v)
 
 
 def reference(t, op):

@@ -24,3 +24,52 @@ def solve(A, b):
         return jnp.linalg.solve(A, b)
     d = det2(A)
     return jnp.stack([A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]]) / d
+
+
+# Products of the teleoperator's small matrices, unrolled over the (2- or 3-long) contracted
+# axis: only slices, multiplies and adds, which XLA fuses with their neighbours — no
+# dot_general (XLA's CPU backend runs a vmapped batch of 2x2 dots matrix by matrix) and
+# no reduce (each one ends a fusion). docs/sweep.md measures what that buys.
+
+
+def _contract(terms, empty):
+    if not terms:
+        return empty()
+    out = terms[0]
+    for t_ in terms[1:]:
+        out = out + t_
+    return out
+
+
+def T(A):
+    """Transpose of the last two axes."""
+    return jnp.swapaxes(A, -1, -2)
+
+
+def mm(A, B):
+    """``A @ B``."""
+    return _contract([A[..., :, k, None] * B[..., None, k, :] for k in range(A.shape[-1])],
+                     lambda: jnp.zeros(A.shape[:-1] + B.shape[-1:]))
+
+
+def mv(A, x):
+    """``A @ x``."""
+    return _contract([A[..., :, k] * x[..., None, k] for k in range(A.shape[-1])],
+                     lambda: jnp.zeros(A.shape[:-1]))
+
+
+def vm(x, A):
+    """``x @ A``."""
+    return _contract([x[..., k, None] * A[..., k, :] for k in range(A.shape[-2])],
+                     lambda: jnp.zeros(A.shape[:-2] + A.shape[-1:]))
+
+
+def dot(x, y):
+    """``x @ y`` of vectors."""
+    return _contract([x[..., k] * y[..., k] for k in range(x.shape[-1])],
+                     lambda: jnp.zeros(x.shape[:-1]))
+
+
+def quad(x, A, y):
+    """``x @ A @ y``."""
+    return dot(x, mv(A, y))

@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hydrojax import environment, integrate, smooth
+from hydrojax import environment, integrate, linalg, smooth
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
 from hydrojax.params import Params, default_params, pytree_dataclass
@@ -166,7 +166,7 @@ def _bondgraph_parts(X, t, setup):
     dec = bondgraph.decomposition(X.q, X.qd, s.x, s.xd, est, g)
     Fq = bondgraph.coordination_torque(X.q, X.qd, s.x, s.xd, FL, Tq, Fe, est, g, dec)
     D = bondgraph.locked_disturbance(X.q, X.qd, s.x, s.xd, FL, Fq, est, g, dec)
-    return dict(Tq=Tq, Fe=Fe, FL=FL, dec=dec, Fq=Fq, gD=dec["Psi"].T @ D)
+    return dict(Tq=Tq, Fe=Fe, FL=FL, dec=dec, Fq=Fq, gD=linalg.mv(linalg.T(dec["Psi"]), D))
 
 
 def _rate0(X, t, setup):
@@ -236,20 +236,20 @@ def _powers(X, t, Fq, Fx, Tq, Fe, setup):
     """The LEDGER integrands (W), true parameters except the controller's own supply."""
     p, est, g = setup.params, setup.estimate, setup.gains
     s = X.slave
-    op = g.rho * X.qd @ Tq
-    env = s.xd @ Fe
+    op = g.rho * linalg.dot(X.qd, Tq)
+    env = linalg.dot(s.xd, Fe)
     ctrl = kinematic.controller_supply(X.qd, s.xv, Fq, Fx, est, g)
     Fe_tot = bondgraph.load_force_total(s.x, s.xd, Fe, p)
     if isinstance(g, bondgraph.BondgraphGains):
         dec = bondgraph.decomposition(X.q, X.qd, s.x, s.xd, p, g)
-        locked = dec["qLd"] @ (g.rho * Tq - g.alpha * Fe_tot)
+        locked = linalg.dot(dec["qLd"], g.rho * Tq - g.alpha * Fe_tot)
     else:
         locked = jnp.zeros(())
     FL = slave.load_force(s, p)
     Q1, Q2 = slave.flows(s, p)
     sm = p.smoothing
     return jnp.stack([
-        op, env, ctrl, locked, op - s.xd @ Fe_tot,
+        op, env, ctrl, locked, op - linalg.dot(s.xd, Fe_tot),
         g.rho * joystick.supply(X.qd, Fq, Tq),
         valve.supply(s.xv, Fx, s.P1, Q1, s.P2, Q2, p.valve),
         actuator.supply(s.P1, Q1, s.P2, Q2, FL, s.xd),

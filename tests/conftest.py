@@ -1,7 +1,16 @@
+import os
+
+import jax
 import numpy as np
 import pytest
 
 import hydrojax as hj
+
+# identical programs compiled by different tests (and by the fast and slow runs) are
+# compiled once: XLA's persistent cache, kept out of git
+_CACHE = os.path.join(os.path.dirname(os.path.dirname(__file__)), ".jax_cache")
+jax.config.update("jax_compilation_cache_dir", os.environ.get("HYDROJAX_JAX_CACHE", _CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 @pytest.fixture(scope="session")

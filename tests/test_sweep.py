@@ -151,3 +151,23 @@ def test_sweep_across_two_processes_equals_one_process():
     p = _run([], dict(os.environ, XLA_FLAGS=""))
     single = json.loads(p.stdout.splitlines()[-1])["rows"]
     assert res[0]["rows"] == single
+
+
+def test_cli_sweep_writes_rows_files_and_figures(tmp_path, capsys):
+    from hydrojax import cli
+
+    out = str(tmp_path / "cli")
+    rc = cli.main(["sweep", "--controller", "locked2", "--rho", "6,18", "--gains",
+                   "BE[0]=300,600", "--duration", str(T), "--chunk", "4", "--out", out,
+                   "--plot", "--json", "--quiet"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["points"] == 4 and res["axes"] == ["gains.rho", "gains.BE[0]"]
+    assert [r["rho"] for r in res["rows"]] == [6.0, 6.0, 18.0, 18.0]
+    assert all(r["verdict"] == "passive" for r in res["rows"])
+    for f in res["files"] + res["figures"]:
+        assert os.path.getsize(f) > 0
+    assert any(f.endswith("sweep_heatmap.png") for f in res["figures"])
+    assert cli.main(["sweep", "--controller", "locked2", "--rho", "6", "--gains", "rhoo=1",
+                     "--duration", str(T), "--quiet"]) == 2
+    assert "no field 'rhoo'" in capsys.readouterr().err

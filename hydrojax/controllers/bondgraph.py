@@ -55,6 +55,7 @@ import jax
 import jax.numpy as jnp
 
 from hydrojax import linalg, smooth
+from hydrojax.linalg import T, mm, mv
 from hydrojax.models import actuator, backhoe, joystick, valve
 from hydrojax.params import check_field, pytree_dataclass
 
@@ -89,7 +90,7 @@ class BondgraphGains:
 def psi_matrix(Mq, Mx, alpha, rho):
     """Psi = alpha (rho Mx^-1 Mq + alpha^2 I)^-1 (5.3), corrected (see module doc)."""
     n = Mq.shape[0]
-    return alpha * linalg.inv(rho * linalg.inv(Mx) @ Mq + alpha**2 * jnp.eye(n))
+    return alpha * linalg.inv(rho * mm(linalg.inv(Mx), Mq) + alpha**2 * jnp.eye(n))
 
 
 def decomposition(q, qd, x, xd, est, g):
@@ -108,16 +109,16 @@ def decomposition(q, qd, x, xd, est, g):
     Psi, Psid = jax.jvp(psi_of, (q, x), (qd, xd))
     ML = rho * Mq + a**2 * Mx
     A = a * Psi - I
-    ME = rho * Psi.T @ Mq @ Psi + A.T @ Mx @ A
-    PsiinvT = linalg.inv(Psi).T
+    ME = rho * mm(mm(T(Psi), Mq), Psi) + mm(mm(T(A), Mx), A)
+    PsiinvT = T(linalg.inv(Psi))
     Ed = a * qd - xd
-    qLd = qd - Psi @ Ed
+    qLd = qd - mv(Psi, Ed)
     return dict(
         Psi=Psi, Psid=Psid, PsiinvT=PsiinvT, Mq=Mq, Mx=Mx, ME=ME, ML=ML,
-        CE=rho * Psi.T @ Cq @ Psi + A.T @ Cx @ A,
-        CEL=rho * Psi.T @ Cq + a * A.T @ Cx,
+        CE=rho * mm(mm(T(Psi), Cq), Psi) + mm(mm(T(A), Cx), A),
+        CEL=rho * mm(T(Psi), Cq) + a * mm(T(A), Cx),
         CL=rho * Cq + a**2 * Cx,
-        CLE=rho * Cq @ Psi + a * Cx @ A + ML @ Psid,
+        CLE=rho * mm(Cq, Psi) + a * mm(Cx, A) + mm(ML, Psid),
         Ed=Ed, qLd=qLd,
     )
 
@@ -134,17 +135,18 @@ def coordination_torque(q, qd, x, xd, FL, Tq, Fe_env, est, g, dec=None):
     a, rho = g.alpha, g.rho
     Fe = load_force_total(x, xd, Fe_env, est)
     E = a * q - x
-    TE = Tq - (a * jnp.eye(2) - dec["PsiinvT"]) @ Fe / rho
+    TE = Tq - mv(a * jnp.eye(2) - dec["PsiinvT"], Fe) / rho
     Ed = dec["Ed"]
-    inner = (dec["CEL"] @ dec["qLd"] - (a * dec["Psi"].T - jnp.eye(2)) @ FL
+    inner = (mv(dec["CEL"], dec["qLd"]) - mv(a * T(dec["Psi"]) - jnp.eye(2), FL)
              - g.KE * E - g.BE * Ed - g.ge * smooth.sign(Ed, g.width))
-    return -TE + dec["PsiinvT"] @ inner / rho
+    return -TE + mv(dec["PsiinvT"], inner) / rho
 
 
 def locked_disturbance(q, qd, x, xd, FL, Fq, est, g, dec=None):
     """D = rho Fq + (alpha I - Psi^-T) FL - CLE E' (the qL' row's extra force)."""
     dec = decomposition(q, qd, x, xd, est, g) if dec is None else dec
-    return g.rho * Fq + (g.alpha * jnp.eye(2) - dec["PsiinvT"]) @ FL - dec["CLE"] @ dec["Ed"]
+    return (g.rho * Fq + mv(g.alpha * jnp.eye(2) - dec["PsiinvT"], FL)
+            - mv(dec["CLE"], dec["Ed"]))
 
 
 def w_signal(order, dec, xv, FL, gD, dgD, est, g):
@@ -155,8 +157,8 @@ def w_signal(order, dec, xv, FL, gD, dgD, est, g):
     delta1 = 1.0 / actuator.stiffness(a_)
     I = jnp.eye(2)
     if order == 4:
-        coupling = (linalg.inv(dec["Psi"]) - g.alpha * I) @ dec["qLd"]
+        coupling = mv(linalg.inv(dec["Psi"]) - g.alpha * I, dec["qLd"])
     else:
         coupling = -g.alpha * dec["qLd"]
     return (coupling + KT * gD + g.Kz * (FL + gD) + delta1 * dgD
-            + (I - g.alpha * dec["Psi"]) @ dec["Ed"]) / v.KQ
+            + mv(I - g.alpha * dec["Psi"], dec["Ed"])) / v.KQ

@@ -88,7 +88,7 @@ def control(q, qd, x, xd, FL, dFL, xv, fly, Tq, est, g):
 
 def controller_supply(qd, xv, Fq, Fx, est, g):
     """(3.27): s_c = -rho q'^T Fq - xv^T KQ Gamma^-1 Fx (W)."""
-    return -g.rho * qd @ Fq - jnp.sum(est.valve.KQ / est.valve.Gamma * xv * Fx)
+    return -g.rho * linalg.dot(qd, Fq) - jnp.sum(est.valve.KQ / est.valve.Gamma * xv * Fx)
 
 
 def flywheel_storage(fly, g):

@@ -117,7 +117,7 @@ def jacobian(x, p):
 def mass_matrix(x, p):
     """Mx(x) = J^T Mx(theta) J in stroke coordinates (kg)."""
     J = jacobian(x, p)
-    return J.T @ mass_matrix_joint(joint_angles(x, p), p) @ J
+    return linalg.mm(linalg.mm(linalg.T(J), mass_matrix_joint(joint_angles(x, p), p)), J)
 
 
 def coriolis_matrix(x, xd, p):
@@ -127,18 +127,18 @@ def coriolis_matrix(x, xd, p):
 
 def gravity(x, p):
     """Gr along the cylinders, J^T Gr(theta) (N)."""
-    return jacobian(x, p).T @ gravity_joint(joint_angles(x, p), p)
+    return linalg.mv(linalg.T(jacobian(x, p)), gravity_joint(joint_angles(x, p), p))
 
 
 def friction(xd, p, sm):
     """Friction force on the links along the cylinders, J^T Ff(J x') (N)."""
     J = jacobian(xd, p)
-    return J.T @ friction_joint(J @ xd, p, sm)
+    return linalg.mv(linalg.T(J), friction_joint(linalg.mv(J, xd), p, sm))
 
 
 def acceleration(x, xd, FL, Fe, p, sm):
     """x'' from (3.23): Mx x'' + Cx x' = FL - Fe - Gr + Ff."""
-    rhs = FL - Fe - gravity(x, p) + friction(xd, p, sm) - coriolis_matrix(x, xd, p) @ xd
+    rhs = FL - Fe - gravity(x, p) + friction(xd, p, sm) - linalg.mv(coriolis_matrix(x, xd, p), xd)
     return linalg.solve(mass_matrix(x, p), rhs)
 
 
@@ -159,12 +159,12 @@ def storage(x, xd, p):
 
 def supply(xd, FL, Fe):
     """s_b = x'^T (FL - Fe) (below (3.23)), Fe the external force along the cylinders."""
-    return xd @ (FL - Fe)
+    return linalg.dot(xd, FL - Fe)
 
 
 def dissipation(xd, p, sm):
     """Friction power ``-x'^T Ff >= 0`` (W)."""
-    return -xd @ friction(xd, p, sm)
+    return -linalg.dot(xd, friction(xd, p, sm))
 
 
 def tip_position(x, p):

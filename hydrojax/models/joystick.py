@@ -28,7 +28,7 @@ def coriolis_matrix(q, qd, p):
 
 def acceleration(q, qd, Fq, Tq, p):
     """qdd from (3.1)."""
-    return linalg.solve(mass_matrix(q, p), Fq + Tq - coriolis_matrix(q, qd, p) @ qd)
+    return linalg.solve(mass_matrix(q, p), Fq + Tq - linalg.mv(coriolis_matrix(q, qd, p), qd))
 
 
 def storage(q, qd, p):
@@ -38,4 +38,4 @@ def storage(q, qd, p):
 
 def supply(qd, Fq, Tq):
     """s_j = qd^T (Fq + Tq) (below (3.1))."""
-    return qd @ (Fq + Tq)
+    return linalg.dot(qd, Fq + Tq)

@@ -11,12 +11,14 @@ Coriolis entry can disagree with its mass matrix.
 import jax
 import jax.numpy as jnp
 
+from hydrojax import linalg
+
 
 def coriolis_matrix(mass_matrix, q, qd):
     """Christoffel-symbol C(q, qd) of ``mass_matrix(q)`` (n x n)."""
     dM = jax.jacfwd(mass_matrix)(q)  # dM[k, j, i] = dM_kj / dq_i
     term = dM + jnp.swapaxes(dM, 1, 2) - jnp.transpose(dM, (2, 1, 0))
-    return 0.5 * jnp.einsum("kji,i->kj", term, qd)
+    return 0.5 * jnp.sum(term * qd, axis=-1)  # term[k, j, i] qd[i]
 
 
 def mass_matrix_rate(mass_matrix, q, qd):
@@ -25,4 +27,4 @@ def mass_matrix_rate(mass_matrix, q, qd):
 
 
 def kinetic_energy(mass_matrix, q, qd):
-    return 0.5 * qd @ mass_matrix(q) @ qd
+    return 0.5 * linalg.quad(qd, mass_matrix(q), qd)

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hydrojax import linalg
 from hydrojax.models import actuator, backhoe, valve
 
 
@@ -52,7 +53,7 @@ def storage(s, params):
 
 def supply(s, Fx, Fe, params):
     """(KQ/Gamma) Fx^T xv - x'^T Fe (W)."""
-    return jnp.sum(params.valve.KQ / params.valve.Gamma * Fx * s.xv) - s.xd @ Fe
+    return jnp.sum(params.valve.KQ / params.valve.Gamma * Fx * s.xv) - linalg.dot(s.xd, Fe)
 
 
 def dissipation(s, params):

@@ -31,7 +31,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hydrojax import environment, teleop
+from hydrojax import environment, linalg, teleop
 from hydrojax.controllers import kinematic
 from hydrojax.models import actuator, backhoe, joystick, valve
 
@@ -76,9 +76,11 @@ def locked_storages(X, t, controller, setup):
     dec = info["dec"]
     E = g.alpha * X.q - X.slave.x
     delta1 = 1.0 / actuator.stiffness(est.actuator)
-    locked = (0.5 * dec["qLd"] @ dec["ML"] @ dec["qLd"] + 0.5 * jnp.sum(delta1 * info["z1"]**2)
+    locked = (0.5 * linalg.quad(dec["qLd"], dec["ML"], dec["qLd"])
+              + 0.5 * jnp.sum(delta1 * info["z1"]**2)
               + 0.5 * jnp.sum(est.valve.KQ / est.valve.Gamma * info["z"]**2))
-    coordination = 0.5 * dec["Ed"] @ dec["ME"] @ dec["Ed"] + 0.5 * jnp.sum(g.KE * E**2)
+    coordination = (0.5 * linalg.quad(dec["Ed"], dec["ME"], dec["Ed"])
+                    + 0.5 * jnp.sum(g.KE * E**2))
     return {"locked": locked, "coordination": coordination}
 
 
