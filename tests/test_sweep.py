@@ -116,6 +116,21 @@ _SHARDED = textwrap.dedent("""
 """) % (T, T)
 
 
+def _same_rows(a, b):
+    """Equal to roundoff: a batch split over devices runs a different batch size, so XLA's
+    vectorised loops may round differently (1e-12 relative; the ledger residual is itself
+    roundoff, compared absolutely)."""
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b):
+        assert ra.keys() == rb.keys()
+        for k in ra:
+            if isinstance(ra[k], (bool, str)) or ra[k] is None:
+                assert ra[k] == rb[k], k
+            else:
+                atol = 1e-11 if k == "ledger_residual" else 0.0
+                np.testing.assert_allclose(ra[k], rb[k], rtol=1e-12, atol=atol, err_msg=k)
+
+
 def _run(args, env):
     return subprocess.run([sys.executable, "-c", _SHARDED, *args], env=env,
                           capture_output=True, text=True, timeout=900)
@@ -128,7 +143,7 @@ def test_sweep_sharded_over_two_devices_equals_unsharded():
     assert p.returncode == 0, p.stderr[-2000:]
     out = json.loads(p.stdout.splitlines()[-1])
     assert out["devices"] == 2
-    assert out["rows"] == out["one"]
+    _same_rows(out["rows"], out["one"])
 
 
 @pytest.mark.slow
@@ -147,10 +162,10 @@ def test_sweep_across_two_processes_equals_one_process():
     for p, (_, e) in zip(procs, outs):
         assert p.returncode == 0, e[-2000:]
     res = [json.loads(o.splitlines()[-1]) for o, _ in outs]
-    assert res[0]["devices"] == 2 and res[0]["rows"] == res[1]["rows"]
+    assert res[0]["devices"] == 2 and res[0]["rows"] == res[1]["rows"]  # gathered to all
+    _same_rows(res[0]["rows"], res[0]["one"])
     p = _run([], dict(os.environ, XLA_FLAGS=""))
-    single = json.loads(p.stdout.splitlines()[-1])["rows"]
-    assert res[0]["rows"] == single
+    _same_rows(res[0]["rows"], json.loads(p.stdout.splitlines()[-1])["rows"])
 
 
 def test_cli_sweep_writes_rows_files_and_figures(tmp_path, capsys):
