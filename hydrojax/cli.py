@@ -457,6 +457,10 @@ def main(argv=None):
         if args.plot and not args.out:
             print("hydrojax: --plot: needs --out (the figures go there)", file=sys.stderr)
             return 2
+        if args.devices and args.coordinator:
+            print("hydrojax: --devices: a multi-process sweep uses every process's devices",
+                  file=sys.stderr)
+            return 2
         if args.chunk < 1 or args.random < 0 or args.devices < 0:
             print("hydrojax: --chunk, --random, --devices: expected non-negative integers "
                   "(--chunk >= 1)", file=sys.stderr)

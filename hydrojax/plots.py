@@ -141,8 +141,9 @@ def forces_figure(t, measured, modelled, path):
 
 
 def sweep_figures(table, design, out_dir):
-    """A sweep's figures: each metric against the first axis (one line per link, and per
-    value of a second axis when there are two), and for a 2-D grid a heatmap of the worst
+    """A sweep's figures: each metric against the first axis — one curve per link, and per
+    value of a second axis when it takes at most 6 values; otherwise (a random design)
+    points coloured by the second axis — and for a full 2-D grid a heatmap of the worst
     link's max |E| over the two axes. Returns the written paths."""
     import os
 
@@ -153,21 +154,27 @@ def sweep_figures(table, design, out_dir):
                ("peak_pressure_psi", "peak pressure (psi)", True),
                ("margin", "passivity margin (J)", False)]
     metrics = [m for m in metrics if m[0] in table.rows[0]]
-    groups = ([(None, np.ones(len(design), bool))] if len(names) == 1 else
-              [(v, design.values[:, 1] == v) for v in np.unique(design.values[:, 1])][:6])
+    second = np.unique(design.values[:, 1]) if len(names) > 1 else None
+    scatter = second is not None and len(second) > 6
+    groups = ([(None, np.ones(len(design), bool))] if second is None or scatter else
+              [(v, design.values[:, 1] == v) for v in second])
     fig, ax = plt.subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True,
                            squeeze=False)
     for a, (key, label, per_link) in zip(ax[:, 0], metrics):
         col = np.array([np.nan if r[key] is None else r[key] for r in table.rows], float)
-        for v, sel in groups:
-            order = np.argsort(x[sel])
-            tag = "" if v is None else f", {names[1]} = {v:g}"
-            if per_link:
-                for i, name in enumerate(LINKS):
-                    a.plot(x[sel][order], col[sel][order, i], "o-" if i == 0 else "s--",
-                           ms=3, label=name + tag)
-            else:
-                a.plot(x[sel][order], col[sel][order], "o-", ms=3, label=tag[2:] or None)
+        cols = [(col[:, i], name) for i, name in enumerate(LINKS)] if per_link else [(col, None)]
+        for j, (c, name) in enumerate(cols):
+            if scatter:
+                sc = a.scatter(x, c, c=design.values[:, 1], s=8, marker="os"[j], label=name)
+                continue
+            for v, sel in groups:
+                order = np.argsort(x[sel])
+                tag = ", ".join(t for t in (name, None if v is None else f"{names[1]} = {v:g}")
+                                if t)
+                a.plot(x[sel][order], c[sel][order], "o-" if j == 0 else "s--", ms=3,
+                       label=tag or None)
+        if scatter:
+            fig.colorbar(sc, ax=a, label=names[1])
         a.set_ylabel(label)
         a.grid(alpha=0.3)
     ax[0, 0].legend(fontsize=6)
@@ -176,17 +183,20 @@ def sweep_figures(table, design, out_dir):
     paths = [os.path.join(out_dir, "sweep_metrics.png")]
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
-    u0, u1 = (np.unique(design.values[:, k]) for k in (0, 1)) if len(names) == 2 else ((), ())
-    if len(names) == 2 and len(u0) * len(u1) == len(design) and len(u0) > 1 < len(u1):
-        E = np.array([max(r["max_abs_coordination_error_in"]) for r in table.rows])
-        Z = E.reshape(len(u0), len(u1))  # grid order: the first axis slowest
-        fig, a = plt.subplots(figsize=(6, 4.5))
-        m = a.pcolormesh(u1, u0, Z, shading="nearest")
-        fig.colorbar(m, ax=a, label="max |E| over links (in)")
-        a.set_xlabel(names[1])
-        a.set_ylabel(names[0])
-        fig.tight_layout()
-        paths.append(os.path.join(out_dir, "sweep_heatmap.png"))
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+    if len(names) == 2:
+        u0, u1 = np.unique(design.values[:, 0]), second
+        if len(u0) * len(u1) == len(design) and len(u0) > 1 < len(u1):
+            Z = np.full((len(u0), len(u1)), np.nan)
+            E = [max(r["max_abs_coordination_error_in"]) for r in table.rows]
+            Z[np.searchsorted(u0, design.values[:, 0]),
+              np.searchsorted(u1, design.values[:, 1])] = E
+            fig, a = plt.subplots(figsize=(6, 4.5))
+            m = a.pcolormesh(u1, u0, Z, shading="nearest")
+            fig.colorbar(m, ax=a, label="max |E| over links (in)")
+            a.set_xlabel(names[1])
+            a.set_ylabel(names[0])
+            fig.tight_layout()
+            paths.append(os.path.join(out_dir, "sweep_heatmap.png"))
+            fig.savefig(paths[-1], dpi=110)
+            plt.close(fig)
     return paths

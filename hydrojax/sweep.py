@@ -81,9 +81,10 @@ class Design:
                              f"got {v.shape}")
         if not np.all(np.isfinite(v)):
             raise ValueError("Design.values: NaN or inf in the design points")
-        if len(set(self.names)) != len(self.names):
-            raise ValueError(f"Design.names: duplicate axes in {self.names}")
-        object.__setattr__(self, "names", tuple(canonical(n) for n in self.names))
+        names = tuple(canonical(n) for n in self.names)
+        if len(set(names)) != len(names):
+            raise ValueError(f"Design.names: duplicate axes in {self.names} ({names})")
+        object.__setattr__(self, "names", names)
         object.__setattr__(self, "values", v)
 
     def __len__(self):
@@ -112,13 +113,17 @@ def random(n, ranges, seed=0, log=()):
     names = tuple(ranges)
     lo = np.array([float(ranges[k][0]) for k in names])
     hi = np.array([float(ranges[k][1]) for k in names])
+    log = {canonical(k) for k in log}
+    unknown = log - {canonical(k) for k in names}
+    if unknown:
+        raise ValueError(f"random: log: {sorted(unknown)} are not axes of the ranges")
     for k, a, b in zip(names, lo, hi):
         if not a < b:
             raise ValueError(f"random: ranges[{k!r}]: expected lo < hi, got ({a}, {b})")
-        if k in log and a <= 0:
+        if canonical(k) in log and a <= 0:
             raise ValueError(f"random: ranges[{k!r}]: a log axis needs lo > 0, got {a}")
     u = qmc.LatinHypercube(d=len(names), seed=seed).random(n)
-    islog = np.array([k in log for k in names])
+    islog = np.array([canonical(k) in log for k in names])
     v = np.where(islog, np.exp(np.log(np.where(islog, lo, 1.0))
                                + u * np.log(np.where(islog, hi / lo, np.e))),
                  lo + u * (hi - lo))
@@ -166,8 +171,14 @@ def check(setup, design):
                          "estimate; use one or the other")
 
 
-def apply(setup, names, v):
-    """The setup at one design point ``v`` (traced; ``names`` canonical)."""
+def apply(setup, names, v, model="perfect"):
+    """The setup at one design point ``v`` (traced; ``names`` canonical).
+
+    The controller's estimate follows the swept plant: ``mismatch.*`` factors give
+    ``teleop.mismatched_estimate(plant, factor=value)`` with the other factors exact (1);
+    otherwise, when ``params.*`` axes move the plant and no ``estimate.*`` axis is given,
+    the estimate is rebuilt from it as ``model`` says (``"perfect"``: the plant itself,
+    ``"imperfect"``: ``mismatched_estimate(plant)``, the thesis's (5.39) defaults)."""
     factors = {}
     for k, name in enumerate(names):
         if name.startswith("mismatch."):
@@ -178,7 +189,13 @@ def apply(setup, names, v):
         val = v[k] if i is not None else jnp.broadcast_to(v[k], jnp.shape(old))
         setup = paths.put_traced(setup, name, val)
     if factors:
-        setup = setup._replace(estimate=teleop.mismatched_estimate(setup.params, **factors))
+        exact = {f: 1.0 for f in MISMATCH}
+        setup = setup._replace(estimate=teleop.mismatched_estimate(
+            setup.params, **dict(exact, **factors)))
+    elif any(n.startswith("params.") for n in names) and not any(
+            n.startswith("estimate.") for n in names):
+        est = setup.params if model == "perfect" else teleop.mismatched_estimate(setup.params)
+        setup = setup._replace(estimate=est)
     return setup
 
 
@@ -228,7 +245,7 @@ def _evaluator(controller, setup, names, duration, substeps, refine, passivity, 
                devices):
     """``fn(values) -> (metrics, records0, records1)`` for one chunk, jitted and sharded."""
     def one(v, level):
-        s = apply(setup, names, v)
+        s = apply(setup, names, v, controller.model)
         tr, rec, res = verify.member(controller, s, duration,
                                      substeps=substeps * refine**level, E0=E0, supply=supply)
         if level:
@@ -271,7 +288,8 @@ def _rows(design, lo, m, r0, r1, controller, duration, substeps, refine, n_valid
         row.update({k: (np.asarray(v[j]).tolist()) for k, v in m.items()})
         row["finite"] = bool(m["finite"][j])
         if r1 is not None:
-            if row["finite"]:
+            fine_ok = all(np.all(np.isfinite(np.asarray(a[j]))) for a in (r1.supply, r1.storage))
+            if row["finite"] and fine_ok:
                 v = verify.judge(lambda level, e: recs[level], j, steps=steps, refine=refine,
                                  witness={"controller": dataclasses.asdict(controller),
                                           **design.point(lo + j), "duration": duration,
@@ -310,7 +328,8 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
         refine=2, substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), supply="default", devices=None,
         progress=None, stop_after=None):
     """Evaluate every point of ``design``; returns a ``Table``. ``chunk``: points per
-    jitted call (a multiple of the device count; the last chunk is padded);
+    jitted call (padded to a multiple of the device count, the last chunk to the others'
+    size);
     ``out``: folder for the chunk files, ``spec.json``, ``sweep.csv``/``sweep.json``
     (resumes there); ``passivity=False`` skips the refined run and the verdict;
     ``progress(done, total, elapsed_s)`` after each chunk (``True``: a line on stderr);
@@ -323,7 +342,6 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
     check(setup, design)
     devices = list(devices or jax.devices())
     nd = len(devices)
-    chunk = max(nd, (chunk // nd) * nd)
     progress = _progress_stderr if progress is True else progress
     writer = jax.process_index() == 0
     spec = _spec(controller, design, setup, duration, substeps, refine, passivity, E0,
@@ -343,10 +361,17 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
     fn = None
     rows, t0, computed = [], time.perf_counter(), 0
     n_chunks = -(-len(design) // chunk)
+    chunk_path = [None if out is None else os.path.join(out, "chunks", f"{k:06d}.json")
+                  for k in range(n_chunks)]
+    done = np.array([p is not None and os.path.exists(p) for p in chunk_path])
+    if jax.process_count() > 1:  # one view of the folder, or the collectives would hang
+        from jax.experimental import multihost_utils
+
+        done = np.asarray(multihost_utils.broadcast_one_to_all(done)).astype(bool)
     for k in range(n_chunks):
         lo, hi = k * chunk, min((k + 1) * chunk, len(design))
-        path = None if out is None else os.path.join(out, "chunks", f"{k:06d}.json")
-        if path is not None and os.path.exists(path):
+        path = chunk_path[k]
+        if done[k]:
             with open(path) as f:
                 rows += json.load(f)
         else:
@@ -355,7 +380,8 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
             fn = fn or _evaluator(controller, setup, design.names, duration, substeps,
                                   refine, passivity, E0, supply, devices)
             vals = design.values[lo:hi]
-            pad = chunk - (hi - lo)
+            # every call the same shape (one compile), a whole number of points per device
+            pad = chunk + (-chunk % nd) - (hi - lo)
             vals = np.concatenate([vals, np.repeat(vals[-1:], pad, axis=0)]) if pad else vals
             m, r0, r1 = fn(vals)
             new = _rows(design, lo, m, r0, r1, controller, duration, substeps, refine, hi - lo)

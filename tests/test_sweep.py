@@ -40,7 +40,8 @@ def test_grid_random_and_axis_parsing():
     (lambda: sweep.parse_axis("rho=1:2:x"), "with numbers"),
     (lambda: sweep.grid({}), "at least one axis"),
     (lambda: sweep.Design(("rho",), np.array([[np.nan]])), "NaN"),
-    (lambda: sweep.Design(("rho", "rho"), np.ones((2, 2))), "duplicate"),
+    (lambda: sweep.Design(("rho", "gains.rho"), np.ones((2, 2))), "duplicate"),
+    (lambda: sweep.random(4, {"rho": (1.0, 2.0)}, log=("alpha",)), "not axes"),
     (lambda: sweep.random(4, {"rho": (2.0, 1.0)}), r"lo < hi"),
     (lambda: sweep.canonical("mismatch.colour"), "mismatch.<factor>"),
     (lambda: sweep.check(teleop.make_setup(), sweep.grid({"rhoo": [1.0]})), "no field 'rhoo'"),
@@ -58,10 +59,23 @@ def test_apply_builds_the_setup_of_a_point():
     names = ("gains.rho", "params.valve.KQ[1]", "gains.BE", "mismatch.inertia")
     got = jax.jit(lambda v: sweep.apply(s, names, v))(np.array([7.0, 0.05, 300.0, 0.9]))
     p = paths.put(s.params, "valve.KQ[1]", 0.05)
+    exact = dict(friction=1.0, volume=1.0, flow=1.0)  # factors not swept stay exact
     want = s._replace(params=p, gains=dataclasses.replace(s.gains, rho=7.0, BE=(300.0, 300.0)),
-                      estimate=teleop.mismatched_estimate(p, inertia=0.9))
-    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=0)
+                      estimate=teleop.mismatched_estimate(p, inertia=0.9, **exact))
+    _same_tree(got, want)
+    # a swept plant carries its estimate with it: perfect model = the swept plant itself
+    got = sweep.apply(s, ("params.valve.KQ[1]",), np.array([0.05]), "perfect")
+    _same_tree(got, s._replace(params=p, estimate=p))
+    got = sweep.apply(s, ("params.valve.KQ[1]",), np.array([0.05]), "imperfect")
+    _same_tree(got, s._replace(params=p, estimate=teleop.mismatched_estimate(p)))
+    # ... unless the estimate is an axis of its own
+    got = sweep.apply(s, ("params.valve.KQ[1]", "estimate.valve.KQ[1]"), np.array([0.05, 0.04]))
+    assert float(got.params.valve.KQ[1]) == 0.05 and float(got.estimate.valve.KQ[1]) == 0.04
+
+
+def _same_tree(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=0)
 
 
 @pytest.fixture(scope="module")
@@ -92,10 +106,14 @@ def test_chunked_sweep_resumes_to_the_same_table(tmp_path, small_design, small_t
     out = str(tmp_path / "sw")
     part = sweep.run(CTRL, small_design, T, chunk=2, out=out, stop_after=1)  # "killed"
     assert len(part) == 2 and not os.path.exists(os.path.join(out, "sweep.csv"))
+    first = os.path.join(out, "chunks", "000000.json")
+    stamp = os.stat(first).st_mtime_ns
     done = sweep.run(CTRL, small_design, T, chunk=2, out=out)
-    assert done.rows == small_table.rows
+    assert os.stat(first).st_mtime_ns == stamp  # loaded, not recomputed
+    assert done.rows[:2] == part.rows
+    _same_rows(done.rows, small_table.rows)  # chunks of 2 vs one of 4: equal to roundoff
     with open(os.path.join(out, "sweep.json")) as f:
-        assert json.load(f)["rows"] == small_table.rows
+        assert json.load(f)["rows"] == done.rows
     header = open(os.path.join(out, "sweep.csv")).readline()
     assert "max_abs_coordination_error_in_2" in header and "verdict" in header
     with pytest.raises(ValueError, match="holds a different sweep"):
