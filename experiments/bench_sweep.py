@@ -27,19 +27,15 @@ CTRL = teleop.Controller(kind="locked2")
 
 
 def _batched(seconds, devices=None):
-    """``fn(values)``: final states of the closed loop at each rho of ``values``."""
+    """``fn(values)``: final states of the closed loop at each rho of ``values``, vmapped
+    and jitted (``devices``: sharded over them, as a sweep runs)."""
     setup = teleop.make_setup(CTRL)
 
     def one(v):
         s = sweep.apply(setup, ("gains.rho",), v)
         return teleop.simulate(CTRL, s, seconds).y.slave.x[-1]
 
-    if devices is None:
-        return jax.jit(jax.vmap(one))
-    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
-    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    f = jax.jit(jax.vmap(one), in_shardings=shard, out_shardings=shard)
-    return lambda v: f(jax.device_put(v, shard))
+    return jax.jit(jax.vmap(one)) if devices is None else sweep.sharded(one, devices)
 
 
 def _time(fn, arg, repeat=3):

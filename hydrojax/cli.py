@@ -190,13 +190,13 @@ def cmd_verify(args):
 
 
 def cmd_sweep(args):
-    if args.coordinator:
-        from hydrojax import sweep as _sw
+    from hydrojax import sweep  # touches no JAX backend: initialize_distributed may follow
 
-        _sw.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    if args.coordinator:
+        sweep.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     import jax
 
-    from hydrojax import plots, sweep, teleop
+    from hydrojax import plots, teleop
     from hydrojax.params import INCH
 
     t0 = time.perf_counter()
@@ -231,7 +231,7 @@ def cmd_sweep(args):
              + (f"; written to {args.out}" if args.out else "")
              + (f"; {len(bad)} not finite" if bad else ""))
     if not args.json:
-        cols = [n for n in design.names] + ["max_abs_coordination_error_in", "margin",
+        cols = list(design.names) + ["max_abs_coordination_error_in", "margin",
                                             "verdict"]
         human += "\n" + "\n".join("  ".join(f"{k}={r.get(k)}" for k in cols if k in r)
                                    for r in table.rows[:50])

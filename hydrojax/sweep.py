@@ -241,6 +241,25 @@ class Table:
         return path
 
 
+def sharded(fn, devices):
+    """``call(values) -> outputs``: ``jax.vmap(fn)`` jitted with the batch axis sharded over
+    ``devices`` (a 1-D mesh ``("batch",)``), fed from a host array (each process its own
+    shards) and gathered back to every process as numpy."""
+    from jax.experimental import multihost_utils
+
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    jitted = jax.jit(jax.vmap(fn), in_shardings=shard, out_shardings=shard)
+
+    def call(values):
+        g = jax.make_array_from_callback(values.shape, shard, lambda idx: values[idx])
+        return jax.tree_util.tree_map(
+            lambda a: np.asarray(a) if a.is_fully_addressable
+            else multihost_utils.process_allgather(a, tiled=True), jitted(g))
+
+    return call
+
+
 def _evaluator(controller, setup, names, duration, substeps, refine, passivity, E0, supply,
                devices):
     """``fn(values) -> (metrics, records0, records1)`` for one chunk, jitted and sharded."""
@@ -252,27 +271,12 @@ def _evaluator(controller, setup, names, duration, substeps, refine, passivity, 
             return rec
         return dict(teleop.metrics(tr, s), ledger_residual=res), rec
 
-    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
-    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    base = jax.jit(jax.vmap(lambda v: one(v, 0)), in_shardings=shard, out_shardings=shard)
-    fine = (jax.jit(jax.vmap(lambda v: one(v, 1)), in_shardings=shard, out_shardings=shard)
-            if passivity else None)
-
-    def to_global(values):
-        return jax.make_array_from_callback(values.shape, shard, lambda idx: values[idx])
-
-    def fetch(tree):
-        from jax.experimental import multihost_utils
-
-        return jax.tree_util.tree_map(
-            lambda a: np.asarray(a) if a.is_fully_addressable
-            else multihost_utils.process_allgather(a, tiled=True), tree)
+    base = sharded(lambda v: one(v, 0), devices)
+    fine = sharded(lambda v: one(v, 1), devices) if passivity else None
 
     def fn(values):
-        g = to_global(values)
-        m, r0 = fetch(base(g))
-        r1 = fetch(fine(g)) if passivity else None
-        return m, r0, r1
+        m, r0 = base(values)
+        return m, r0, fine(values) if passivity else None
 
     return fn
 
