@@ -36,7 +36,8 @@ def _worst(res, log):
     return max(errs)
 
 
-def main(quick=False):
+def fit_section(quick=False):
+    """One row per fit: wall time, iterations, worst identifiable parameter's error."""
     p = hj.default_params()
     cases = [
         ("inertia+friction (poses, LM)", "poses", 20.0 if quick else 60.0, inertia,
@@ -58,6 +59,11 @@ def main(quick=False):
                      "iterations": r.iterations, "wall_s": wall,
                      "wall_per_iteration_s": wall / max(r.iterations, 1),
                      "worst_identifiable_rel_error": _worst(r, log)})
+    return {"rows": rows, "total_wall_s": sum(r["wall_s"] for r in rows)}
+
+
+def main(quick=False):
+    rows = fit_section(quick)["rows"]
     print(f"{'case':<42}{'log s':>6}{'unknowns':>9}{'iter':>6}{'wall s':>8}{'worst err':>11}",
           file=sys.stderr)
     for r in rows:

@@ -132,6 +132,13 @@ def potential(x, soil, bh):
     return 0.5 * soil.k * ds**2 + 0.5 * soil.k_box * db**2 * _window(p[0], soil)
 
 
+def box_penetration(x, soil, bh):
+    """How deep (m) the bucket tip is in the buried box (0 outside it): contact detection
+    for the experiments' force analysis."""
+    p = backhoe.tip_position(x, bh)
+    return depth(soil.y_box, p[1], soil.width) * _window(p[0], soil)
+
+
 def damping(x, soil, bh):
     """Depth-scaled damping coefficient (N s/m) at the tip."""
     p = backhoe.tip_position(x, bh)

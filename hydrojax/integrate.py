@@ -7,11 +7,16 @@ commands), with ``substeps`` RK4 steps of ``dt / substeps`` per sample. States, 
 args are arbitrary pytrees. The result is jittable, vmappable, and differentiable in
 forward and reverse mode.
 
-Memory. Reverse mode through a scan stores every step's residuals. With
-``checkpoint=True`` (default) each sample (its ``substeps`` RK4 steps) is wrapped in
-``jax.checkpoint``: the backward pass stores one state per sample and recomputes the
-sub-steps, so a 30 s, 1 kHz trajectory needs O(30000 x state) memory (measured in the
-tests with XLA's memory analysis). ``checkpoint=False`` trades memory for speed.
+Memory and speed of reverse mode. A scan's backward pass stores every step's residuals.
+With ``checkpoint=True`` (default) each sample is wrapped in ``jax.checkpoint`` and so is
+each RK4 sub-step inside it: the backward pass stores one state per sample, recomputes the
+sample's sub-steps storing one state per sub-step, and differentiates each RK4 step as
+straight-line code — a 30 s, 1 kHz trajectory needs O(30000 x state) memory (measured in
+the tests with XLA's memory analysis). Checkpointing the sub-steps too is also what makes
+it fast: without it the inner loop's backward pass stacks every intermediate of 40 field
+evaluations into per-sub-step buffers, ~3x slower (``experiments/benchmarks.py``, grad).
+``checkpoint="substep"`` checkpoints only the sub-steps (O(30000 x substeps x state)
+memory, a further ~1.4x faster); ``checkpoint=False`` stores everything.
 
 Stiffness. With hose-sized volumes the hydraulic-mechanical modes sit at a few hundred
 Hz (``hydrojax info``); RK4 is stable for ``|lambda| h < 2.78``, so the 1 kHz sample
@@ -48,14 +53,22 @@ def rk4_step(field, t, y, u, args, h):
         lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, k1, k2, k3, k4)
 
 
-def advance(field, t, y, u, args, dt, substeps):
-    """Integrate one sample of length dt with ``substeps`` RK4 steps, u held."""
+def advance(field, t, y, u, args, dt, substeps, checkpoint=False):
+    """Integrate one sample of length dt with ``substeps`` RK4 steps, u held
+    (``checkpoint``: each RK4 step under ``jax.checkpoint``; module docstring)."""
     h = dt / substeps
 
     def sub(i, yi):
         return rk4_step(field, t + i * h, yi, u, args, h)
 
-    return jax.lax.fori_loop(0, substeps, sub, y)
+    return jax.lax.fori_loop(0, substeps, jax.checkpoint(sub) if checkpoint else sub, y)
+
+
+def check_checkpoint(checkpoint, where="simulate"):
+    if checkpoint not in (True, False, "substep"):
+        raise ValueError(f"{where}: checkpoint: expected True, False or 'substep', got "
+                         f"{checkpoint!r}")
+    return checkpoint is not False, checkpoint is True  # (sub-steps, samples)
 
 
 def _n_samples(inputs, n_steps):
@@ -77,16 +90,17 @@ def _n_samples(inputs, n_steps):
 
 def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_DT,
              substeps: int = SUBSTEPS, n_steps: int | None = None, t0: float = 0.0,
-             checkpoint: bool = True) -> Trajectory:
+             checkpoint: bool | str = True) -> Trajectory:
     """Integrate ``field(t, y, u, args)`` from y0 over len(inputs) samples of length dt."""
     check_step(dt, substeps)
+    ck_sub, ck_sample = check_checkpoint(checkpoint)
     n = _n_samples(inputs, n_steps)
 
     def sample(y, k_u):
         k, u = k_u
-        return advance(field, t0 + k * dt, y, u, args, dt, substeps)
+        return advance(field, t0 + k * dt, y, u, args, dt, substeps, ck_sub)
 
-    if checkpoint:
+    if ck_sample:
         sample = jax.checkpoint(sample)
 
     def body(y, k_u):

@@ -11,10 +11,13 @@ from hydrojax.params import INCH  # noqa: E402
 LINKS = ("stick", "bucket")
 
 
-def digging_figures(runs, out_dir):
-    """Figs. 7.7-7.8 analogues: scaled joystick alpha q vs backhoe x per link, and the locked
-    system force rho Tq - alpha Fe, one row per rho. ``runs``: list of (rho, traj, signals,
-    setup). Returns the written paths."""
+def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png"),
+                    force="locked_force", figs=("7.7", "7.8")):
+    """Figs. 7.3-7.8 analogues: scaled joystick alpha q vs backhoe x per link, and a force
+    per link, one row per rho. ``runs``: list of (rho, traj, signals, setup); ``force``: the
+    key of ``signals`` to plot (``"locked_force"``: rho Tq - alpha Fe, Figs. 7.6/7.8;
+    ``"Fq"``: the haptic torque, Fig. 7.4); ``figs``: the thesis figures named in the
+    titles. Returns the written paths."""
     import os
 
     paths = []
@@ -31,27 +34,29 @@ def digging_figures(runs, out_dir):
             a.grid(alpha=0.3)
     ax[0].legend(fontsize=7)
     ax[-1].set_xlabel("time (s)")
-    fig.suptitle("Displacements during digging (cf. Fig. 7.7)")
+    fig.suptitle(f"Displacements during digging (cf. Fig. {figs[0]})")
     fig.tight_layout()
-    p = os.path.join(out_dir, "displacements.png")
+    p = os.path.join(out_dir, names[0])
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)
 
+    label = {"locked_force": "ρTq − αFe (N m)", "Fq": "haptic Fq (N m)"}.get(force, force)
+    title = {"locked_force": "Locked-system force", "Fq": "Haptic torque"}.get(force, force)
     fig, ax = plt.subplots(len(runs), 1, figsize=(7, 2.6 * len(runs)), sharex=True,
                            squeeze=False)
     for r, (rho, traj, sig, _) in enumerate(runs):
         t = np.asarray(traj.t)
-        f = np.asarray(sig["locked_force"])
+        f = np.asarray(sig[force])
         for i, (name, style) in enumerate(zip(LINKS, ("-", "--"))):
-            ax[r, 0].plot(t, f[:, i], style, label=name)
-        ax[r, 0].set_ylabel(f"ρTq − αFe (N m)\nρ = {rho:g}")
+            ax[r, 0].plot(t, f[:, i], style, lw=0.9, label=name)
+        ax[r, 0].set_ylabel(f"{label}\nρ = {rho:g}")
         ax[r, 0].grid(alpha=0.3)
         ax[r, 0].legend(fontsize=7)
     ax[-1, 0].set_xlabel("time (s)")
-    fig.suptitle("Locked-system force during digging (cf. Fig. 7.8)")
+    fig.suptitle(f"{title} during digging (cf. Fig. {figs[1]})")
     fig.tight_layout()
-    p = os.path.join(out_dir, "locked_force.png")
+    p = os.path.join(out_dir, names[1])
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)

@@ -372,36 +372,50 @@ def mismatched_estimate(params, inertia=0.9, volume=1.0, flow=1.0, friction=0.8)
     return dataclasses.replace(params, backhoe=b, joystick=j, actuator=a, valve=v)
 
 
+def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
+                substeps=integrate.SUBSTEPS, fd_tau=0.0, t0=0.0, checkpoint=False):
+    """One 1 kHz sample of the closed loop as a scan body ``((X, c), k) -> ((X', c'), X')``:
+    the sampled controller (``c``: the ``fd`` filter state) held over ``substeps`` RK4
+    steps, or the continuous loop integrated over the sample (``checkpoint``: each RK4 step
+    under ``jax.checkpoint``, as ``integrate.advance``)."""
+    ctx = (controller, setup)
+    t0 = jnp.asarray(t0, dtype=float)
+
+    def body(carry, k):
+        X, c = carry
+        t = t0 + k * dt
+        if controller.continuous:
+            u = None
+        elif controller.derivative == "fd":
+            u, c = fd_control(X, t, c, setup, controller.order, dt, fd_tau)
+        else:  # exact Lie derivatives at the sample instant, held over the sample
+            u = bondgraph_exact(X, t, setup, controller.order)[:2]
+        X = integrate.advance(field, t, X, u, ctx, dt, substeps, checkpoint)
+        return (X, c), X
+
+    return body
+
+
 def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integrate.SAMPLE_DT,
              substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), fd_tau=0.0, t0=0.0,
              checkpoint=True):
     """Simulate the closed loop for ``duration`` s; returns an ``integrate.Trajectory`` of
-    ``TeleopState`` at the sample rate (jit this function with ``controller`` static)."""
+    ``TeleopState`` at the sample rate (jit this function with ``controller`` static).
+    ``checkpoint``: as ``integrate.simulate`` (True: samples and RK4 steps; "substep";
+    False)."""
     integrate.check_step(dt, substeps, "teleop.simulate")
+    ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate")
     if not duration > 0:
         raise ValueError(f"teleop.simulate: duration: expected a positive time (s), got "
                          f"{duration!r}")
     n = int(round(duration / dt))
     X0 = initial_state(setup, E0, t0)
-    ctx = (controller, setup)
-    t0 = jnp.asarray(t0, dtype=float)
-    if controller.continuous:
-        return integrate.simulate(field, X0, ctx, None, dt=dt, substeps=substeps, n_steps=n,
-                                  t0=t0, checkpoint=checkpoint)
-
-    def body(carry, k):
-        X, c = carry
-        t = t0 + k * dt
-        if controller.derivative == "fd":
-            u, c = fd_control(X, t, c, setup, controller.order, dt, fd_tau)
-        else:  # exact Lie derivatives at the sample instant, held over the sample
-            u = bondgraph_exact(X, t, setup, controller.order)[:2]
-        X = integrate.advance(field, t, X, u, ctx, dt, substeps)
-        return (X, c), X
-
-    step = jax.checkpoint(body) if checkpoint else body
+    body = sample_step(controller, setup, dt=dt, substeps=substeps, fd_tau=fd_tau, t0=t0,
+                       checkpoint=ck_sub)
+    step = jax.checkpoint(body) if ck_sample else body
     _, ys = jax.lax.scan(step, (X0, _fd_init()), jnp.arange(n))
     ys = integrate.stack_with_initial(X0, ys)
+    t0 = jnp.asarray(t0, dtype=float)
     return integrate.Trajectory(t0 + dt * jnp.arange(n + 1), ys, integrate.all_finite(ys))
 
 
@@ -441,6 +455,20 @@ def signals(traj, setup):
     out["E"] = g.alpha * traj.y.q - traj.y.slave.x
     out["supply_integral"] = traj.y.ledger[:, 0] - traj.y.ledger[:, 1]
     return out
+
+
+def haptic_torque(traj, controller, setup):
+    """Fq (N m) per sample, recomputed from the logged states: exactly the applied torque for
+    the continuous controllers and for the sampled ones with exact derivatives (held from
+    each sample instant); the ``fd`` implementation's filter state is not logged."""
+    if controller.derivative == "fd" and controller.kind != "kinematic":
+        raise ValueError("teleop.haptic_torque: controller.derivative='fd': the filtered "
+                         "differences are not logged; use derivative='exact'")
+    if controller.kind == "kinematic":
+        fn = lambda X, t: kinematic_law(X, t, setup, controller.load)[0]  # noqa: E731
+    else:
+        fn = lambda X, t: bondgraph_exact(X, t, setup, controller.order)[0]  # noqa: E731
+    return jax.vmap(fn)(traj.y, traj.t)
 
 
 def metrics(traj, setup):

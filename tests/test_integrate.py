@@ -163,6 +163,29 @@ def test_checkpointed_gradient_of_30s_fits_in_1gib(params):
     assert mem.temp_size_in_bytes < 64 * 2**20  # O(samples x state): a few MiB
 
 
+def test_checkpoint_modes_give_the_same_gradient(params):
+    """Checkpointing changes what is stored and recomputed, not the derivative."""
+    n = 60
+    s0, u = slave_demo.step_inputs(params, n)
+
+    def grad(ck):
+        def loss(p):
+            y = simulate(slave_demo.field, s0, p, u, checkpoint=ck).y
+            return jnp.sum(y.x**2) + jnp.sum((y.P1 * 1e-6) ** 2)
+        return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(params))
+
+    # compared as sensitivities to relative changes, g * p (one unit for every leaf):
+    # a leaf whose gradient cancels to ~1e-24 differs by round-off only
+    p = jax.tree_util.tree_leaves(params)
+    ref = [g * v for g, v in zip(grad(False), p)]
+    scale = max(float(np.max(np.abs(r))) for r in ref)
+    for ck in (True, "substep"):
+        for a, b in zip([g * v for g, v in zip(grad(ck), p)], ref):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13 * scale)
+    with pytest.raises(ValueError, match="checkpoint: expected True, False or 'substep'"):
+        simulate(slave_demo.field, s0, params, u, checkpoint="sample")
+
+
 @pytest.mark.slow
 def test_without_checkpoint_the_30s_gradient_needs_more(params):
     n = 30_000
@@ -174,6 +197,7 @@ def test_without_checkpoint_the_30s_gradient_needs_more(params):
         return jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis().temp_size_in_bytes
 
     assert mem(False) > 50 * mem(True)
+    assert mem(True) < mem("substep") < mem(False)  # one state per sub-step in between
 
 
 def test_vmap_over_parameters(params):

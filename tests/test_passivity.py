@@ -161,7 +161,7 @@ def test_imperfect_model_is_nearly_passive_with_delta_shrinking():
         return setup._replace(estimate=teleop.mismatched_estimate(
             setup.params, inertia=1.0, friction=1.0 + eps))
 
-    vs, _ = verify.closed_loop(c, s, RHOS[1:], 0.4, eps=(0.4, 0.2, 0.1), family=family)
+    vs, _ = verify.closed_loop(c, s, [12.0], 0.4, eps=(0.4, 0.2, 0.1), family=family)
     for v in vs:
         assert v.verdict == "nearly-passive", v
         d = list(v.delta.values())

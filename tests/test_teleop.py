@@ -239,17 +239,28 @@ def test_kinematic_load_reading_is_selectable():
         teleop.Controller(kind="kinematic", load="pressure")
 
 
-def _max_growth(flow):
-    """Largest real part of the closed loop's eigenvalues at rest (locked2, imperfect)."""
+@functools.lru_cache(maxsize=1)
+def _linearised_field():
+    """A jitted d(field)/d(state) at the initial state, the estimate an argument: one
+    compilation for every flow-gain estimate."""
     from jax.flatten_util import ravel_pytree
 
-    p = hj.default_params()
     c = teleop.Controller(kind="locked2", model="imperfect", sampled=False)
+
+    def A(s):
+        y0, unravel = ravel_pytree(teleop.initial_state(s))
+        f = lambda y: ravel_pytree(teleop.field(jnp.asarray(0.0), unravel(y), None, (c, s)))[0]  # noqa: E731
+        return jax.jacfwd(f)(y0)
+
+    return c, jax.jit(A)
+
+
+def _max_growth(flow):
+    """Largest real part of the closed loop's eigenvalues at rest (locked2, imperfect)."""
+    p = hj.default_params()
+    c, A = _linearised_field()
     est = teleop.mismatched_estimate(p, inertia=1.0, volume=1.0, flow=flow, friction=1.0)
-    s = teleop.make_setup(c, estimate=est)
-    y0, unravel = ravel_pytree(teleop.initial_state(s))
-    f = lambda y: ravel_pytree(teleop.field(jnp.asarray(0.0), unravel(y), None, (c, s)))[0]  # noqa: E731
-    A = np.asarray(jax.jit(jax.jacfwd(f))(y0))[:14, :14]  # without flywheel and ledger
+    A = np.asarray(A(teleop.make_setup(c, estimate=est)))[:14, :14]  # no flywheel, ledger
     return float(np.max(np.linalg.eigvals(A).real))
 
 

@@ -1,0 +1,35 @@
+"""What every experiment script shares: the output folder and JSON writing."""
+
+import json
+import math
+import os
+import sys
+
+OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "out")
+
+
+def _clean(obj):
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _clean(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None  # JSON has no inf/nan; null says "not a number" explicitly
+    return obj
+
+
+def write_json(name, obj, out_dir=OUT):
+    """``out_dir/name.json`` (NaN/inf as null); prints it on stdout; returns the path."""
+    os.makedirs(out_dir, exist_ok=True)
+    path = os.path.join(out_dir, f"{name}.json")
+    obj = _clean(obj)
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=2)
+    print(json.dumps(obj))
+    return path
+
+
+def log(msg):
+    print(msg, file=sys.stderr, flush=True)

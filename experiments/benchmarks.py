@@ -1,0 +1,392 @@
+"""Everything measured side by side in one process: ``python -m experiments.benchmarks
+[--json] [--quick] [--only SECTION ...]``.
+
+Sections (each a function below returning a JSON-ready dict):
+
+``forward``  the full closed loop (kinematic controller of ch. 4, the continuous-time
+             teleoperator: joystick, flywheel, valves, compressible actuators, backhoe,
+             operator, soil and box; 30 s of digging logged at 1 kHz) with hydrojax's RK4
+             at the fewest sub-steps per sample reaching the stated ACCURACY, against
+             scipy ``solve_ivp`` (RK45, LSODA, Radau; the jitted right-hand side — and
+             for the implicit ones its jitted ``jacfwd`` — called from scipy, tolerances
+             scaled per state component) and diffrax (the same fixed-step classical RK4,
+             ``SaveAt`` the samples). Accuracy: the max over samples and state components
+             of the error relative to each component's range, against a reference
+             (hydrojax RK4 at 80 sub-steps, checked against 40); each scipy method is
+             given the loosest ``rtol`` in 1e-3 ... 1e-10 that reaches the same accuracy.
+``batch``    time per trajectory for batch 1 ... 256 (``bench_sweep.batch_section``).
+``devices``  1 -> 2 CPU devices at batch 256 (``bench_sweep.devices_section``).
+``grad``     gradient of a 30 s output-error loss of the hydraulic slave (valve commands
+             in, strokes and pressures out) w.r.t. every parameter leaf, reverse mode over
+             the forward run; the forward-mode Jacobian of the residuals; XLA's buffer
+             sizes (arguments + outputs + temporaries) with and without checkpointing.
+``fit``      wall time of the identification fits (``bench_fit.fit_section``).
+``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop times the
+             samples, over the measured batch time, against this machine's FP64 peak.
+
+``--quick``: 0.5 s runs (2 s for grad), shorter logs, batch sizes 1, 16, 256; under 2
+minutes on 2 cores. Quote ratios, not times: the machines are shared.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+import hydrojax as hj
+from experiments import bench_fit, bench_sweep
+from experiments._common import OUT, log
+from hydrojax import integrate, slave_demo, teleop
+
+SECTIONS = ("forward", "batch", "devices", "grad", "fit", "flops")
+RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
+
+
+def _best(fn, *a, repeat=3):
+    jax.block_until_ready(fn(*a))  # compile + warm-up
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*a))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+# --- forward ---------------------------------------------------------------------------------
+
+
+def _physical(X):
+    """The states compared for accuracy (not the ledger integrals)."""
+    s = X.slave
+    return [X.q, X.qd, s.x, s.xd, s.P1, s.P2, s.xv, X.fly]
+
+
+def rel_error(Y, Yref):
+    """max over samples and components of |Y - Yref| / range(Yref) (per component)."""
+    worst = 0.0
+    for a, b in zip(_physical(Y), _physical(Yref)):
+        a, b = np.asarray(a).reshape(len(a), -1), np.asarray(b).reshape(len(b), -1)
+        scale = np.maximum(np.ptp(b, axis=0), np.max(np.abs(b), axis=0) * 1e-6 + 1e-300)
+        worst = max(worst, float(np.max(np.abs(a - b) / scale)))
+    return worst
+
+
+class _Timeout(Exception):
+    pass
+
+
+def _scipy_runs(ctrl, setup, seconds, target, cap_s):
+    from scipy.integrate import solve_ivp
+
+    X0 = teleop.initial_state(setup)
+    y0, unravel = ravel_pytree(X0)
+    ctx = (ctrl, setup)
+    flat = jax.jit(lambda t, y: ravel_pytree(teleop.field(t, unravel(y), None, ctx))[0])
+    jac = jax.jit(jax.jacfwd(lambda t, y: ravel_pytree(
+        teleop.field(t, unravel(y), None, ctx))[0], argnums=1))
+    ts = np.arange(int(round(seconds / integrate.SAMPLE_DT)) + 1) * integrate.SAMPLE_DT
+    flat(0.0, y0).block_until_ready()
+    jac(0.0, y0).block_until_ready()
+    unravel_batch = jax.vmap(unravel)
+    # per-component scale for atol: each state's range along the reference (a careful
+    # user's choice, and a generous one to scipy)
+    scale = np.asarray(ravel_pytree(jax.tree_util.tree_map(
+        lambda a: jnp.maximum(jnp.ptp(a, axis=0), 1e-9 + 1e-6 * jnp.max(jnp.abs(a), axis=0)),
+        target["ref"]))[0])
+    rows = {}
+    for method in ("RK45", "LSODA", "Radau"):
+        tried = []
+        for rtol in RTOLS:
+            deadline = time.perf_counter() + cap_s
+            calls = [0]
+
+            def fun(t, y, calls=calls, deadline=deadline):
+                calls[0] += 1
+                if time.perf_counter() > deadline:
+                    raise _Timeout
+                return np.asarray(flat(t, y))
+
+            def jfun(t, y):
+                return np.asarray(jac(t, y))
+
+            t0 = time.perf_counter()
+            try:
+                kw = {"jac": jfun} if method != "RK45" else {}
+                sol = solve_ivp(fun, (0.0, ts[-1]), np.asarray(y0), method=method, t_eval=ts,
+                                rtol=rtol, atol=rtol * scale, **kw)
+                wall = time.perf_counter() - t0
+                ok = sol.status == 0 and sol.y.shape[1] == len(ts)
+                err = rel_error(unravel_batch(jnp.asarray(sol.y.T)), target["ref"]) if ok \
+                    else np.inf
+            except _Timeout:
+                wall, err, ok = np.inf, np.inf, False
+            tried.append({"rtol": rtol, "s": wall, "rel_error": err, "rhs_calls": calls[0]})
+            if not np.isfinite(wall) or err <= target["rel_error"]:
+                break
+        good = [r for r in tried if r["rel_error"] <= target["rel_error"]]
+        rows[method] = {"s": good[0]["s"] if good else None, "tried": tried,
+                        "reached_accuracy": bool(good)}
+    return rows
+
+
+class _RK4:
+    """diffrax's classical RK4 (the tableau of hydrojax.integrate.rk4_step)."""
+
+    @staticmethod
+    def make():
+        from typing import ClassVar
+
+        import diffrax as dfx
+
+        class RK4(dfx.AbstractERK):
+            tableau: ClassVar[dfx.ButcherTableau] = dfx.ButcherTableau(
+                c=np.array([0.5, 0.5, 1.0]), b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
+                b_error=np.zeros(4),
+                a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])))
+            interpolation_cls: ClassVar = dfx.ThirdOrderHermitePolynomialInterpolation.from_k
+
+            def order(self, terms):
+                return 4
+
+        return RK4()
+
+
+def _diffrax_fn(ctrl, setup, seconds, substeps):
+    import diffrax as dfx
+
+    n = int(round(seconds / integrate.SAMPLE_DT))
+    ts = jnp.arange(n + 1) * integrate.SAMPLE_DT
+    ctx = (ctrl, setup)
+    term = dfx.ODETerm(lambda t, y, args: teleop.field(t, y, None, ctx))
+    solver = _RK4.make()
+
+    def run(X0):
+        sol = dfx.diffeqsolve(term, solver, t0=0.0, t1=ts[-1],
+                              dt0=integrate.SAMPLE_DT / substeps, y0=X0,
+                              saveat=dfx.SaveAt(ts=ts),
+                              stepsize_controller=dfx.ConstantStepSize(),
+                              max_steps=n * substeps + 16)
+        return sol.ys
+
+    return jax.jit(run)
+
+
+ACCURACY = 1e-4  # stated accuracy of the forward comparison (relative to each state's range)
+
+
+def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY):
+    ctrl = teleop.Controller(kind="kinematic")
+    setup = teleop.make_setup(ctrl)
+
+    def sim(substeps):
+        return jax.jit(lambda s: teleop.simulate(ctrl, s, seconds, substeps=substeps).y)
+
+    R = 8 * integrate.SUBSTEPS
+    log(f"forward: {seconds:g} s closed loop, references at {R // 2} and {R} sub-steps ...")
+    ref = jax.block_until_ready(sim(R)(setup))
+    ref_check = rel_error(sim(R // 2)(setup), ref)
+    # the fewest sub-steps per 1 ms sample that reach the stated accuracy
+    for S in (2, 3, 4, 5, 6, 8, 10, 16, 20):
+        run = sim(S)
+        hj_err = rel_error(run(setup), ref)
+        if hj_err <= accuracy:
+            break
+    hj_s = _best(run, setup)
+    log(f"forward: hydrojax {hj_s:.3f} s, rel error {hj_err:.2e}; diffrax ...")
+    try:
+        dfx_run = _diffrax_fn(ctrl, setup, seconds, S)
+        X0 = teleop.initial_state(setup)
+        dfx_s = _best(dfx_run, X0)
+        dfx_err = rel_error(dfx_run(X0), ref)
+    except ImportError:
+        dfx_s = dfx_err = None
+    log("forward: scipy solve_ivp (RK45, LSODA, Radau) ...")
+    sp = _scipy_runs(ctrl, setup, seconds, {"ref": ref, "rel_error": max(hj_err, accuracy)},
+                     cap_s)
+    times = [r["s"] for r in sp.values() if r["s"] is not None]
+    best = min(times) if times else None
+    return {"seconds": seconds, "samples_hz": 1 / integrate.SAMPLE_DT, "substeps": S,
+            "stated_accuracy": accuracy,
+            "controller": "kinematic (continuous-time closed loop)",
+            "accuracy": "max |y - y_ref| / range(y_ref) over samples and physical states",
+            "reference": f"hydrojax RK4, {R} sub-steps", "reference_check": ref_check,
+            "hydrojax_s": hj_s, "hydrojax_rel_error": hj_err,
+            "diffrax_s": dfx_s, "diffrax_rel_error": dfx_err,
+            "scipy": sp, "scipy_best_s": best,
+            "scipy_best_method": min((k for k in sp if sp[k]["s"] is not None),
+                                     key=lambda k: sp[k]["s"], default=None),
+            "speedup_vs_scipy": None if best is None else best / hj_s,
+            "speedup_vs_scipy_is_lower_bound": not all(r["reached_accuracy"]
+                                                       for r in sp.values()),
+            "ratio_vs_diffrax": None if dfx_s is None else hj_s / dfx_s}
+
+
+# --- grad --------------------------------------------------------------------------------------
+
+
+def _buffers_gib(compiled):
+    m = compiled.memory_analysis()
+    total = (m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes
+             - m.alias_size_in_bytes)
+    return total / 2**30
+
+
+def grad_section(seconds=30.0):
+    p = hj.default_params()
+    n = int(round(seconds / integrate.SAMPLE_DT))
+    s0, u = slave_demo.step_inputs(p, n)
+
+    def outputs(params, ck=True):
+        y = hj.simulate(slave_demo.field, s0, params, u, checkpoint=ck).y
+        return jnp.concatenate([y.x / hj.params.INCH, y.P1 / hj.params.PSI,
+                                y.P2 / hj.params.PSI], axis=1)
+
+    data = jax.jit(outputs)(p) * 1.01  # any log: the cost does not depend on it
+
+    def loss(params, ck=True):
+        return 0.5 * jnp.mean((outputs(params, ck) - data) ** 2)
+
+    leaves = [x for x in jax.tree_util.tree_leaves(p) if jnp.issubdtype(
+        jnp.asarray(x).dtype, jnp.floating)]
+    n_params = int(sum(np.size(x) for x in leaves))
+    log(f"grad: {seconds:g} s slave, {n_params} parameters: forward, reverse, jacfwd ...")
+    fwd = jax.jit(loss)
+    t_fwd = _best(fwd, p)
+    rev = jax.jit(jax.grad(loss))
+    t_rev = _best(rev, p, repeat=2)
+    resid = lambda params: jnp.ravel(outputs(params) - data)  # noqa: E731
+    jf = jax.jit(jax.jacfwd(resid))
+    t_jf = _best(jf, p, repeat=1)
+    mem = {ck: _buffers_gib(jax.jit(jax.grad(lambda q, ck=ck: loss(q, ck))).lower(p).compile())
+           for ck in (True, False)}
+    g = rev(p)
+    return {"seconds": seconds, "samples": n, "parameters": n_params,
+            "forward_s": t_fwd, "reverse_s": t_rev, "reverse_over_forward": t_rev / t_fwd,
+            "jacfwd_s": t_jf, "jacfwd_over_forward": t_jf / t_fwd,
+            "peak_mem_gib_checkpoint": mem[True], "peak_mem_gib_no_checkpoint": mem[False],
+            "gradient_finite": bool(all(np.all(np.isfinite(x))
+                                        for x in jax.tree_util.tree_leaves(g)))}
+
+
+# --- flops -------------------------------------------------------------------------------------
+
+
+def fp64_peak_gflops(fma_units=2):
+    """cores x GHz x FP64 lanes (8 with AVX-512, 4 with AVX2) x 2 (FMA) x FMA units per core
+    (2 on most Xeon Scalable parts: an assumption, stated in the output)."""
+    flags = open("/proc/cpuinfo").read() if os.path.exists("/proc/cpuinfo") else ""
+    lanes = 8 if "avx512f" in flags else 4 if "avx2" in flags else 2
+    mhz = [float(line.split(":")[1]) for line in flags.splitlines() if line.startswith("cpu MHz")]
+    ghz = (max(mhz) if mhz else 2000.0) / 1000
+    cores = os.cpu_count() or 1
+    return {"cores": cores, "ghz": ghz, "fp64_lanes": lanes, "fma_units_assumed": fma_units,
+            "peak_gflops": cores * ghz * lanes * 2 * fma_units}
+
+
+def flops_section(seconds=1.0, batch=256):
+    ctrl = bench_sweep.CTRL
+    setup = teleop.make_setup(ctrl)
+    vals = jnp.linspace(6.0, 18.0, batch)
+
+    def one_sample(rho):  # one scan body of teleop.simulate, per point
+        s = hj.sweep.apply(setup, ("gains.rho",), rho[None])
+        X0 = teleop.initial_state(s)
+        return teleop.sample_step(ctrl, s)((X0, teleop._fd_init()), 0)[1]
+
+    cost = jax.jit(jax.vmap(one_sample)).lower(vals).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    n = int(round(seconds / integrate.SAMPLE_DT))
+    t = _best(bench_sweep._batched(seconds), vals.reshape(batch, 1))
+    flops = float(cost["flops"]) * n
+    peak = fp64_peak_gflops()
+    return {"batch": batch, "seconds": seconds, "flops_per_sample_batch": float(cost["flops"]),
+            "flops": flops, "s": t, "achieved_gflops": flops / t / 1e9, **peak,
+            "fraction_of_peak": flops / t / 1e9 / peak["peak_gflops"],
+            "note": "flops of the initial-state construction are included in the per-sample "
+                    "count (one-off, small); XLA counts a transcendental as one flop"}
+
+
+# --- driver ------------------------------------------------------------------------------------
+
+
+def run(sections=SECTIONS, quick=False):
+    out = {"quick": quick, "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
+    T = 0.5 if quick else 30.0
+    for name in sections:
+        t0 = time.perf_counter()
+        if name == "forward":
+            out[name] = forward_section(T, cap_s=60.0 if quick else 900.0)
+        elif name == "batch":
+            out[name] = bench_sweep.batch_section(T if quick else 1.0,
+                                                  (1, 16, 256) if quick else (1, 4, 16, 64, 256))
+        elif name == "devices":
+            out[name] = bench_sweep.devices_section(T if quick else 1.0)
+        elif name == "grad":
+            out[name] = grad_section(2.0 if quick else 30.0)
+        elif name == "fit":
+            out[name] = bench_fit.fit_section(quick)
+        elif name == "flops":
+            out[name] = flops_section(T if quick else 1.0)
+        out[name]["section_wall_s"] = time.perf_counter() - t0
+        log(f"{name}: done in {out[name]['section_wall_s']:.1f} s")
+    return out
+
+
+GOALS = [("forward", "speedup_vs_scipy", ">=", 50), ("forward", "ratio_vs_diffrax", "<=", 1.0),
+         ("batch", "per_traj_speedup_at_256", ">=", 30), ("devices", "scaling_1_to_2", ">=", 1.7),
+         ("grad", "reverse_over_forward", "<=", 4), ("grad", "peak_mem_gib_checkpoint", "<=", 1)]
+
+
+def goals(out):
+    rows = []
+    for sec, key, op, goal in GOALS:
+        v = out.get(sec, {}).get(key)
+        met = None if v is None else (v >= goal if op == ">=" else v <= goal)
+        rows.append({"section": sec, "quantity": key, "value": v, "goal": f"{op} {goal}",
+                     "met": met})
+    return rows
+
+
+def table(out):
+    lines = [f"{'section':<9}{'quantity':<28}{'value':>12}  goal      met"]
+    for r in goals(out):
+        v = "—" if r["value"] is None else f"{r['value']:.3g}"
+        lines.append(f"{r['section']:<9}{r['quantity']:<28}{v:>12}  {r['goal']:<9} "
+                     f"{'—' if r['met'] is None else 'yes' if r['met'] else 'NO'}")
+    if "fit" in out:
+        lines.append(f"{'fit':<9}{'total_wall_s':<28}{out['fit']['total_wall_s']:>12.3g}")
+    if "flops" in out:
+        f = out["flops"]
+        lines.append(f"{'flops':<9}{'achieved_gflops':<28}{f['achieved_gflops']:>12.3g}  "
+                     f"of {f['peak_gflops']:.0f} peak ({100 * f['fraction_of_peak']:.2f} %)")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    ap.add_argument("--quick", action="store_true", help="CI-sized runs (< 2 min)")
+    ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
+    a = ap.parse_args(argv)
+    out = run(a.only, a.quick)
+    out["goals"] = goals(out)
+    os.makedirs(a.out, exist_ok=True)
+    with open(os.path.join(a.out, "benchmarks_quick.json" if a.quick else "benchmarks.json"),
+              "w") as f:
+        json.dump(out, f, indent=2)
+    print(table(out), file=sys.stderr)
+    if a.json:
+        print(json.dumps(out))
+    return out
+
+
+if __name__ == "__main__":
+    main()

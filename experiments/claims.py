@@ -1,0 +1,242 @@
+"""The results section of README.md and docs/results.md, generated from the JSON files the
+experiment scripts and the benchmarks write under experiments/out/ (never typed by hand).
+
+Each thesis claim is set beside the simulated number, with a verdict computed from the
+numbers by the rule stated in its row, and — where they disagree — the reason (the
+findings of docs/teleoperation.md). Run after the scripts (``python -m experiments``
+runs them all, then this): ``python -m experiments.claims [--check]``; ``--check`` exits 1
+if README.md or docs/results.md is not what the JSON files give.
+"""
+
+import json
+import os
+import re
+import sys
+
+from experiments._common import OUT
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BEGIN, END = "<!-- results:begin (python -m experiments.claims) -->", "<!-- results:end -->"
+RINGING = 8  # local extrema in the 1.1 s contact window: >= 4 cycles of a mode
+LINKS = ("stick", "bucket")
+
+
+def _load(name, out_dir):
+    path = os.path.join(out_dir, f"{name}.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def _g(x):
+    return "—" if x is None else f"{x:.2g}"
+
+
+def _links(v, fmt=_g):
+    return " / ".join(fmt(x) for x in v)
+
+
+def _maxE(res):
+    return max(max(r["max_abs_coordination_error_in"]) for r in res["runs"])
+
+
+def _range_over(run, T):
+    s = run["series_100hz"]
+    rows = [f for t, f in zip(s["t"], s["locked_force"]) if t <= T + 1e-9]
+    return [max(f[i] for f in rows) - min(f[i] for f in rows) for i in range(2)]
+
+
+def _extrema(res, key):
+    vals = [x for r in res["runs"] for x in r[key] if x is not None]
+    return max(vals) if vals else None
+
+
+def claims(out_dir=OUT):
+    """Rows (claim, source, thesis, simulated, verdict, why) from whatever JSON exists."""
+    rows = []
+    v = _load("fig3_5_valve_bode", out_dir)
+    if v:
+        bw = [link["bandwidth_hz"] for link in v["links"]]
+        mis = max(link["max_abs_dB_misfit"] for link in v["links"])
+        rows.append(("valve bandwidth U → xv", "§7.1, Fig. 3.5", "≈ 50 Hz",
+                     f"{_links(bw)} Hz (fitted, stick / bucket)",
+                     "agrees" if all(30 <= b <= 70 for b in bw) else "differs",
+                     "Table 3.1's Ω1; recovered from a PRBS test to "
+                     f"{max(link['Omega1_rel_error'] for link in v['links']):.1%}"))
+        rows.append(("first-order valve model fits the response", "Fig. 3.5",
+                     "fit close to data", f"max misfit {mis:.2g} dB over the excited band",
+                     "agrees" if mis < 3 else "differs",
+                     "synthetic data (no measured valve response is available)"))
+    f = _load("fig3_7_pose_forces", out_dir)
+    if f:
+        res, sig = max(f["rms_residual_N"]), f["force_noise_N"]
+        rows.append(("modelled load forces match measured ones across poses", "Fig. 3.7",
+                     "close agreement", f"residual RMS {_links(f['rms_residual_N'])} N against "
+                     f"{sig:g} N sensor noise (R² {_links(f['r2'], lambda x: f'{x:.2f}')}, "
+                     f"{len(f['poses_strokes_in'])} poses)",
+                     "agrees" if res <= 1.2 * sig else "differs",
+                     "the model explains the forces down to the load-cell noise; R² is bounded "
+                     "by the light arm's ≈ 10 N RMS forces. Synthetic poses test, inertia and "
+                     "friction fitted from 30 % off; the boom (locked) has no counterpart"))
+    kin, l4, l2 = (_load(n, out_dir) for n in ("fig7_3_kinematic", "fig7_5_locked4",
+                                              "fig7_7_locked2"))
+    why_small = ("no sensor noise, quantisation, valve deadband or structural modes in the "
+                 "simulation (docs/teleoperation.md, finding 3)")
+    for res, bound, src, label in ((kin, 0.5, "§7.2, Fig. 7.3", "kinematic"),
+                                   (l4, 0.1, "§7.3.1, Fig. 7.5", "4th-order locked"),
+                                   (l2, 0.01, "§7.3.2, Fig. 7.7", "2nd-order locked")):
+        if not res:
+            continue
+        e = _maxE(res)
+        rows.append((f"max coordination error, {label}", src, f"within {bound:g} in",
+                     f"{e:.2g} in", "agrees (bound)" if e <= bound else "differs",
+                     "round-off: from E(0) = 0 the exact continuous-time law keeps the "
+                     "coordination dynamics (5.13) identically (finding 1)" if e < 1e-10 else
+                     f"{bound / e:.0f}× below the bound: {why_small}"
+                     if e <= bound / 10 else "" if e <= bound else
+                     "above the experiment's bound although the simulation lacks the real "
+                     "rig's error sources: a regression to investigate"))
+    if kin and l4 and l2:
+        e = {"kinematic": _maxE(kin), "4th": _maxE(l4), "2nd": _maxE(l2)}
+        order = " > ".join(sorted(e, key=e.get, reverse=True))
+        rows.append(("coordination ranks kinematic > 4th > 2nd", "ch. 7", "kinematic > 4th > 2nd",
+                     order, "agrees" if order == "kinematic > 4th > 2nd" else "differs",
+                     "" if order == "kinematic > 4th > 2nd" else
+                     "the 4th-order law runs here as the exact continuous-time law (it "
+                     "cannot be sampled at 1 kHz with this plant: finding 1), so (5.13) holds "
+                     "to round-off; the 2nd-order one is sampled at 1 kHz"))
+    if l4 and l2:
+        T = min(l4["duration_s"], l2["duration_s"])
+        ratios = []
+        for r4, r2 in zip(l4["runs"], l2["runs"]):
+            a, b = _range_over(r4, T), _range_over(r2, T)
+            ratios += [b[i] / a[i] for i in range(2) if a[i] > 0]
+        lo, hi = min(ratios), max(ratios)
+        rows.append(("locked-force range, 2nd-order / 4th-order", "§7.3.2, Figs. 7.6, 7.8",
+                     "≈ 20 %", f"{lo:.0%} … {hi:.0%} (links × ρ = 12, 18; first {T:g} s)",
+                     "agrees" if 0.1 <= lo and hi <= 0.4 else "differs",
+                     "" if 0.1 <= lo and hi <= 0.4 else
+                     "the 4th-order haptics here are dominated by the valve's fictitious "
+                     "damping reflected through Ψ⁻ᵀΨ⁻¹ (finding 1), not by the thesis's "
+                     "inertial feel"))
+    if kin:
+        n = _extrema(kin, "haptic_extrema")
+        rows.append(("haptic torque oscillates on box contact, kinematic", "§7.2, Fig. 7.4",
+                     "severe oscillation", "no contact" if n is None else
+                     f"{n} extrema in the contact window (ringing ≥ {RINGING})",
+                     "—" if n is None else "agrees" if n >= RINGING else "differs",
+                     "" if n is None or n >= RINGING else
+                     "the thesis blames the neglected fluid compliance; here the passified "
+                     "valves' pressure feedback damps the stiff, light plant's hydraulic "
+                     "modes (257/648 Hz, `hydrojax info`) and there is no structural mode, "
+                     "so contact excites no ringing the operator would feel"))
+    for res, src, label in ((l4, "§7.3.1, Fig. 7.6", "4th-order"),
+                            (l2, "§7.3.2, Fig. 7.8", "2nd-order")):
+        if not res:
+            continue
+        n = _extrema(res, "locked_force_extrema")
+        rows.append((f"no oscillation of the locked-system force on contact, {label}", src,
+                     "none", "no contact" if n is None else
+                     f"{n} extrema in the contact window (ringing ≥ {RINGING})",
+                     "—" if n is None else "agrees" if n < RINGING else "differs",
+                     f"the operator model does not reach the box in the {res['duration_s']:g} s"
+                     " run" + (": the 4th-order haptics are very viscous (the valve's "
+                               "fictitious damping reflected through Ψ⁻ᵀΨ⁻¹, finding 1)"
+                               if label == "4th-order" else "") if n is None else
+                     "" if n < RINGING else
+                     "the locked-system force rings: the designed dynamics are not met at "
+                     "contact (check the sampled law's stability, finding 1)"))
+    sw = _load("rho_sweep", out_dir)
+    if sw:
+        def verdicts(case):
+            return sorted({str(r.get("verdict")) for r in case["rows"]})
+
+        proved = {k: c for k, c in sw["cases"].items() if not c["sampled"]}
+        ok = all(set(verdicts(c)) <= {"passive"} for c in proved.values())
+        desc = "; ".join(f"{k} ({len(c['rows'])} ρ in {min(c['rho']):g} … {max(c['rho']):g}, "
+                         f"{c['duration_s']:g} s): {', '.join(verdicts(c))}"
+                         for k, c in proved.items())
+        rows.append(("passive for every power scaling ρ (the continuous-time designs)",
+                     "theorems 1, 4", "passive for all ρ", desc,
+                     "agrees" if ok else "differs",
+                     "verdicts of `hydrojax.passivity` (base and step/2 runs)" if ok else
+                     "see docs/passivity.md"))
+        impl = {k: c for k, c in sw["cases"].items() if c["sampled"]}
+        if impl:
+            desc = "; ".join(f"{k}: {', '.join(verdicts(c))}" for k, c in impl.items())
+            bad = any(set(verdicts(c)) - {"passive"} for c in impl.values())
+            rows.append(("the 1 kHz sampled-data 2nd-order law, same test", "§7.3.2 (as run)",
+                         "(not claimed)", desc, "—",
+                         "holding the valve law over 1 ms leaves the z-rows of (5.32) "
+                         "unenforced between samples: the deficit grows with ρ while the loop "
+                         "still coordinates (docs/passivity.md)" if bad else ""))
+    return rows
+
+
+def _bench(out_dir):
+    b = _load("benchmarks", out_dir)
+    quick = False
+    if b is None:
+        b, quick = _load("benchmarks_quick", out_dir), True
+    if b is None:
+        return None, None
+    from experiments import benchmarks
+
+    return benchmarks.goals(b), ("quick mode" if quick else "full mode") + \
+        f", jax {b.get('jax')}, {len(b.get('devices', []))} device(s)"
+
+
+def markdown(out_dir=OUT):
+    lines = ["| claim | thesis | simulated | verdict | why / note |",
+             "| --- | --- | --- | --- | --- |"]
+    for claim, src, thesis, sim, verdict, why in claims(out_dir):
+        lines.append(f"| {claim} ({src}) | {thesis} | {sim} | {verdict} | {why} |")
+    goals, how = _bench(out_dir)
+    if goals:
+        lines += ["", f"Benchmarks (`python -m experiments.benchmarks`, {how}; ratios):", "",
+                  "| section | quantity | value | goal | met |", "| --- | --- | --- | --- | --- |"]
+        for r in goals:
+            met = "—" if r["met"] is None else "yes" if r["met"] else "**no**"
+            lines.append(f"| {r['section']} | `{r['quantity']}` | {_g(r['value'])} | "
+                         f"{r['goal']} | {met} |")
+    return "\n".join(lines)
+
+
+def _splice(text, block):
+    pat = re.compile(re.escape(BEGIN) + ".*?" + re.escape(END), re.S)
+    new = f"{BEGIN}\n{block}\n{END}"
+    if not pat.search(text):
+        raise ValueError(f"claims: no '{BEGIN}' … '{END}' markers to replace")
+    return pat.sub(lambda _: new, text)
+
+
+def targets(out_dir=OUT):
+    block = markdown(out_dir)
+    out = {}
+    for rel in ("README.md", os.path.join("docs", "results.md")):
+        path = os.path.join(ROOT, rel)
+        with open(path) as f:
+            old = f.read()
+        out[path] = (old, _splice(old, block))
+    return out
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    stale = []
+    for path, (old, new) in targets().items():
+        if old != new:
+            stale.append(path)
+            if "--check" not in argv:
+                with open(path, "w") as f:
+                    f.write(new)
+    if "--check" in argv and stale:
+        print("claims: out of date: " + ", ".join(stale), file=sys.stderr)
+        return 1
+    print(markdown())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""The experiment scripts' analysis, the claims table generated from their JSON, and the
+benchmark driver's goal rows."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from experiments import _digging, benchmarks, claims
+from hydrojax import teleop
+from hydrojax.models import joystick
+
+
+def _window(f):
+    t = np.arange(0.0, 2.0, 1e-3)
+    return t, np.stack([f(t), 0.5 * f(t)], axis=1)
+
+
+def test_ringing_tells_a_ringing_force_from_a_step_and_an_impact_spike():
+    tc = np.array([0.5])
+    step = lambda t: np.tanh((t - 0.5) / 0.02)  # noqa: E731
+    spike = lambda t: np.exp(-((t - 0.55) / 0.01) ** 2) - 0.3 * np.exp(  # noqa: E731
+        -((t - 0.58) / 0.01) ** 2)
+    ring = lambda t: np.where(t > 0.5, np.exp(-(t - 0.5) / 0.15)  # noqa: E731
+                              * np.sin(2 * np.pi * 40 * (t - 0.5)), 0.0) + 0.2 * t
+    assert max(_digging.ringing(*_window(step), tc)) <= 3
+    assert max(_digging.ringing(*_window(spike), tc)) <= 5
+    assert min(_digging.ringing(*_window(ring), tc)) >= claims.RINGING
+    assert _digging.ringing(*_window(step), np.array([])) == [None, None]
+    smooth = max(_digging.highpass_fraction(*_window(step), tc, 1e-3))
+    assert smooth < 0.3 * max(_digging.highpass_fraction(*_window(ring), tc, 1e-3))
+
+
+def test_haptic_torque_is_the_torque_that_drove_the_joystick():
+    """(3.1) along a logged kinematic run: q'' by central differences equals the joystick's
+    acceleration under the recomputed Fq (to 1 %, O(dt^2), after the first 50 ms of start-up
+    transient), and not without it."""
+    ctrl = teleop.Controller(kind="kinematic")
+    s = teleop.make_setup(ctrl)
+    tr = jax.jit(lambda s: teleop.simulate(ctrl, s, 0.4))(s)
+    Fq = np.asarray(teleop.haptic_torque(tr, ctrl, s))
+    Tq = np.asarray(teleop.signals(tr, s)["Tq"])
+    qd = np.asarray(tr.y.qd)
+    dt = float(tr.t[1] - tr.t[0])
+    fd = (qd[2:] - qd[:-2]) / (2 * dt)
+
+    def acc(F):
+        return np.asarray(jax.vmap(lambda q, v, f, T: joystick.acceleration(
+            q, v, f, T, s.params.joystick))(tr.y.q[1:-1], tr.y.qd[1:-1], F[1:-1], Tq[1:-1]))
+
+    k = slice(50, None)
+    scale = np.max(np.abs(fd[k]))
+    assert np.max(np.abs(acc(Fq) - fd)[k]) < 1e-2 * scale
+    assert np.max(np.abs(acc(0 * Fq) - fd)[k]) > 0.1 * scale
+    with pytest.raises(ValueError, match="derivative='fd'"):
+        teleop.haptic_torque(tr, teleop.Controller(kind="locked2", derivative="fd"), s)
+
+
+def test_digging_experiment_writes_its_json_and_figures(tmp_path):
+    res = _digging.experiment("locked2", (12.0, 18.0), 0.3, ("a.png", "b.png"), ("7.7", "7.8"),
+                              "locked_force", str(tmp_path))
+    assert [os.path.exists(tmp_path / f) for f in ("a.png", "b.png")] == [True, True]
+    assert [r["rho"] for r in res["runs"]] == [12.0, 18.0]
+    for r in res["runs"]:
+        assert r["finite"] and len(r["series_100hz"]["t"]) == 31
+        assert all(np.isfinite(r["max_abs_coordination_error_in"]))
+    # the box is raised so that every controller can strike it
+    sc = _digging.scenario()
+    assert float(sc.soil.y_ground - sc.soil.y_box) == pytest.approx(0.002)
+
+
+def _fake(out, **runs):
+    os.makedirs(out, exist_ok=True)
+    for name, (E, lf_scale, extrema, T) in runs.items():
+        t = np.arange(0, T + 1e-9, 0.01)
+        run = {"max_abs_coordination_error_in": [E, E / 2], "haptic_extrema": [extrema, 1],
+               "locked_force_extrema": [extrema, 1],
+               "series_100hz": {"t": t.tolist(), "locked_force": (lf_scale * np.stack(
+                   [np.sin(t), np.cos(t)], 1)).tolist()}}
+        with open(os.path.join(out, f"{name}.json"), "w") as f:
+            json.dump({"duration_s": T, "runs": [run, run]}, f)
+
+
+def test_claim_verdicts_follow_the_numbers(tmp_path):
+    ok = str(tmp_path / "ok")
+    _fake(ok, fig7_3_kinematic=(0.3, 10.0, 12, 6.0), fig7_5_locked4=(0.05, 10.0, 2, 3.0),
+          fig7_7_locked2=(0.005, 2.0, 2, 6.0))
+    rows = {r[0]: r[4] for r in claims.claims(ok)}
+    assert rows["max coordination error, kinematic"] == "agrees (bound)"
+    assert rows["coordination ranks kinematic > 4th > 2nd"] == "agrees"
+    assert rows["locked-force range, 2nd-order / 4th-order"] == "agrees"
+    assert rows["haptic torque oscillates on box contact, kinematic"] == "agrees"
+    bad = str(tmp_path / "bad")
+    _fake(bad, fig7_3_kinematic=(0.6, 10.0, 2, 6.0), fig7_5_locked4=(1e-9, 10.0, 9, 3.0),
+          fig7_7_locked2=(0.005, 9.0, 2, 6.0))
+    rows = {r[0]: r for r in claims.claims(bad)}
+    assert rows["max coordination error, kinematic"][4] == "differs"
+    assert rows["coordination ranks kinematic > 4th > 2nd"][4] == "differs"
+    assert rows["locked-force range, 2nd-order / 4th-order"][4] == "differs"
+    assert rows["haptic torque oscillates on box contact, kinematic"][4] == "differs"
+    assert rows["no oscillation of the locked-system force on contact, 4th-order"][4] == \
+        "differs"
+    # a disagreement always carries its reason
+    assert all(r[5] for r in rows.values() if r[4] == "differs")
+
+
+def test_readme_and_docs_results_are_generated_from_the_committed_json():
+    assert claims.main(["--check"]) == 0, "run python -m experiments.claims"
+
+
+def test_benchmark_goal_rows():
+    out = {"forward": {"speedup_vs_scipy": 80.0, "ratio_vs_diffrax": 1.2},
+           "grad": {"reverse_over_forward": 3.0}}
+    g = {(r["section"], r["quantity"]): r["met"] for r in benchmarks.goals(out)}
+    assert g[("forward", "speedup_vs_scipy")] is True
+    assert g[("forward", "ratio_vs_diffrax")] is False
+    assert g[("grad", "reverse_over_forward")] is True
+    assert g[("batch", "per_traj_speedup_at_256")] is None
+    assert "NO" in benchmarks.table(out)
+
+
+def test_rel_error_is_per_component_range():
+    X = teleop.initial_state(teleop.make_setup())
+    Y = jax.tree_util.tree_map(lambda a: np.stack([a, a + 1.0]), X)
+    Z = jax.tree_util.tree_map(lambda a: a.copy(), Y)
+    Z = Z._replace(q=Z.q + 0.01)  # q spans 1.0 along Y: 1 % of its range
+    assert benchmarks.rel_error(Z, Y) == pytest.approx(0.01)
