@@ -21,13 +21,13 @@ def _clean(obj):
 
 
 def write_json(name, obj, out_dir=OUT):
-    """``out_dir/name.json`` (NaN/inf as null); prints it on stdout; returns the path."""
+    """``out_dir/name.json`` (NaN/inf as null); returns the path (logged on stderr)."""
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, f"{name}.json")
     obj = _clean(obj)
-    with open(path, "w") as f:
-        json.dump(obj, f, indent=2)
-    print(json.dumps(obj))
+    with open(path, "w") as f:  # compact: the plotted series make indented files large
+        json.dump(obj, f, separators=(",", ":"))
+    log(f"wrote {path}")
     return path
 
 

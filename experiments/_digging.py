@@ -116,11 +116,15 @@ def measure(runs):
                      "locked_force_highpass_fraction": highpass_fraction(
                          t, sig["locked_force"], on, dt),
                      "haptic_range_Nm": np.ptp(sig["Fq"], axis=0).tolist(),
-                     "series_100hz": {"t": t[::10].tolist(),
-                                      "locked_force": sig["locked_force"][::10].tolist(),
-                                      "Fq": sig["Fq"][::10].tolist(),
-                                      "E_in": (np.asarray(sig["E"]) / INCH)[::10].tolist()}})
+                     "series_100hz": {k: _sig(v[::10]) for k, v in (
+                         ("t", t), ("locked_force", sig["locked_force"]), ("Fq", sig["Fq"]),
+                         ("E_in", np.asarray(sig["E"]) / INCH))}})
     return rows
+
+
+def _sig(a, digits=6):
+    """A JSON-sized copy of a plotted series (6 significant digits)."""
+    return np.vectorize(lambda x: float(f"{x:.{digits}g}"))(np.asarray(a, float)).tolist()
 
 
 def experiment(kind, rhos, duration, names, figs, force, out_dir):

@@ -81,7 +81,9 @@ class _Timeout(Exception):
     pass
 
 
-def _scipy_runs(ctrl, setup, seconds, target, cap_s):
+def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None):
+    """Each method at the loosest rtol of RTOLS reaching the target accuracy (trying them
+    from ``start[method]`` on, tighter each time); a run past ``cap_s`` stops the search."""
     from scipy.integrate import solve_ivp
 
     X0 = teleop.initial_state(setup)
@@ -90,19 +92,22 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s):
     flat = jax.jit(lambda t, y: ravel_pytree(teleop.field(t, unravel(y), None, ctx))[0])
     jac = jax.jit(jax.jacfwd(lambda t, y: ravel_pytree(
         teleop.field(t, unravel(y), None, ctx))[0], argnums=1))
-    ts = np.arange(int(round(seconds / integrate.SAMPLE_DT)) + 1) * integrate.SAMPLE_DT
+    n = int(round(seconds / integrate.SAMPLE_DT))
+    ts = np.arange(n + 1) * integrate.SAMPLE_DT
     flat(0.0, y0).block_until_ready()
     jac(0.0, y0).block_until_ready()
     unravel_batch = jax.vmap(unravel)
+    ref = jax.tree_util.tree_map(lambda a: a[:n + 1], target["ref"])
     # per-component scale for atol: each state's range along the reference (a careful
     # user's choice, and a generous one to scipy)
     scale = np.asarray(ravel_pytree(jax.tree_util.tree_map(
         lambda a: jnp.maximum(jnp.ptp(a, axis=0), 1e-9 + 1e-6 * jnp.max(jnp.abs(a), axis=0)),
-        target["ref"]))[0])
+        ref))[0])
     rows = {}
     for method in ("RK45", "LSODA", "Radau"):
         tried = []
-        for rtol in RTOLS:
+        first = RTOLS.index((start or {}).get(method, RTOLS[0]))
+        for rtol in RTOLS[first:]:
             deadline = time.perf_counter() + cap_s
             calls = [0]
 
@@ -122,16 +127,15 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s):
                                 rtol=rtol, atol=rtol * scale, **kw)
                 wall = time.perf_counter() - t0
                 ok = sol.status == 0 and sol.y.shape[1] == len(ts)
-                err = rel_error(unravel_batch(jnp.asarray(sol.y.T)), target["ref"]) if ok \
-                    else np.inf
+                err = rel_error(unravel_batch(jnp.asarray(sol.y.T)), ref) if ok else np.inf
             except _Timeout:
-                wall, err, ok = np.inf, np.inf, False
+                wall, err = np.inf, np.inf
             tried.append({"rtol": rtol, "s": wall, "rel_error": err, "rhs_calls": calls[0]})
             if not np.isfinite(wall) or err <= target["rel_error"]:
                 break
         good = [r for r in tried if r["rel_error"] <= target["rel_error"]]
         rows[method] = {"s": good[0]["s"] if good else None, "tried": tried,
-                        "reached_accuracy": bool(good)}
+                        "reached_accuracy": bool(good), "cap_s": cap_s}
     return rows
 
 
@@ -206,9 +210,12 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY):
         dfx_err = rel_error(dfx_run(X0), ref)
     except ImportError:
         dfx_s = dfx_err = None
-    log("forward: scipy solve_ivp (RK45, LSODA, Radau) ...")
-    sp = _scipy_runs(ctrl, setup, seconds, {"ref": ref, "rel_error": max(hj_err, accuracy)},
-                     cap_s)
+    target = {"ref": ref, "rel_error": max(hj_err, accuracy)}
+    pilot = max(seconds / 20, 0.1)  # the loosest adequate rtol, found on a short run first
+    log(f"forward: scipy solve_ivp (RK45, LSODA, Radau): pilot {pilot:g} s, then {seconds:g} s")
+    start = {k: v["tried"][-1]["rtol"] for k, v in _scipy_runs(
+        ctrl, setup, pilot, target, cap_s / 10).items()}
+    sp = _scipy_runs(ctrl, setup, seconds, target, cap_s, start)
     times = [r["s"] for r in sp.values() if r["s"] is not None]
     best = min(times) if times else None
     return {"seconds": seconds, "samples_hz": 1 / integrate.SAMPLE_DT, "substeps": S,
@@ -320,22 +327,28 @@ def run(sections=SECTIONS, quick=False):
     T = 0.5 if quick else 30.0
     for name in sections:
         t0 = time.perf_counter()
-        if name == "forward":
-            out[name] = forward_section(T, cap_s=60.0 if quick else 900.0)
-        elif name == "batch":
-            out[name] = bench_sweep.batch_section(T if quick else 1.0,
-                                                  (1, 16, 256) if quick else (1, 4, 16, 64, 256))
-        elif name == "devices":
-            out[name] = bench_sweep.devices_section(T if quick else 1.0)
-        elif name == "grad":
-            out[name] = grad_section(2.0 if quick else 30.0)
-        elif name == "fit":
-            out[name] = bench_fit.fit_section(quick)
-        elif name == "flops":
-            out[name] = flops_section(T if quick else 1.0)
+        try:
+            out[name] = _section(name, T, quick)
+        except Exception as e:  # a broken section must not lose the others' numbers
+            log(f"{name}: FAILED: {e!r}")
+            out[name] = {"error": repr(e)}
         out[name]["section_wall_s"] = time.perf_counter() - t0
         log(f"{name}: done in {out[name]['section_wall_s']:.1f} s")
     return out
+
+
+def _section(name, T, quick):
+    """One section; full runs are 30 s (forward, grad) or 1 s (the batched sections)."""
+    t1 = T if quick else 1.0
+    return {
+        "forward": lambda: forward_section(T, cap_s=60.0 if quick else 900.0),
+        "batch": lambda: bench_sweep.batch_section(
+            t1, (1, 16, 256) if quick else (1, 4, 16, 64, 256)),
+        "devices": lambda: bench_sweep.devices_section(t1),
+        "grad": lambda: grad_section(2.0 if quick else 30.0),
+        "fit": lambda: bench_fit.fit_section(quick),
+        "flops": lambda: flops_section(t1),
+    }[name]()
 
 
 GOALS = [("forward", "speedup_vs_scipy", ">=", 50), ("forward", "ratio_vs_diffrax", "<=", 1.0),
@@ -376,11 +389,14 @@ def main(argv=None):
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     a = ap.parse_args(argv)
+    path = os.path.join(a.out, "benchmarks_quick.json" if a.quick else "benchmarks.json")
     out = run(a.only, a.quick)
+    if set(a.only) != set(SECTIONS) and os.path.exists(path):
+        with open(path) as f:  # a partial rerun updates its sections, keeps the others
+            out = dict(json.load(f), **out)
     out["goals"] = goals(out)
     os.makedirs(a.out, exist_ok=True)
-    with open(os.path.join(a.out, "benchmarks_quick.json" if a.quick else "benchmarks.json"),
-              "w") as f:
+    with open(path, "w") as f:
         json.dump(out, f, indent=2)
     print(table(out), file=sys.stderr)
     if a.json:

@@ -154,7 +154,7 @@ def claims(out_dir=OUT):
 
         proved = {k: c for k, c in sw["cases"].items() if not c["sampled"]}
         ok = all(set(verdicts(c)) <= {"passive"} for c in proved.values())
-        desc = "; ".join(f"{k} ({len(c['rows'])} ρ in {min(c['rho']):g} … {max(c['rho']):g}, "
+        desc = "; ".join(f"{k} ({len(c['rows'])} ρ in {min(c['rho']):.3g} … {max(c['rho']):.3g}, "
                          f"{c['duration_s']:g} s): {', '.join(verdicts(c))}"
                          for k, c in proved.items())
         rows.append(("passive for every power scaling ρ (the continuous-time designs)",
@@ -180,11 +180,54 @@ def _bench(out_dir):
     if b is None:
         b, quick = _load("benchmarks_quick", out_dir), True
     if b is None:
-        return None, None
+        return None, None, None
     from experiments import benchmarks
 
     return benchmarks.goals(b), ("quick mode" if quick else "full mode") + \
-        f", jax {b.get('jax')}, {len(b.get('devices', []))} device(s)"
+        f", jax {b.get('jax')}, {len(b.get('devices', []))} device(s)", b
+
+
+def _details(b):
+    """Generated notes on the benchmark numbers (what each ratio is made of)."""
+    out = []
+    f = b.get("forward", {})
+    if "hydrojax_s" in f:
+        sp = "; ".join(f"{k} {_g(v['s'])} s" + ("" if v["reached_accuracy"] else
+                                                " (accuracy not reached within the cap)")
+                       for k, v in f["scipy"].items())
+        calls = {k: v["tried"][-1]["rhs_calls"] for k, v in f["scipy"].items()}
+        rk4 = 4 * f["substeps"] * f["seconds"] * f["samples_hz"]
+        out.append(f"forward: {f['seconds']:g} s of the closed loop at a stated accuracy of "
+                   f"{f['stated_accuracy']:g} (reached with {f['substeps']} RK4 sub-steps per "
+                   f"sample, error {f['hydrojax_rel_error']:.1e}): hydrojax "
+                   f"{f['hydrojax_s']:.3g} s, diffrax {_g(f['diffrax_s'])} s, scipy: {sp}. "
+                   f"Field evaluations: hydrojax {rk4:.0f}, scipy "
+                   + ", ".join(f"{k} {n}" for k, n in calls.items()) + ".")
+    g = b.get("grad", {})
+    if "reverse_s" in g:
+        out.append(f"grad: {g['seconds']:g} s slave, {g['parameters']} parameters: forward "
+                   f"{g['forward_s']:.3g} s, reverse {g['reverse_s']:.3g} s "
+                   f"({g['reverse_over_forward']:.3g}×), forward-mode Jacobian "
+                   f"{g['jacfwd_s']:.3g} s ({g['jacfwd_over_forward']:.3g}×); XLA buffers "
+                   f"{g['peak_mem_gib_checkpoint']:.3g} GiB checkpointed, "
+                   f"{g['peak_mem_gib_no_checkpoint']:.3g} GiB not.")
+    bt = b.get("batch", {})
+    if "rows" in bt:
+        out.append("batch (s per trajectory, speedup over one): " + ", ".join(
+            f"{r['batch']}: {r['speedup']:.3g}×" for r in bt["rows"]) + ".")
+    fl = b.get("flops", {})
+    if "achieved_gflops" in fl:
+        out.append(f"flops: {fl['achieved_gflops']:.3g} GFLOP/s achieved at batch "
+                   f"{fl['batch']} against a {fl['peak_gflops']:.0f} GFLOP/s FP64 peak "
+                   f"({fl['cores']} cores × {fl['ghz']:.2f} GHz × {fl['fp64_lanes']} lanes × 2 "
+                   f"× {fl['fma_units_assumed']} FMA units, assumed): "
+                   f"{100 * fl['fraction_of_peak']:.2g} %.")
+    ft = b.get("fit", {})
+    if "rows" in ft:
+        out.append("fit: " + "; ".join(f"{r['case']} {r['wall_s']:.3g} s "
+                                       f"({r['iterations']} iterations)" for r in ft["rows"])
+                   + ".")
+    return out
 
 
 def markdown(out_dir=OUT):
@@ -192,7 +235,7 @@ def markdown(out_dir=OUT):
              "| --- | --- | --- | --- | --- |"]
     for claim, src, thesis, sim, verdict, why in claims(out_dir):
         lines.append(f"| {claim} ({src}) | {thesis} | {sim} | {verdict} | {why} |")
-    goals, how = _bench(out_dir)
+    goals, how, b = _bench(out_dir)
     if goals:
         lines += ["", f"Benchmarks (`python -m experiments.benchmarks`, {how}; ratios):", "",
                   "| section | quantity | value | goal | met |", "| --- | --- | --- | --- | --- |"]
@@ -200,6 +243,7 @@ def markdown(out_dir=OUT):
             met = "—" if r["met"] is None else "yes" if r["met"] else "**no**"
             lines.append(f"| {r['section']} | `{r['quantity']}` | {_g(r['value'])} | "
                          f"{r['goal']} | {met} |")
+        lines += [""] + [f"* {d}" for d in _details(b)]
     return "\n".join(lines)
 
 
