@@ -571,6 +571,8 @@ def test_cascade_chapter5_coordination_law_is_the_n1_case():
     ME = rho * Psi5.T @ Mq @ Psi5 + A5.T @ Mx @ A5
     d = cc.decomposition(P)
     np.testing.assert_allclose(ME, d["Ne"], rtol=1e-10)
+    # (6.7)'s Ne⊥ = N11 + N21 under this mapping is chapter 5's ML = ρMq + α²Mx over α²
+    # (a check of decomposition's Ne⊥; bondgraph's ML is that formula)
     np.testing.assert_allclose(rho * Mq + a_**2 * Mx, a_**2 * d["Neperp"], rtol=1e-12)
     # a state with E = alpha q - x = 0 (the KE term vanishes) and E' != 0
     q = rng.standard_normal(p)

@@ -39,7 +39,10 @@ Coordination (6.14)-(6.19). Uniform convention ``ek = yk - Dk`` (k = 2..n; the t
 ``D_{k+1} = Kk⁻¹(N2k Dk' + Ok Dk + ρ_{k-1} - Γk ek)`` with ``ρ1 = K1ᵀe⊥``,
 ``ρk = Kkᵀ Dk``; and (6.16) ``u2 = N2n Dn' + On Dn + ρ_{n-1} - Γn en``. (The print's (6.17)
 has ``-K_{n-2}ᵀD - O D``, its (6.18) ``K1 e⊥`` with a minus and ``D2`` without the inverse:
-none of these gives (6.19); tested.) n = 1: ``u2 = -(Ψᵀ - I)⁻¹(F + Γ1 e)``.
+the ``-K_{n-2}ᵀD - O D`` signs give (6.19) under no sign convention (tested); the ``K1 e⊥``
+minus is consistent with the print's own mixed ``p2 + D2`` convention, and the missing
+inverse in D2 may be the extraction's, so those two are not claimed as errors.) n = 1:
+``u2 = -(Ψᵀ - I)⁻¹(F + Γ1 e)``.
 
 Locked system (6.20)-(6.44), generalised to ``r`` locked blocks: r = m is the m-order design
 (6.20)-(6.30), theorem 10; r = 1 the "2nd-order" design (6.34)-(6.44), theorem 11 (one
@@ -55,8 +58,10 @@ extra locked damping (default 0, the thesis's). Matching rows: (6.22)
 or ``φ = u2`` (n = 1); ``G_{k+1} = Mk⁻¹(N1k Gk' + Lk Gk + Λk zk + M_{k-1}ᵀH_{k-1})`` and
 (6.24)-(6.25)/(6.37)-(6.38) ``u1 = -(N1m Gm' + Lm Gm + Λm zm + M_{m-1}ᵀH_{m-1})``, where
 ``Hk = Gk`` except ``Hr = -xr`` (``H1 = -x1``: the ``-M1ᵀe⊥`` of (6.35)). The print's (6.24)
-has an extra factor ``M_{m-1}ᵀ`` in front (wrong unless ``M_{m-1} = I``) and (6.20)/(6.22)
-write the x2-row's EF2 as ``+ΨᵀM1 e``; derived: ``-M1ᵀΨe`` (tested).
+has an extra factor ``M_{m-1}ᵀ`` in front (wrong unless ``M_{m-1} = I``; tested) and
+(6.20)/(6.22) write the x2-row's EF2 as ``ΨᵀM1 e``; derived: ``-M1ᵀΨe`` — the transpose is
+certain (the EF2 definition and (6.14)'s Ω2 have ``M1ᵀΨ``), the sign may be the extraction's
+(the test's variant changes both).
 
 Derivatives and implicitness. The laws need d/dt of the D's and G's along the true closed
 loop: exact Lie derivatives. Everything is linear, so every signal is represented exactly as
@@ -91,9 +96,12 @@ Passivity w.r.t. (6.13) ``s = x1ᵀT1 + y1ᵀT2``. Storage ``W = W_L + V`` with 
 cut's one-way ``zrᵀMr z_{r+1}`` is dominated for ``β >= β* = ¼ λmax(L̃_{r+1}^-½ Mrᵀ L̃r⁻¹ Mr
 L̃_{r+1}^-½)``; ``tail_weight="auto"`` uses 2β*, ``"thesis"`` β = 1, which leaves a bounded
 transient). ``eᵀTE`` is theorem 3's term: zero once coordinated, so the teleoperator is
-passive exactly when started coordinated (``coordinated_state``), and otherwise with the
-bounded transient ``c = -∫eᵀTE`` (e -> 0 exponentially), which ``verdict.assess`` reports
-as ``transient``. W.r.t. the locked supply ``e⊥ᵀ(T1 + T2)`` W_L alone is exactly passive.
+passive exactly when started coordinated (``coordinated_state``). From an uncoordinated
+start it is NOT passive in the sense of (2.2): e decays by (6.19) whatever the efforts, so
+``c = -∫eᵀTE`` is bounded by ``‖e(0)‖ · sup‖TE‖`` — a bound that grows with the efforts,
+not a constant of the initial state (the thesis's theorem 3 has the same gap). With given
+bounded efforts ``verdict.assess`` sees it as a ``transient``. W.r.t. the locked supply
+``e⊥ᵀ(T1 + T2)`` W_L alone is exactly passive (for ``tail_weight`` β >= β*).
 The running integrals of both supplies, of both dissipations and of ``eᵀTE`` are integrated
 in the RK4 state (``LEDGER``), so the energy balance closes to the integrator's order.
 
@@ -108,6 +116,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from typing import Any, NamedTuple
 
 import jax
@@ -1027,6 +1036,11 @@ class Cascade:
         Lb_mh = (V / xp.sqrt(w)) @ V.T
         X = Lb_mh @ Ms[r - 1].T @ xp.linalg.solve(La_s, Ms[r - 1]) @ Lb_mh
         bstar = 0.25 * xp.max(xp.linalg.eigvalsh(0.5 * (X + X.T)))
+        if xp is np and not bool(ok):  # concrete: say so (traced, the fallback is silent)
+            warnings.warn("cascade: tail_weight='auto': the dissipation at the cut (L of "
+                          f"locked blocks {r} and {r + 1}) is singular, so no weight makes "
+                          "W_L a storage; falling back to the thesis's beta = 1 (W_L + V then "
+                          "leaves a transient)", stacklevel=3)
         return xp.where(ok, 2.0 * bstar, 1.0)
 
     # -- energy ---------------------------------------------------------------------------
