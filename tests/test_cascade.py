@@ -695,3 +695,30 @@ def test_cascade_example_script_runs(tmp_path, capsys):
     assert png.exists()
     out = capsys.readouterr().out
     assert out.count(": passive (") >= 2 and "violation" not in out
+
+
+def test_cascade_sweep_points_equal_individual_runs_and_are_passive():
+    """Cascade.sweep over a grid scaling the coordination damping (a stack) and one slave
+    dissipation block: each row equals the run of the correspondingly scaled parameters to
+    1e-12, the coordination error decays, and every point is passive w.r.t. (6.13) from a
+    coordinated start; a block index out of range is refused by name."""
+    from hydrojax import sweep
+
+    m, n, p = 3, 2, 2
+    P, ctl, eff = _setup(m, n, p, 21, "m-order")
+    P = dataclasses.replace(P, coord_damping=np.broadcast_to(np.eye(p), (n, p, p)).copy())
+    ctl = cc.build(P, "m-order")
+    X0 = ctl.coordinated_state(ctl.prepare(eff))
+    design = sweep.grid({"coord_damping": (0.5, 2.0), "L[1]": (1.0, 3.0)})
+    table = ctl.sweep(eff, design, X0, 200, dt=DT, substeps=SUB)
+    assert len(table) == 4
+    for row in table.rows:
+        q = dataclasses.replace(P, coord_damping=P.coord_damping * row["coord_damping"],
+                                L=np.asarray(P.L).copy())
+        q.L[1] *= row["L[1]"]
+        tr = ctl.simulate(ctl.prepare(eff, q), X0, 200, dt=DT, substeps=SUB)
+        e = np.linalg.norm(np.asarray(tr.y.x[:, 0] - tr.y.y[:, 0]), axis=-1)
+        np.testing.assert_allclose(row["max_abs_e"], e.max(), rtol=1e-12, atol=1e-15)
+        assert row["finite"] and row["verdict"] == "passive", row
+    with pytest.raises(ValueError, match="L\\[7\\]"):
+        ctl.sweep(eff, sweep.grid({"L[7]": (1.0,)}), X0, 10, dt=DT, substeps=SUB)

@@ -1096,6 +1096,59 @@ class Cascade:
 
         return assess(run, steps=n_steps * substeps, refine=refine)
 
+    def sweep(self, efforts, design, state0, n_steps, *, dt=1e-2, substeps=2, refine=2):
+        """Evaluate a ``hydrojax.sweep`` design (``sweep.grid``/``sweep.random``) whose axes
+        are dotted paths into ``CascadeParams`` — a stack (``"coord_damping"``) or one block
+        (``"L[1]"``) — each value a factor *scaling* that leaf or block (matrices have no
+        scalar value to set). One jitted vmapped call per step level; per point the max and
+        final |e| = |x1 - y1| and the passivity verdict w.r.t. (6.13) with storage W_L + V
+        (``verify.judge``: base step and step/refine). Returns a ``hydrojax.sweep.Table``."""
+        from hydrojax import paths
+        from hydrojax import sweep as sw
+        from hydrojax.passivity import verify as pv
+
+        base = self.params
+        # sweep.Design files bare names under teleop's "gains."; CascadeParams has no such
+        # field, so the prefix is dropped
+        names = [nm[6:] if nm.startswith("gains.") else nm for nm in design.names]
+        for name in names:
+            path, i = paths.split(name)
+            leaf = np.shape(paths.get(base, path))
+            if i is not None and not 0 <= i < leaf[0]:
+                raise ValueError(f"Cascade.sweep: axis {name!r}: block index out of range "
+                                 f"(the stack has {leaf[0]} blocks)")
+
+        def at(v):
+            q = base
+            for k, name in enumerate(names):
+                path, i = paths.split(name)
+                leaf = jnp.asarray(paths.get(q, path), dtype=float)
+                leaf = leaf * v[k] if i is None else leaf.at[i].multiply(v[k])
+                q = paths.put_traced(q, path, leaf)
+            return q
+
+        def one(v, sub):
+            a = self.prepare(efforts, at(v))
+            tr = self.simulate(a, state0, n_steps, dt=dt, substeps=sub)
+            e = jnp.sqrt(jnp.sum((tr.y.x[:, 0] - tr.y.y[:, 0]) ** 2, axis=-1))
+            return {"max_abs_e": jnp.max(e), "final_abs_e": e[-1], "finite": tr.finite,
+                    "record": self.record(tr, a, "teleop")}
+
+        vals = jnp.asarray(design.values, dtype=float)
+        out = [jax.jit(jax.vmap(lambda v, s=substeps * refine**lv: one(v, s)))(vals)
+               for lv in (0, 1)]
+        rows = []
+        for j in range(len(design)):
+            row = {nm: float(design.values[j, k]) for k, nm in enumerate(names)}
+            row.update({k: float(out[0][k][j]) for k in ("max_abs_e", "final_abs_e")},
+                       finite=bool(out[0]["finite"][j]))
+            v = pv.judge(lambda level, e: out[level]["record"], j, steps=n_steps * substeps,
+                         refine=refine) if row["finite"] else None
+            row.update(verdict=None if v is None else v.verdict,
+                       margin=None if v is None else v.margin)
+            rows.append(row)
+        return sw.Table(rows)
+
     def diagnostics(self, params=None):
         """solve_margin, leak, tail_weight, the spectral abscissae (max Re λ, < 0:
         exponential) of the target error dynamics and of the target locked system, and
