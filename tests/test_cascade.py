@@ -722,3 +722,11 @@ def test_cascade_sweep_points_equal_individual_runs_and_are_passive():
         assert row["finite"] and row["verdict"] == "passive", row
     with pytest.raises(ValueError, match="L\\[7\\]"):
         ctl.sweep(eff, sweep.grid({"L[7]": (1.0,)}), X0, 10, dt=DT, substeps=SUB)
+
+
+def test_cascade_simulate_warns_outside_rk4_stability():
+    P, ctl, eff = _setup(3, 2, 2, 5, "m-order")
+    a = ctl.prepare(eff)
+    lam = ctl.diagnostics()["fastest_mode"]
+    with pytest.warns(UserWarning, match="outside RK4's stability region"):
+        ctl.simulate(a, ctl.coordinated_state(a), 2, dt=4.0 / lam, substeps=1)

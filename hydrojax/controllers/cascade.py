@@ -1068,7 +1068,14 @@ class Cascade:
 
     def simulate(self, args, state0, n_steps, *, dt=1e-2, substeps=2):
         """``integrate.simulate`` of the closed loop (no sampled inputs); choose
-        ``dt / substeps`` against ``diagnostics()["fastest_mode"]``."""
+        ``dt / substeps`` against ``diagnostics()["fastest_mode"]`` (a warning when the
+        build-time parameters' fastest mode is outside RK4's stability region)."""
+        lam = self._fastest_mode()
+        if lam * dt / substeps > 2.5:
+            warnings.warn(f"Cascade.simulate: h = dt/substeps = {dt / substeps:g} s times the "
+                          f"fastest closed-loop mode {lam:.4g} 1/s is {lam * dt / substeps:.3g}"
+                          " > 2.5: outside RK4's stability region; use more substeps",
+                          stacklevel=2)
         return integrate.simulate(self.field, state0, args, None, dt=dt, substeps=substeps,
                                   n_steps=n_steps)
 
@@ -1148,6 +1155,11 @@ class Cascade:
                        margin=None if v is None else v.margin)
             rows.append(row)
         return sw.Table(rows)
+
+    def _fastest_mode(self):
+        if not hasattr(self, "_lam"):
+            object.__setattr__(self, "_lam", self.diagnostics()["fastest_mode"])
+        return self._lam
 
     def diagnostics(self, params=None):
         """solve_margin, leak, tail_weight, the spectral abscissae (max Re λ, < 0:
