@@ -1,5 +1,7 @@
-"""What every experiment script shares: the output folder and JSON writing."""
+"""What every experiment script shares: the output folder, JSON writing, and parameter sets
+scaled off the nominal (the fits' starting points)."""
 
+import dataclasses
 import json
 import math
 import os
@@ -33,3 +35,13 @@ def write_json(name, obj, out_dir=OUT):
 
 def log(msg):
     print(msg, file=sys.stderr, flush=True)
+
+
+def scaled(p, **groups):
+    """``p`` with fields of its sub-pytrees scaled: ``scaled(p, valve={"KQ": 1.3})``."""
+    out = p
+    for group, fields in groups.items():
+        sub = getattr(out, group)
+        sub = dataclasses.replace(sub, **{f: getattr(sub, f) * k for f, k in fields.items()})
+        out = dataclasses.replace(out, **{group: sub})
+    return out

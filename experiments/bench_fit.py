@@ -4,7 +4,6 @@ off with realistic sensor noise. Prints a table (stderr) and one JSON object (st
 Run: ``python experiments/bench_fit.py [--quick]`` (``--quick``: shorter logs).
 """
 
-import dataclasses
 import json
 import sys
 import time
@@ -12,17 +11,9 @@ import time
 import numpy as np
 
 import hydrojax as hj
+from experiments._common import scaled
 from hydrojax import synthetic_logs
 from identification import inertia, trajectory, valve
-
-
-def _off(p, **groups):
-    out = p
-    for group, fields in groups.items():
-        sub = getattr(out, group)
-        sub = dataclasses.replace(sub, **{f: getattr(sub, f) * k for f, k in fields.items()})
-        out = dataclasses.replace(out, **{group: sub})
-    return out
 
 
 def _worst(res, log):
@@ -42,11 +33,11 @@ def fit_section(quick=False):
     cases = [
         ("inertia+friction (poses, LM)", "poses", 20.0 if quick else 60.0, inertia,
          ("inertia", "friction"),
-         _off(p, backhoe={"phi": 1.3, "psi": 0.7, "coulomb": 1.3, "viscous": 0.7})),
+         scaled(p, backhoe={"phi": 1.3, "psi": 0.7, "coulomb": 1.3, "viscous": 0.7})),
         ("valve (PRBS, output error, LM)", "valve-prbs", 4.0 if quick else 12.0, valve,
-         ("valve",), _off(p, valve={"KQ": 1.3, "Omega1": 0.7, "Omega12": 1.3})),
+         ("valve",), scaled(p, valve={"KQ": 1.3, "Omega1": 0.7, "Omega12": 1.3})),
         ("valve (digging, multiple shooting, LM)", "digging", 1.0 if quick else 2.0,
-         trajectory, ("valve.KQ", "valve.Omega1"), _off(p, valve={"KQ": 1.3, "Omega1": 0.7})),
+         trajectory, ("valve.KQ", "valve.Omega1"), scaled(p, valve={"KQ": 1.3, "Omega1": 0.7})),
     ]
     rows = []
     for label, scenario, T, module, groups, start in cases:

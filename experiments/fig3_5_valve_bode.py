@@ -9,13 +9,12 @@ measured hydraulic data see ``experiments/real_data.py``). Writes
 experiments/out/fig3_5_valve_bode.{json,png}. Run: ``python -m experiments.fig3_5_valve_bode``.
 """
 
-import dataclasses
 import os
 
 import numpy as np
 
 import hydrojax as hj
-from experiments._common import OUT, log, write_json
+from experiments._common import OUT, log, scaled, write_json
 from hydrojax import plots, synthetic_logs
 from identification import valve
 
@@ -27,8 +26,7 @@ def main(duration=12.0, out_dir=OUT):
     p = hj.default_params()
     data = synthetic_logs.make("valve-prbs", duration=duration, noise=1.0, seed=3)
     v = p.valve
-    start = dataclasses.replace(p, valve=dataclasses.replace(
-        v, KQ=v.KQ * 1.3, Omega1=v.Omega1 * 0.7, Omega12=v.Omega12 * 1.3))
+    start = scaled(p, valve={"KQ": 1.3, "Omega1": 0.7, "Omega12": 1.3})
     res = valve.fit(data, p, start=start, groups=("valve",), steps=30)
     links = []
     os.makedirs(out_dir, exist_ok=True)

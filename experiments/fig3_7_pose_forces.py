@@ -9,14 +9,13 @@ Writes experiments/out/fig3_7_pose_forces.{json,png}.
 Run: ``python -m experiments.fig3_7_pose_forces``.
 """
 
-import dataclasses
 import os
 
 import jax
 import numpy as np
 
 import hydrojax as hj
-from experiments._common import OUT, log, write_json
+from experiments._common import OUT, log, scaled, write_json
 from hydrojax import plots, synthetic_logs
 from identification import inertia
 
@@ -25,9 +24,7 @@ def main(duration=40.0, out_dir=OUT):
     log(f"fig3_7_pose_forces: poses test, {duration:g} s, fitting inertia + friction ...")
     p = hj.default_params()
     data = synthetic_logs.make("poses", duration=duration, noise=1.0, seed=2)
-    b = p.backhoe
-    start = dataclasses.replace(p, backhoe=dataclasses.replace(
-        b, phi=b.phi * 1.3, psi=b.psi * 0.7, coulomb=b.coulomb * 1.3, viscous=b.viscous * 0.7))
+    start = scaled(p, backhoe={"phi": 1.3, "psi": 0.7, "coulomb": 1.3, "viscous": 0.7})
     res = inertia.fit(data, p, start=start, groups=("inertia", "friction"), steps=30)
     x, xd, xdd, FL = inertia.signals(data)
     model = np.asarray(jax.vmap(lambda a, c, d: inertia.load_force(res.params, a, c, d))(

@@ -14,8 +14,6 @@ Run: ``python -m experiments.rho_sweep``.
 """
 
 import os
-import shutil
-import tempfile
 
 import numpy as np
 
@@ -42,14 +40,8 @@ def main(out_dir=OUT, cases=CASES):
         result["cases"][name] = {"controller": kind, "model": model,
                                  "sampled": not ctrl.continuous, "duration_s": duration,
                                  "rho": design.values[:, 0].tolist(), "rows": table.rows}
-        tmp = tempfile.mkdtemp()
-        try:
-            for p in plots.sweep_figures(table, design, tmp):
-                fig = f"rho_sweep_{name}_{os.path.basename(p)}"
-                shutil.move(p, os.path.join(out_dir, fig))
-                result["figures"].append(fig)
-        finally:
-            shutil.rmtree(tmp)
+        result["figures"] += [os.path.basename(p) for p in plots.sweep_figures(
+            table, design, out_dir, prefix=f"rho_sweep_{name}_sweep")]
     write_json("rho_sweep", result, out_dir)
     return result
 

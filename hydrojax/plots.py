@@ -145,11 +145,12 @@ def forces_figure(t, measured, modelled, path):
     return path
 
 
-def sweep_figures(table, design, out_dir):
+def sweep_figures(table, design, out_dir, prefix="sweep"):
     """A sweep's figures: each metric against the first axis — one curve per link, and per
     value of a second axis when it takes at most 6 values; otherwise (a random design)
     points coloured by the second axis — and for a full 2-D grid a heatmap of the worst
-    link's max |E| over the two axes. Returns the written paths."""
+    link's max |E| over the two axes, as ``<prefix>_metrics.png``, ``<prefix>_heatmap.png``.
+    Returns the written paths."""
     import os
 
     names = list(design.names)
@@ -185,7 +186,7 @@ def sweep_figures(table, design, out_dir):
     ax[0, 0].legend(fontsize=6)
     ax[-1, 0].set_xlabel(names[0])
     fig.tight_layout()
-    paths = [os.path.join(out_dir, "sweep_metrics.png")]
+    paths = [os.path.join(out_dir, f"{prefix}_metrics.png")]
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
     if len(names) == 2:
@@ -201,7 +202,7 @@ def sweep_figures(table, design, out_dir):
             a.set_xlabel(names[1])
             a.set_ylabel(names[0])
             fig.tight_layout()
-            paths.append(os.path.join(out_dir, "sweep_heatmap.png"))
+            paths.append(os.path.join(out_dir, f"{prefix}_heatmap.png"))
             fig.savefig(paths[-1], dpi=110)
             plt.close(fig)
     return paths
