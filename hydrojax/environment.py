@@ -124,12 +124,22 @@ def _window(px, soil):
     return smooth.step(px - soil.box_x0, w) * smooth.step(soil.box_x1 - px, w)
 
 
+def _potential_at(px, py, soil):
+    ds = depth(soil.y_ground, py, soil.width)
+    db = depth(soil.y_box, py, soil.width)
+    return 0.5 * soil.k * ds**2 + 0.5 * soil.k_box * db**2 * _window(px, soil)
+
+
+def _damping_at(px, py, soil):
+    ds = depth(soil.y_ground, py, soil.width)
+    db = depth(soil.y_box, py, soil.width)
+    return soil.c * ds + soil.c_box * db * _window(px, soil)
+
+
 def potential(x, soil, bh):
     """Environment storage U(x) (J)."""
     p = backhoe.tip_position(x, bh)
-    ds = depth(soil.y_ground, p[1], soil.width)
-    db = depth(soil.y_box, p[1], soil.width)
-    return 0.5 * soil.k * ds**2 + 0.5 * soil.k_box * db**2 * _window(p[0], soil)
+    return _potential_at(p[0], p[1], soil)
 
 
 def box_penetration(x, soil, bh):
@@ -142,24 +152,27 @@ def box_penetration(x, soil, bh):
 def damping(x, soil, bh):
     """Depth-scaled damping coefficient (N s/m) at the tip."""
     p = backhoe.tip_position(x, bh)
-    ds = depth(soil.y_ground, p[1], soil.width)
-    db = depth(soil.y_box, p[1], soil.width)
-    return soil.c * ds + soil.c_box * db * _window(p[0], soil)
+    return _damping_at(p[0], p[1], soil)
 
 
 def force(x, xd, soil, bh):
-    """Fe along the cylinders (N): what the soil and box resist with; x'^T Fe is the power
-    delivered to the environment."""
-    J = jax.jacfwd(lambda r: backhoe.tip_position(r, bh))(x)
-    grad_u = jax.grad(lambda r: potential(r, soil, bh))(x)
-    return grad_u + damping(x, soil, bh) * linalg.mv(linalg.T(J), linalg.mv(J, xd))
+    """Fe = J^T (grad_p U + C p') along the cylinders (N): what the soil and box resist
+    with; x'^T Fe is the power delivered to the environment. The tip's position and
+    Jacobian come from one closed form (``backhoe.tip_kinematics``) and grad U is taken
+    in tip coordinates, so no matrix Jacobian is built by automatic differentiation."""
+    pos, J = backhoe.tip_kinematics(x, bh)
+    px, py = pos[0], pos[1]
+    gx, gy = jax.grad(_potential_at, (0, 1))(px, py, soil)
+    v = linalg.mv(J, xd)
+    c = _damping_at(px, py, soil)
+    return linalg.vm(jnp.stack([gx + c * v[0], gy + c * v[1]]), J)
 
 
 def dissipation(x, xd, soil, bh):
     """p'^T C p' >= 0 (W)."""
-    J = jax.jacfwd(lambda r: backhoe.tip_position(r, bh))(x)
+    pos, J = backhoe.tip_kinematics(x, bh)
     v = linalg.mv(J, xd)
-    return damping(x, soil, bh) * linalg.dot(v, v)
+    return _damping_at(pos[0], pos[1], soil) * linalg.dot(v, v)
 
 
 def reference(t, op):

@@ -139,3 +139,35 @@ def test_stroke_transmission_preserves_power(params, rng):
     np.testing.assert_allclose(xd @ FL, (J @ xd) @ tau, rtol=1e-12)
     np.testing.assert_allclose(backhoe.strokes(backhoe.joint_angles(x, p), p), x, atol=1e-15)
 
+
+
+@pytest.mark.parametrize("dof", [3, 2])
+def test_closed_forms_match_automatic_differentiation(params, rng, dof):
+    """The closed-form Christoffel Cx, the scalar solve of (3.23) and the tip Jacobian equal
+    what automatic differentiation and a matrix solve give from Mx(x) and p(x) alone."""
+    p, sm = params.backhoe, params.smoothing
+    x = jnp.asarray(rng.uniform(-0.2, 0.2, (200, dof)))
+    xd = jnp.asarray(rng.uniform(-0.3, 0.3, (200, dof)))
+    f = jnp.asarray(rng.uniform(-2e3, 2e3, (200, dof)))
+
+    def pair(x, xd, f):
+        M = lambda r: backhoe.mass_matrix(r, p)  # noqa: E731
+        C_ad = rigid_body.coriolis_matrix(M, x, xd)
+        rhs = f - backhoe.gravity(x, p) + backhoe.friction(xd, p, sm) - C_ad @ xd
+        J_ad = jax.jacfwd(lambda r: backhoe.tip_position(r, p))(x)
+        ad = (C_ad, jnp.linalg.solve(M(x), rhs), J_ad)
+        closed = (backhoe.coriolis_matrix(x, xd, p),
+                  backhoe.acceleration(x, xd, f, jnp.zeros(dof), p, sm),
+                  backhoe.tip_kinematics(x, p)[1])
+        return closed, ad
+
+    closed, ad = jax.vmap(pair)(x, xd, f)
+    for name, c, a in zip(("Cx", "x''", "dp/dx"), closed, ad):
+        scale = float(jnp.max(jnp.abs(a)))
+        assert scale > 0
+        assert float(jnp.max(jnp.abs(c - a))) < 1e-12 * scale, name
+    th, om = _joint_samples(rng, 200)
+    Cj = jax.vmap(lambda t, w: backhoe.coriolis_matrix_joint(t, w, p))(th, om)
+    Cj_ad = jax.vmap(lambda t, w: rigid_body.coriolis_matrix(
+        lambda r: backhoe.mass_matrix_joint(r, p), t, w))(th, om)
+    np.testing.assert_allclose(Cj, Cj_ad, atol=1e-12 * float(jnp.max(jnp.abs(Cj_ad))))

@@ -58,3 +58,16 @@ def test_lossless_dissipation_equality(params, rng):
 
     e = jax.vmap(excess)(q, qd, Fq, Tq)
     assert float(jnp.max(jnp.abs(e))) < 1e-11
+
+
+def test_scalar_acceleration_equals_matrix_solve(params, rng):
+    q, qd, Fq, Tq = _samples(rng)
+    p = params.joystick
+
+    def matrix_form(q, qd, Fq, Tq):
+        M, C = joystick.mass_matrix(q, p), joystick.coriolis_matrix(q, qd, p)
+        return jnp.linalg.solve(M, Fq + Tq - C @ qd)
+
+    ref = jax.vmap(matrix_form)(q, qd, Fq, Tq)
+    got = jax.vmap(lambda *a: joystick.acceleration(*a, p))(q, qd, Fq, Tq)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(ref))))

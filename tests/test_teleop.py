@@ -304,3 +304,14 @@ def test_model_mismatch_can_be_swept_with_vmap():
     assert bool(jnp.all(fin))
     assert float(err[0]) < 1e-4 * INCH  # exact estimate: coordinated
     assert float(err[2]) > float(err[0])  # mismatch shows up in the coordination error
+
+
+def test_environment_force_is_potential_gradient_at_rest(setup2, rng):
+    """At x' = 0 the closed-form Fe = J^T grad_p U equals grad_x U by automatic
+    differentiation of U(p(x))."""
+    soil, bh = setup2.scenario.soil, setup2.params.backhoe
+    x = jnp.asarray(rng.uniform(0, 8, (N, 2)) * INCH)
+    Fe = jax.vmap(lambda r: environment.force(r, jnp.zeros(2), soil, bh))(x)
+    g = jax.vmap(jax.grad(lambda r: environment.potential(r, soil, bh)))(x)
+    assert float(jnp.max(jnp.abs(g))) > 1.0  # some samples are in the soil
+    np.testing.assert_allclose(Fe, g, atol=1e-9 * float(jnp.max(jnp.abs(g))))

@@ -2,8 +2,9 @@
 
 Joint space. ``Mx(theta) theta'' + Cx theta' = tau - Gr(theta) + Ff(theta')`` for the
 3-link arm [boom, stick, bucket], with Table 3.2's Mx and Gr (l1, l2 = 46, 28 in;
-cijk = cos(theta_i + theta_j + theta_k)). Cx is the Christoffel form derived from Mx by
-automatic differentiation (``rigid_body.coriolis_matrix``); the printed entries are in
+cijk = cos(theta_i + theta_j + theta_k)). Cx is the Christoffel form of Mx
+(``rigid_body.christoffel`` of Mx's closed-form partials, tested equal to the
+automatic-differentiation ``rigid_body.coriolis_matrix``); the printed entries are in
 ``coriolis_matrix_printed`` and compared with it in the tests (C31 as printed,
 ``(l1 s23 x1' + l2 s23 x12')phi2``, differs; ``(l1 s23 x1' + l2 s3 x12')phi2`` matches).
 Gravity is conservative, ``Gr = dU/dtheta`` with ``U = g (s1 phi3 + s12 phi1 + s123 phi2)``.
@@ -26,21 +27,51 @@ from hydrojax import linalg, smooth
 from hydrojax.models import rigid_body
 
 # --- joint space (Table 3.2) ----------------------------------------------------------
+# The configuration enters Mx only through c2, c3, c23 and every entry is affine in them,
+# so Mx and its partials dMx/dtheta_i are one expression. Entries are kept as nested tuples
+# of scalars down to the solve: under vmap every quantity is then a (batch,) vector and
+# the vector field is elementwise arithmetic XLA vectorises (docs/sweep.md, "batch
+# layout"); the matrix forms below stack them for callers that want arrays.
+
+
+def _mass_terms(p, c2, c3, c23, const=True):
+    """Table 3.2's Mx entries (m11, m21, m22, m31, m32, m33) at (c2, c3, c23); with
+    ``const=False`` only the configuration-dependent part (for the partials)."""
+    phi1, phi2 = p.phi[0], p.phi[1]
+    l1, l2 = p.lengths[0], p.lengths[1]
+    a, b = l2 * c3 + l1 * c23, l2 * c3
+    m = (2 * l1 * c2 * phi1 + 2 * a * phi2, l1 * c2 * phi1 + (2 * b + l1 * c23) * phi2,
+         2 * b * phi2, a * phi2, b * phi2, 0.0 * c2)
+    if not const:
+        return m
+    psi1, psi2, psi3 = p.psi[0], p.psi[1], p.psi[2]
+    base = (psi1 + psi2 + psi3, psi1 + psi2, psi1 + psi2, psi1, psi1, psi1)
+    return tuple(b_ + m_ for b_, m_ in zip(base, m))
+
+
+def _sym(m):
+    m11, m21, m22, m31, m32, m33 = m
+    return ((m11, m21, m31), (m21, m22, m32), (m31, m32, m33))
+
+
+def _joint_mass_entries(th, p):
+    """(Mx, (dMx/dtheta_1, dMx/dtheta_2, dMx/dtheta_3)) of Table 3.2, nested tuples."""
+    _, t2, t3 = th
+    c2, c3, c23 = jnp.cos(t2), jnp.cos(t3), jnp.cos(t2 + t3)
+    s2, s3, s23 = jnp.sin(t2), jnp.sin(t3), jnp.sin(t2 + t3)
+    zero = _sym((0.0 * c2,) * 6)
+    return (_sym(_mass_terms(p, c2, c3, c23)),
+            (zero, _sym(_mass_terms(p, -s2, 0.0 * c2, -s23, const=False)),
+             _sym(_mass_terms(p, 0.0 * c2, -s3, -s23, const=False))))
+
+
+def _stack(m):
+    return jnp.stack([jnp.stack(row) for row in m])
 
 
 def mass_matrix_joint(theta, p):
     """Mx(theta) of Table 3.2 (3 x 3, kg m^2)."""
-    phi1, phi2, _ = p.phi
-    psi1, psi2, psi3 = p.psi
-    l1, l2, _ = p.lengths
-    c2, c3, c23 = jnp.cos(theta[1]), jnp.cos(theta[2]), jnp.cos(theta[1] + theta[2])
-    m11 = psi1 + psi2 + psi3 + 2 * l1 * c2 * phi1 + 2 * (l2 * c3 + l1 * c23) * phi2
-    m21 = psi1 + psi2 + l1 * c2 * phi1 + (2 * l2 * c3 + l1 * c23) * phi2
-    m22 = psi1 + psi2 + 2 * l2 * c3 * phi2
-    m31 = psi1 + (l2 * c3 + l1 * c23) * phi2
-    m32 = psi1 + l2 * c3 * phi2
-    m33 = psi1
-    return jnp.array([[m11, m21, m31], [m21, m22, m32], [m31, m32, m33]])
+    return _stack(_joint_mass_entries(_unpack(theta), p)[0])
 
 
 def potential_energy_joint(theta, p):
@@ -50,15 +81,18 @@ def potential_energy_joint(theta, p):
     return p.g * (jnp.sin(t1) * phi3 + jnp.sin(t12) * phi1 + jnp.sin(t123) * phi2)
 
 
+def _gravity_entries(th, p):
+    phi1, phi2, phi3 = p.phi[0], p.phi[1], p.phi[2]
+    c1, c12, c123 = jnp.cos(th[0]), jnp.cos(th[0] + th[1]), jnp.cos(th[0] + th[1] + th[2])
+    g2 = p.g * c123 * phi2
+    g1 = p.g * c12 * phi1 + g2
+    return (p.g * c1 * phi3 + g1, g1, g2)
+
+
 def gravity_joint(theta, p):
     """Gr(theta) of Table 3.2: g [c1 phi3 + c12 phi1 + c123 phi2, c12 phi1 + c123 phi2,
     c123 phi2] (N m)."""
-    phi1, phi2, phi3 = p.phi
-    c1 = jnp.cos(theta[0])
-    c12 = jnp.cos(theta[0] + theta[1])
-    c123 = jnp.cos(theta[0] + theta[1] + theta[2])
-    return p.g * jnp.array([c1 * phi3 + c12 * phi1 + c123 * phi2, c12 * phi1 + c123 * phi2,
-                            c123 * phi2])
+    return jnp.stack(_gravity_entries(_unpack(theta), p))
 
 
 def friction_joint(omega, p, sm):
@@ -68,8 +102,10 @@ def friction_joint(omega, p, sm):
 
 
 def coriolis_matrix_joint(theta, omega, p):
-    """Cx(theta, theta') derived from Mx (Christoffel symbols)."""
-    return rigid_body.coriolis_matrix(lambda t: mass_matrix_joint(t, p), theta, omega)
+    """Cx(theta, theta') derived from Mx (Christoffel symbols of Table 3.2's Mx, from its
+    closed-form partials; equal to the automatic-differentiation form, tested)."""
+    _, dM = _joint_mass_entries(_unpack(theta), p)
+    return _stack(rigid_body.christoffel(dM, _unpack(omega)))
 
 
 def coriolis_matrix_printed(theta, omega, p):
@@ -114,32 +150,79 @@ def jacobian(x, p):
     return jnp.concatenate([jnp.zeros((1, 2)), jnp.diag(1.0 / p.moment_arm[1:])])
 
 
+def _unpack(v):
+    return tuple(v[i] for i in range(v.shape[-1]))
+
+
+def _active(x):
+    """Joints the strokes drive: all three, or stick and bucket (boom locked)."""
+    return (0, 1, 2) if x.shape[-1] == 3 else (1, 2)
+
+
+def _angles(x, p):
+    """theta(x) as three scalars."""
+    if x.shape[-1] == 3:
+        return tuple(p.theta0[i] + x[i] / p.moment_arm[i] for i in range(3))
+    return (jnp.asarray(p.boom_angle, x.dtype),) + tuple(
+        p.theta0[i + 1] + x[i] / p.moment_arm[i + 1] for i in range(2))
+
+
+def _stroke_mass_entries(x, p):
+    """Mx(x) = J^T Mx(theta) J and its partials d/dx_i, nested tuples: with constant
+    moment arms J is diagonal (the locked boom's row 0), so entry (k, j) is joint entry
+    (a_k, a_j) / (r_k r_j) and d/dx_i is d/dtheta_{a_i} / r_i."""
+    a = _active(x)
+    r = [p.moment_arm[i] for i in a]
+    M, dM = _joint_mass_entries(_angles(x, p), p)
+    n = len(a)
+    Mx = tuple(tuple(M[a[k]][a[j]] / (r[k] * r[j]) for j in range(n)) for k in range(n))
+    dMx = tuple(tuple(tuple(dM[a[i]][a[k]][a[j]] / (r[k] * r[j] * r[i]) for j in range(n))
+                      for k in range(n)) for i in range(n))
+    return Mx, dMx
+
+
 def mass_matrix(x, p):
     """Mx(x) = J^T Mx(theta) J in stroke coordinates (kg)."""
-    J = jacobian(x, p)
-    return linalg.mm(linalg.mm(linalg.T(J), mass_matrix_joint(joint_angles(x, p), p)), J)
+    return _stack(_stroke_mass_entries(x, p)[0])
 
 
 def coriolis_matrix(x, xd, p):
     """Christoffel Cx(x, x') of the stroke-space mass matrix (kg/s)."""
-    return rigid_body.coriolis_matrix(lambda r: mass_matrix(r, p), x, xd)
+    return _stack(rigid_body.christoffel(_stroke_mass_entries(x, p)[1], _unpack(xd)))
+
+
+def _stroke_gravity(x, p):
+    G = _gravity_entries(_angles(x, p), p)
+    return tuple(G[i] / p.moment_arm[i] for i in _active(x))
 
 
 def gravity(x, p):
     """Gr along the cylinders, J^T Gr(theta) (N)."""
-    return linalg.mv(linalg.T(jacobian(x, p)), gravity_joint(joint_angles(x, p), p))
+    return jnp.stack(_stroke_gravity(x, p))
 
 
 def friction(xd, p, sm):
     """Friction force on the links along the cylinders, J^T Ff(J x') (N)."""
-    J = jacobian(xd, p)
-    return linalg.mv(linalg.T(J), friction_joint(linalg.mv(J, xd), p, sm))
+    k = 3 - xd.shape[-1]  # the locked boom drops joint 0
+    r = p.moment_arm[k:]
+    return -(p.coulomb[k:] * smooth.sign(xd / r, sm.velocity) + p.viscous[k:] * xd / r) / r
 
 
 def acceleration(x, xd, FL, Fe, p, sm):
     """x'' from (3.23): Mx x'' + Cx x' = FL - Fe - Gr + Ff."""
-    rhs = FL - Fe - gravity(x, p) + friction(xd, p, sm) - linalg.mv(coriolis_matrix(x, xd, p), xd)
-    return linalg.solve(mass_matrix(x, p), rhs)
+    Mx, dMx = _stroke_mass_entries(x, p)
+    w = _unpack(xd)
+    C = rigid_body.christoffel(dMx, w)
+    f = FL - Fe + friction(xd, p, sm)
+    G = _stroke_gravity(x, p)
+    n = len(w)
+    rhs = [f[k] - G[k] - sum(C[k][j] * w[j] for j in range(n)) for k in range(n)]
+    if n == 2:
+        (m00, m01), (m10, m11) = Mx
+        det = m00 * m11 - m01 * m10
+        return jnp.stack([(m11 * rhs[0] - m01 * rhs[1]) / det,
+                          (m00 * rhs[1] - m10 * rhs[0]) / det])
+    return linalg.solve(_stack(Mx), jnp.stack(rhs))
 
 
 def kinetic_energy(x, xd, p):
@@ -167,8 +250,22 @@ def dissipation(xd, p, sm):
     return -linalg.dot(xd, friction(xd, p, sm))
 
 
+def tip_kinematics(x, p):
+    """Bucket-tip position p (m) in the vertical plane, boom pivot at the origin,
+    ``sum_i l_i [cos, sin](theta_1 + ... + theta_i)``, and its Jacobian dp/dx (2 x n,
+    m per m of stroke), from one set of sines and cosines."""
+    t1, t2, t3 = _angles(x, p)
+    th = (t1, t1 + t2, t1 + t2 + t3)
+    lc = [p.lengths[i] * jnp.cos(th[i]) for i in range(3)]
+    ls = [p.lengths[i] * jnp.sin(th[i]) for i in range(3)]
+    # dp/dtheta_j = sum_{i >= j} l_i [-sin, cos](theta_1 + ... + theta_i)
+    dth = [(-(ls[j] + sum(ls[j + 1:])), lc[j] + sum(lc[j + 1:])) for j in range(3)]
+    cols = [(dth[i][0] / p.moment_arm[i], dth[i][1] / p.moment_arm[i]) for i in _active(x)]
+    pos = jnp.stack([lc[0] + lc[1] + lc[2], ls[0] + ls[1] + ls[2]])
+    J = jnp.stack([jnp.stack([c[0] for c in cols]), jnp.stack([c[1] for c in cols])])
+    return pos, J
+
+
 def tip_position(x, p):
-    """Bucket-tip position (m) in the vertical plane, boom pivot at the origin:
-    ``sum_i l_i [cos, sin](theta_1 + ... + theta_i)``."""
-    th = jnp.cumsum(joint_angles(x, p))
-    return jnp.array([jnp.sum(p.lengths * jnp.cos(th)), jnp.sum(p.lengths * jnp.sin(th))])
+    """Bucket-tip position (m); see ``tip_kinematics``."""
+    return tip_kinematics(x, p)[0]

@@ -21,6 +21,14 @@ def coriolis_matrix(mass_matrix, q, qd):
     return 0.5 * jnp.sum(term * qd, axis=-1)  # term[k, j, i] qd[i]
 
 
+def christoffel(dM, qd):
+    """The same C from the partials as nested tuples, ``dM[i][k][j] = dM_kj/dq_i``, and
+    qd as a tuple: scalar arithmetic only (the closed-form models' fast path)."""
+    n = len(qd)
+    return tuple(tuple(sum(0.5 * (dM[i][k][j] + dM[j][k][i] - dM[k][i][j]) * qd[i]
+                           for i in range(n)) for j in range(n)) for k in range(n))
+
+
 def mass_matrix_rate(mass_matrix, q, qd):
     """dM/dt = (dM/dq) qd along the motion."""
     return jax.jvp(mass_matrix, (q,), (qd,))[1]
