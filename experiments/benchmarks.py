@@ -31,6 +31,7 @@ minutes on 2 cores. Quote ratios, not times: the machines are shared.
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 
@@ -201,8 +202,14 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY):
         hj_err = rel_error(run(setup), ref)
         if hj_err <= accuracy:
             break
-    hj_s = _best(run, setup)
-    log(f"forward: hydrojax {hj_s:.3f} s, rel error {hj_err:.2e}; diffrax ...")
+    # Every engine compiles the setup as constants, as a user running one simulation would
+    # (diffrax's and scipy's right-hand sides close over it): XLA then folds every
+    # parameter-only expression. ``hydrojax_traced_s``: the setup as a traced pytree, as
+    # sweeps and fits run it (measured ~1.5x slower for this loop).
+    hj_traced_s = _best(run, setup)
+    hj_s = _best(jax.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=S).y))
+    log(f"forward: hydrojax {hj_s:.3f} s (setup traced: {hj_traced_s:.3f} s), rel error "
+        f"{hj_err:.2e}; diffrax ...")
     try:
         dfx_run = _diffrax_fn(ctrl, setup, seconds, S)
         X0 = teleop.initial_state(setup)
@@ -223,7 +230,9 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY):
             "controller": "kinematic (continuous-time closed loop)",
             "accuracy": "max |y - y_ref| / range(y_ref) over samples and physical states",
             "reference": f"hydrojax RK4, {R} sub-steps", "reference_check": ref_check,
-            "hydrojax_s": hj_s, "hydrojax_rel_error": hj_err,
+            "hydrojax_s": hj_s, "hydrojax_traced_s": hj_traced_s, "hydrojax_rel_error": hj_err,
+            "compiled_with": "the setup as constants in every engine (hydrojax_traced_s: as "
+                             "a traced pytree)",
             "diffrax_s": dfx_s, "diffrax_rel_error": dfx_err,
             "scipy": sp, "scipy_best_s": best,
             "scipy_best_method": min((k for k in sp if sp[k]["s"] is not None),
@@ -322,8 +331,16 @@ def flops_section(seconds=1.0, batch=256):
 # --- driver ------------------------------------------------------------------------------------
 
 
+def _commit():
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
+                              text=True, cwd=os.path.dirname(__file__), timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def run(sections=SECTIONS, quick=False):
-    out = {"quick": quick, "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
+    out = {"quick": quick, "jax": jax.__version__, "jax_devices": [str(d) for d in jax.devices()]}
     T = 0.5 if quick else 30.0
     for name in sections:
         t0 = time.perf_counter()
@@ -333,6 +350,7 @@ def run(sections=SECTIONS, quick=False):
             log(f"{name}: FAILED: {e!r}")
             out[name] = {"error": repr(e)}
         out[name]["section_wall_s"] = time.perf_counter() - t0
+        out[name]["commit"] = _commit()  # partial reruns merge: each section says what it timed
         log(f"{name}: done in {out[name]['section_wall_s']:.1f} s")
     return out
 

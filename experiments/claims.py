@@ -183,8 +183,9 @@ def _bench(out_dir):
         return None, None, None
     from experiments import benchmarks
 
-    return benchmarks.goals(b), ("quick mode" if quick else "full mode") + \
-        f", jax {b.get('jax')}, {len(b.get('devices', []))} device(s)", b
+    devices = f", {len(b['jax_devices'])} device(s)" if "jax_devices" in b else ""
+    mode = ("quick mode" if quick else "full mode") + f", jax {b.get('jax')}" + devices
+    return benchmarks.goals(b), mode, b
 
 
 def _details(b):
@@ -200,8 +201,13 @@ def _details(b):
         out.append(f"forward: {f['seconds']:g} s of the closed loop at a stated accuracy of "
                    f"{f['stated_accuracy']:g} (reached with {f['substeps']} RK4 sub-steps per "
                    f"sample, error {f['hydrojax_rel_error']:.1e}): hydrojax "
-                   f"{f['hydrojax_s']:.3g} s, diffrax {_g(f['diffrax_s'])} s, scipy: {sp}. "
-                   f"Field evaluations: hydrojax {rk4:.0f}, scipy "
+                   f"{f['hydrojax_s']:.3g} s"
+                   + (f" ({f['hydrojax_traced_s']:.3g} s with the setup traced, as sweeps "
+                      "and fits run it)" if "hydrojax_traced_s" in f else "")
+                   + f", diffrax {_g(f['diffrax_s'])} s, scipy: {sp}"
+                   + ("; every engine compiled with the setup as constants. "
+                      if "hydrojax_traced_s" in f else ". ")
+                   + f"Field evaluations: hydrojax {rk4:.0f}, scipy "
                    + ", ".join(f"{k} {n}" for k, n in calls.items()) + ".")
     g = b.get("grad", {})
     if "reverse_s" in g:

@@ -3,6 +3,7 @@ benchmark driver's goal rows."""
 
 import json
 import os
+import re
 
 import jax
 import numpy as np
@@ -127,3 +128,26 @@ def test_rel_error_is_per_component_range():
     Z = jax.tree_util.tree_map(lambda a: a.copy(), Y)
     Z = Z._replace(q=Z.q + 0.01)  # q spans 1.0 along Y: 1 % of its range
     assert benchmarks.rel_error(Z, Y) == pytest.approx(0.01)
+
+
+def test_profile_attribution_charges_kernels_to_their_source_functions():
+    """experiments/profile_batch: each fused kernel's time goes to the function most of
+    its operations came from (read from the compiled HLO's stack frames)."""
+    import jax.numpy as jnp
+
+    from experiments import profile_batch
+
+    def heavy_part(x):
+        return jnp.sin(x) * jnp.cos(2 * x) + jnp.exp(-x * x)
+
+    def light_part(x):
+        return jnp.cumsum(x)  # a reduce-window: its own kernel
+
+    fn = jax.jit(lambda x: light_part(heavy_part(x)))
+    hlo = fn.lower(jnp.ones(64)).compile().as_text()
+    kernels = re.findall(r"%([\w.-]+) = \S+ fusion\(", hlo)
+    assert kernels, "expected fused kernels in the compiled program"
+    owners = profile_batch.attribute(hlo, {k: (10.0, 1) for k in kernels}, depth=1)
+    named = " ".join(k for _, k in owners)
+    assert "heavy_part" in named
+    assert sum(owners.values()) == pytest.approx(10.0 * len(kernels))
