@@ -29,9 +29,9 @@ from hydrojax.models import rigid_body
 # --- joint space (Table 3.2) ----------------------------------------------------------
 # The configuration enters Mx only through c2, c3, c23 and every entry is affine in them,
 # so Mx and its partials dMx/dtheta_i are one expression. Entries are kept as nested tuples
-# of scalars down to the solve: under vmap every quantity is then a (batch,) vector and
-# the vector field is elementwise arithmetic XLA vectorises (docs/sweep.md, "batch
-# layout"); the matrix forms below stack them for callers that want arrays.
+# of scalars down to the solve: no jacfwd or matrix assembly in the vector field, which
+# fuses into a few elementwise kernels (a single trajectory runs 1.3x faster; docs/sweep.md,
+# "Where the time goes"); the matrix forms below stack them for callers that want arrays.
 
 
 def _mass_terms(p, c2, c3, c23, const=True):
@@ -203,9 +203,10 @@ def gravity(x, p):
 
 def friction(xd, p, sm):
     """Friction force on the links along the cylinders, J^T Ff(J x') (N)."""
-    k = 3 - xd.shape[-1]  # the locked boom drops joint 0
+    k = 3 - xd.shape[-1]  # the locked boom (joint 0, at rest) is dropped
     r = p.moment_arm[k:]
-    return -(p.coulomb[k:] * smooth.sign(xd / r, sm.velocity) + p.viscous[k:] * xd / r) / r
+    omega = jnp.concatenate([jnp.zeros(k, xd.dtype), xd / r])
+    return friction_joint(omega, p, sm)[k:] / r
 
 
 def acceleration(x, xd, FL, Fe, p, sm):
