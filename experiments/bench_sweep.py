@@ -3,6 +3,8 @@
 ``batch``: time per closed-loop trajectory (2nd-order locked controller sampled at 1 kHz,
 digging task, ``seconds`` simulated) for batch sizes 1 … 256, one jitted vmapped call per
 size, against the single trajectory; ``per_traj_speedup_at_256`` is the goal's ratio (≥ 30).
+Each run returns the final state only, so XLA drops the energy-ledger integrands (they feed
+nothing else): this times the closed-loop dynamics.
 ``devices``: the same 256-point batch sharded over 2 CPU devices vs 1 (run in a
 subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, both in that one
 process); ``scaling_1_to_2`` (goal ≥ 1.7).
