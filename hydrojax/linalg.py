@@ -19,11 +19,17 @@ def inv(A):
     return adj / d[..., None, None]
 
 
+def solve_entries(A, b):
+    """Cramer's rule for a 2x2 system given as nested tuples of scalars ``A[k][j]``, ``b[k]``."""
+    (a00, a01), (a10, a11) = A
+    d = a00 * a11 - a01 * a10
+    return jnp.stack([a11 * b[0] - a01 * b[1], a00 * b[1] - a10 * b[0]]) / d
+
+
 def solve(A, b):
     if A.shape[-2:] != (2, 2) or b.ndim != 1:
         return jnp.linalg.solve(A, b)
-    d = det2(A)
-    return jnp.stack([A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]]) / d
+    return solve_entries(((A[0, 0], A[0, 1]), (A[1, 0], A[1, 1])), (b[0], b[1]))
 
 
 # Products of the teleoperator's small matrices, unrolled over the (2- or 3-long) contracted

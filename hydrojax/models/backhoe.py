@@ -131,9 +131,7 @@ def coriolis_matrix_printed(theta, omega, p):
 
 def joint_angles(x, p):
     """theta(x): all three joints for a 3-vector x, boom locked for a 2-vector x."""
-    if x.shape[-1] == 3:
-        return p.theta0 + x / p.moment_arm
-    return jnp.concatenate([jnp.reshape(p.boom_angle, (1,)), p.theta0[1:] + x / p.moment_arm[1:]])
+    return jnp.stack(_angles(x, p))
 
 
 def strokes(theta, p, locked=True):
@@ -219,10 +217,7 @@ def acceleration(x, xd, FL, Fe, p, sm):
     n = len(w)
     rhs = [f[k] - G[k] - sum(C[k][j] * w[j] for j in range(n)) for k in range(n)]
     if n == 2:
-        (m00, m01), (m10, m11) = Mx
-        det = m00 * m11 - m01 * m10
-        return jnp.stack([(m11 * rhs[0] - m01 * rhs[1]) / det,
-                          (m00 * rhs[1] - m10 * rhs[0]) / det])
+        return linalg.solve_entries(Mx, rhs)
     return linalg.solve(_stack(Mx), jnp.stack(rhs))
 
 

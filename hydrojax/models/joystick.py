@@ -27,16 +27,8 @@ def coriolis_matrix(q, qd, p):
 
 
 def acceleration(q, qd, Fq, Tq, p):
-    """qdd from (3.1), the 2 x 2 solve written out in scalars (the vector field's fast
-    path; equal to the matrix forms above, tested)."""
-    c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
-    m11, m12, m22 = p.m11 + 2.0 * p.h * c2, p.m22 + p.h * c2, p.m22
-    hs = p.h * s2
-    f = Fq + Tq
-    r1 = f[0] + hs * (qd[1] * qd[0] + (qd[0] + qd[1]) * qd[1])
-    r2 = f[1] - hs * qd[0] * qd[0]
-    det = m11 * m22 - m12 * m12
-    return jnp.stack([(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+    """qdd from (3.1)."""
+    return linalg.solve(mass_matrix(q, p), Fq + Tq - linalg.mv(coriolis_matrix(q, qd, p), qd))
 
 
 def storage(q, qd, p):
