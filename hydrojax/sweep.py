@@ -261,12 +261,13 @@ def sharded(fn, devices):
 
 
 def _evaluator(controller, setup, names, duration, substeps, refine, passivity, E0, supply,
-               devices):
+               devices, layout="soa"):
     """``fn(values) -> (metrics, records0, records1)`` for one chunk, jitted and sharded."""
     def one(v, level):
         s = apply(setup, names, v, controller.model)
         tr, rec, res = verify.member(controller, s, duration,
-                                     substeps=substeps * refine**level, E0=E0, supply=supply)
+                                     substeps=substeps * refine**level, E0=E0, supply=supply,
+                                     layout=layout)
         if level:
             return rec
         return dict(teleop.metrics(tr, s), ledger_residual=res), rec
@@ -330,14 +331,17 @@ def _progress_stderr(done, total, elapsed):
 
 def run(controller, design, duration, *, setup=None, chunk=256, out=None, passivity=True,
         refine=2, substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), supply="default", devices=None,
-        progress=None, stop_after=None):
+        progress=None, stop_after=None, layout="soa"):
     """Evaluate every point of ``design``; returns a ``Table``. ``chunk``: points per
     jitted call (padded to a multiple of the device count, the last chunk to the others'
     size);
     ``out``: folder for the chunk files, ``spec.json``, ``sweep.csv``/``sweep.json``
     (resumes there); ``passivity=False`` skips the refined run and the verdict;
     ``progress(done, total, elapsed_s)`` after each chunk (``True``: a line on stderr);
-    ``stop_after``: return after that many newly computed chunks (a partial table)."""
+    ``stop_after``: return after that many newly computed chunks (a partial table);
+    ``layout``: ``teleop.simulate``'s ("soa", the default, vectorises across the batch)."""
+    if layout not in ("array", "soa"):
+        raise ValueError(f"sweep: layout: expected 'array' or 'soa', got {layout!r}")
     if not duration > 0:
         raise ValueError(f"sweep: duration: expected a positive time (s), got {duration!r}")
     if not (isinstance(chunk, int) and chunk >= 1):
@@ -382,7 +386,7 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
             if stop_after is not None and computed >= stop_after:
                 break
             fn = fn or _evaluator(controller, setup, design.names, duration, substeps,
-                                  refine, passivity, E0, supply, devices)
+                                  refine, passivity, E0, supply, devices, layout)
             vals = design.values[lo:hi]
             # every call the same shape (one compile), a whole number of points per device
             pad = chunk + (-chunk % nd) - (hi - lo)

@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hydrojax import environment, integrate, linalg, smooth
+from hydrojax import environment, integrate, linalg, smooth, soa
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
 from hydrojax.params import Params, default_params, pytree_dataclass
@@ -398,11 +398,15 @@ def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
 
 def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integrate.SAMPLE_DT,
              substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), fd_tau=0.0, t0=0.0,
-             checkpoint=True):
+             checkpoint=True, layout="array"):
     """Simulate the closed loop for ``duration`` s; returns an ``integrate.Trajectory`` of
     ``TeleopState`` at the sample rate (jit this function with ``controller`` static).
     ``checkpoint``: as ``integrate.simulate`` (True: samples and RK4 steps; "substep";
-    False)."""
+    False). ``layout="soa"`` runs the sample loop through ``soa.scan`` (every state
+    element a scalar: under ``vmap`` the batch vectorises, ~1.4x the batched throughput;
+    the same result to rounding; sweeps use it) — ``"array"`` is faster for one run."""
+    if layout not in ("array", "soa"):
+        raise ValueError(f"teleop.simulate: layout: expected 'array' or 'soa', got {layout!r}")
     integrate.check_step(dt, substeps, "teleop.simulate")
     ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate")
     if not duration > 0:
@@ -413,7 +417,8 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     body = sample_step(controller, setup, dt=dt, substeps=substeps, fd_tau=fd_tau, t0=t0,
                        checkpoint=ck_sub)
     step = jax.checkpoint(body) if ck_sample else body
-    _, ys = jax.lax.scan(step, (X0, _fd_init()), jnp.arange(n))
+    _, ys = (soa.scan if layout == "soa" else jax.lax.scan)(step, (X0, _fd_init()),
+                                                           jnp.arange(n))
     ys = integrate.stack_with_initial(X0, ys)
     t0 = jnp.asarray(t0, dtype=float)
     return integrate.Trajectory(t0 + dt * jnp.arange(n + 1), ys, integrate.all_finite(ys))

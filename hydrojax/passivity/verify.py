@@ -17,10 +17,11 @@ def _with_rho(setup, rho):
 
 
 def member(controller, setup, duration, *, substeps=integrate.SUBSTEPS, E0=(0.0, 0.0),
-           supply="default"):
+           supply="default", layout="array"):
     """One closed-loop run for the verdict (jittable, vmappable): ``(trajectory, Record,
-    ledger residual)``, the residual being the teleoperator's energy-ledger closure (J)."""
-    tr = teleop.simulate(controller, setup, duration, substeps=substeps, E0=E0)
+    ledger residual)``, the residual being the teleoperator's energy-ledger closure (J).
+    ``layout``: as ``teleop.simulate`` ("soa" when batched: sweeps)."""
+    tr = teleop.simulate(controller, setup, duration, substeps=substeps, E0=E0, layout=layout)
     L = ledger.energy_ledger(tr, controller, setup)
     res = jnp.max(jnp.abs(L["residual"]["teleoperator"]))
     return tr, ledger.record(tr, controller, setup, supply, L), res

@@ -1,0 +1,82 @@
+"""Structure-of-arrays evaluation (hydrojax/soa.py): the same function, element by element."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hydrojax import soa, teleop
+
+
+def _mixed(x, M):
+    """Every rearranging primitive the closed loop uses, and loops, calls, custom rules."""
+    y = M @ x + jnp.sin(x) * jnp.sum(x) - jnp.einsum("ij,j->i", M.T, x) / 3.0
+    z = jnp.concatenate([y, x[:1] ** 2, jnp.pad(x, (1, 2), constant_values=0.5)[::2]])
+    w = jnp.stack([z, jnp.flip(z)]).T @ jnp.arange(2.0, 4.0)
+    loop = jax.lax.fori_loop(0, 3, lambda i, c: c * 1.1 + jnp.sqrt(i + c**2), y[1])
+    wl = jax.lax.while_loop(lambda c: c[0] < 4, lambda c: (c[0] + 1, c[1] * y), (0, x))[1]
+    ck = jax.checkpoint(lambda a: jnp.exp(-a) * jnp.cos(a))(x)
+    return {"w": w, "b": jnp.max(y) + jax.nn.softplus(y[0]) + loop,
+            "m": jnp.where(x > 0, M, jnp.broadcast_to(x, (2, 2))), "wl": wl + ck,
+            "n": jnp.linalg.norm(M, axis=0) + jnp.prod(x) + jnp.min(M)}
+
+
+X = jnp.array([0.3, -1.2])
+MAT = jnp.array([[1.0, 2.0], [3.0, -4.0]])
+
+
+def _close(a, b, tol=1e-14):
+    for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        assert jnp.shape(u) == jnp.shape(v) and jnp.result_type(u) == jnp.result_type(v)
+        np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=tol, atol=tol)
+
+
+def test_evaluate_equals_the_array_function_under_jit_vmap_and_grad():
+    want = _mixed(X, MAT)
+    _close(soa.evaluate(_mixed, X, MAT), want)
+    _close(jax.jit(lambda x, m: soa.evaluate(_mixed, x, m))(X, MAT), want)
+    xs = jnp.stack([X, -2 * X, X + 0.7])
+    _close(jax.vmap(lambda x: soa.evaluate(_mixed, x, MAT))(xs),
+           jax.vmap(lambda x: _mixed(x, MAT))(xs))
+
+    def loss(f):
+        return lambda x: sum(jnp.sum(v) for v in jax.tree_util.tree_leaves(f(x)))
+
+    _close(jax.jacfwd(loss(lambda x: soa.evaluate(_mixed, x, MAT)))(X),  # while: no reverse
+           jax.jacfwd(loss(lambda x: _mixed(x, MAT)))(X), 1e-12)
+
+
+def test_scan_equals_lax_scan_and_holds_scalars_between_iterations():
+    def f(c, k):
+        x, m = c
+        return (x + k * (m @ x) / 10.0, m * 0.9), {"x": x, "k": k}
+
+    init, ks = (X, MAT), jnp.arange(5.0)
+    _close(soa.scan(f, init, ks), jax.lax.scan(f, init, ks))
+
+    def loss(scan):
+        return lambda m: jnp.sum(scan(f, (X, m), ks)[1]["x"] ** 2)
+
+    _close(jax.grad(loss(soa.scan))(MAT), jax.grad(loss(jax.lax.scan))(MAT), 1e-12)
+    carry = jax.make_jaxpr(lambda i: soa.scan(f, i, ks))(init).jaxpr.eqns
+    scan = next(e for e in carry if e.primitive.name == "scan")
+    nc, ncarry = scan.params["num_consts"], scan.params["num_carry"]
+    assert [v.aval.shape for v in scan.invars[nc:nc + ncarry]] == [()] * 6  # 2 + 4 scalars
+
+
+def test_unsupported_primitive_is_named():
+    with pytest.raises(NotImplementedError, match="'cumsum'"):
+        soa.evaluate(jnp.cumsum, X)
+    with pytest.raises(NotImplementedError, match="dynamic_slice|gather"):
+        soa.evaluate(lambda x, i: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), X, 1)
+
+
+@pytest.mark.parametrize("kind", ["locked2", "kinematic"])
+def test_closed_loop_soa_layout_equals_array_layout(kind):
+    ctrl = teleop.Controller(kind=kind)
+    s = teleop.make_setup(ctrl)
+    run = jax.jit(lambda s, layout: teleop.simulate(ctrl, s, 0.03, substeps=4,
+                                                    layout=layout), static_argnums=1)
+    _close(run(s, "soa").y, run(s, "array").y, 1e-12)
+    with pytest.raises(ValueError, match="layout"):
+        teleop.simulate(ctrl, s, 0.03, layout="aos")
