@@ -2,7 +2,9 @@
 
 ``batch``: time per closed-loop trajectory (2nd-order locked controller sampled at 1 kHz,
 digging task, ``seconds`` simulated) for batch sizes 1 … 256, one jitted vmapped call per
-size, against the single trajectory; ``per_traj_speedup_at_256`` is the goal's ratio (≥ 30).
+size in the sweep's structure-of-arrays layout, against the faster single trajectory of the
+two layouts; ``per_traj_speedup_at_256`` is the goal's ratio (≥ 30); the array layout at
+256 beside it.
 Each run returns the final state only, so XLA drops the energy-ledger integrands (they feed
 nothing else): this times the closed-loop dynamics.
 ``devices``: the same 256-point batch sharded over 2 CPU devices vs 1 (run in a
@@ -28,14 +30,15 @@ from hydrojax import sweep, teleop
 CTRL = teleop.Controller(kind="locked2")
 
 
-def _batched(seconds, devices=None):
+def _batched(seconds, devices=None, layout="soa"):
     """``fn(values)``: final states of the closed loop at each rho of ``values``, vmapped
-    and jitted (``devices``: sharded over them, as a sweep runs)."""
+    and jitted (``devices``: sharded over them, as a sweep runs; ``layout``: as
+    ``teleop.simulate``, a sweep's "soa" by default)."""
     setup = teleop.make_setup(CTRL)
 
     def one(v):
         s = sweep.apply(setup, ("gains.rho",), v)
-        return teleop.simulate(CTRL, s, seconds).y.slave.x[-1]
+        return teleop.simulate(CTRL, s, seconds, layout=layout).y.slave.x[-1]
 
     return jax.jit(jax.vmap(one)) if devices is None else sweep.sharded(one, devices)
 
@@ -51,14 +54,24 @@ def _time(fn, arg, repeat=3):
 
 
 def batch_section(seconds, sizes=(1, 4, 16, 64, 256)):
-    single = jax.jit(lambda r: _batched(seconds)(jnp.reshape(r, (1, 1))))
-    t1 = _time(single, jnp.asarray(12.0))
+    """Rows: the sweep's layout ("soa") per batch size, against the faster single
+    trajectory of the two layouts (the array one); the array layout at the largest batch
+    beside it (what a plain ``vmap`` of ``teleop.simulate`` gets)."""
+    def single(layout):
+        return jax.jit(lambda r: _batched(seconds, layout=layout)(jnp.reshape(r, (1, 1))))
+
+    singles = {lay: _time(single(lay), jnp.asarray(12.0)) for lay in ("array", "soa")}
+    t1 = min(singles.values())
     rows = []
     for b in sizes:
         vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
         tb = _time(_batched(seconds), vals)
         rows.append({"batch": b, "s_per_trajectory": tb / b, "speedup": t1 / (tb / b)})
-    return {"seconds": seconds, "single_s": t1, "rows": rows,
+    b = sizes[-1]
+    ta = _time(_batched(seconds, layout="array"), jnp.linspace(6.0, 18.0, b).reshape(b, 1)) / b
+    return {"seconds": seconds, "single_s": t1, "single_s_by_layout": singles,
+            "layout": "soa", "rows": rows,
+            "array_layout": {"batch": b, "s_per_trajectory": ta, "speedup": t1 / ta},
             "per_traj_speedup_at_256": next((r["speedup"] for r in rows if r["batch"] == 256),
                                             None)}
 
@@ -87,6 +100,9 @@ def main(seconds=1.0, quick=False):
     for r in out["batch"]["rows"]:
         print(f"{r['batch']:>6}{r['s_per_trajectory']:>14.4f}{r['speedup']:>9.1f}",
               file=sys.stderr)
+    a = out["batch"]["array_layout"]
+    print(f"{a['batch']:>6}{a['s_per_trajectory']:>14.4f}{a['speedup']:>9.1f}  (array layout)",
+          file=sys.stderr)
     d = out["devices"]
     print(f"1 -> 2 devices at batch {d['batch']}: {d['scaling_1_to_2']:.2f}x", file=sys.stderr)
     print(json.dumps(out))

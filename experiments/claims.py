@@ -219,8 +219,12 @@ def _details(b):
                    f"{g['peak_mem_gib_no_checkpoint']:.3g} GiB not.")
     bt = b.get("batch", {})
     if "rows" in bt:
-        out.append("batch (s per trajectory, speedup over one): " + ", ".join(
-            f"{r['batch']}: {r['speedup']:.3g}×" for r in bt["rows"]) + ".")
+        a = bt.get("array_layout")
+        out.append(f"batch ({bt.get('layout', 'array')} layout, speedup per trajectory over "
+                   "the faster single run): " + ", ".join(
+                       f"{r['batch']}: {r['speedup']:.3g}×" for r in bt["rows"])
+                   + (f"; array layout at {a['batch']}: {a['speedup']:.3g}×" if a else "")
+                   + ".")
     fl = b.get("flops", {})
     if "achieved_gflops" in fl:
         out.append(f"flops: {fl['achieved_gflops']:.3g} GFLOP/s achieved at batch "

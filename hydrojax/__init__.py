@@ -12,6 +12,7 @@ from hydrojax import (  # noqa: E402
     models,
     passivity,
     smooth,
+    soa,
     sweep,
     teleop,
 )
@@ -37,5 +38,5 @@ __all__ = [
     "SlaveState", "Smoothing", "SpoolParams", "Trajectory", "ValveParams", "check_finite",
     "controllers", "default_params", "default_spool", "environment", "integrate", "models",
     "passivity",
-    "sharp", "simulate", "smooth", "sweep", "teleop",
+    "sharp", "simulate", "smooth", "soa", "sweep", "teleop",
 ]

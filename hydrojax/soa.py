@@ -5,15 +5,16 @@ Why. Under ``vmap`` every small state vector of the model (2 strokes, 2 spool po
 innermost axis has length 2 or 3 — concatenations, slices and index arithmetic in every
 fused kernel — and nothing vectorises across the batch. Evaluating the same program with
 every array held as a grid of scalars (each scalar a ``(batch,)`` vector under ``vmap``)
-leaves only elementwise arithmetic on contiguous batch vectors, which XLA fuses into a
-few kernels and LLVM vectorises (docs/sweep.md, "Where the time goes").
+leaves only elementwise arithmetic on contiguous batch vectors, fused into kernels that
+LLVM vectorises (docs/sweep.md, "Where the time goes").
 
 How. ``evaluate(fn, *args)`` traces ``fn`` to a jaxpr and interprets it with every
-value an ``numpy`` object array of 0-d JAX values: elementwise primitives are bound once
+value a numpy object array of 0-d JAX values: elementwise primitives are bound once
 per element; ``broadcast_in_dim``, ``reshape``, ``slice``, ``concatenate``, ``stack``,
 ``transpose``, ``pad`` … only rearrange the grid (free at trace time); ``reduce_*`` and
 ``dot_general`` are written out as sums of products; nested ``jit``, ``custom_jvp`` /
-``custom_vjp`` calls (their primal function), ``checkpoint`` (kept, around the element
+``custom_vjp`` calls (their primal function: derivatives of the result follow the
+primal's operations, not the custom rule), ``checkpoint`` (kept, around the element
 function), ``scan`` without ``xs``/``ys`` (``fori_loop``) and ``while`` are interpreted
 recursively with element-tuple carries. ``scan(f, init, xs)`` is ``lax.scan`` with the
 body so evaluated and the carry held as a tuple of scalars between iterations.
@@ -24,6 +25,7 @@ else (``gather``, ``dynamic_slice``, ``cond``, scans with ``xs``, …) raises
 ``NotImplementedError`` naming the primitive; use the array path for such functions.
 """
 
+import contextlib
 import math
 
 import jax
@@ -69,7 +71,9 @@ def join(elems, tree_spec, lead=()):
         n = math.prod(shape)
         part = elems[i:i + n]
         i += n
-        if not shape:
+        if not n:
+            leaves.append(jnp.zeros(tuple(lead) + tuple(shape), dtype))
+        elif not shape:
             leaves.append(jnp.asarray(part[0], dtype))
         else:
             leaves.append(jnp.reshape(jnp.stack(part, axis=-1), tuple(lead) + tuple(shape)))
@@ -294,6 +298,17 @@ def _eqn(eqn, grids):
         f"or add a rule to hydrojax/soa.py)")
 
 
+def _source(eqn):
+    """Bind under the original equation's source location, so compiled HLO metadata and
+    profiles (experiments/profile_batch.py) name the model's lines, not this module's."""
+    try:
+        from jax._src import source_info_util  # private; without it only metadata suffers
+        return source_info_util.user_context(eqn.source_info.traceback,
+                                             name_stack=eqn.source_info.name_stack)
+    except (ImportError, AttributeError):
+        return contextlib.nullcontext()
+
+
 def _eval(jaxpr, consts, args):
     env = {}
 
@@ -305,7 +320,8 @@ def _eval(jaxpr, consts, args):
     for v, g in zip(jaxpr.invars, args):
         env[v] = g
     for eqn in jaxpr.eqns:
-        outs = _eqn(eqn, [read(v) for v in eqn.invars])
+        with _source(eqn):
+            outs = _eqn(eqn, [read(v) for v in eqn.invars])
         for v, g in zip(eqn.outvars, outs):
             if not isinstance(v, jcore.DropVar):
                 env[v] = g

@@ -6,6 +6,7 @@ import os
 import re
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -151,3 +152,14 @@ def test_profile_attribution_charges_kernels_to_their_source_functions():
     named = " ".join(k for _, k in owners)
     assert "heavy_part" in named
     assert sum(owners.values()) == pytest.approx(10.0 * len(kernels))
+
+
+def test_layout_benchmark_versions_compute_the_same_trajectory():
+    from experiments import bench_layout as bl
+
+    p = jnp.stack([jnp.linspace(0.5, 2.0, 3), jnp.full(3, 0.1)], axis=1)
+    arr = jax.vmap(bl.run("array", 7))(p)
+    np.testing.assert_allclose(jax.vmap(bl.run("soa", 7))(p), arr, rtol=1e-14)
+    sc = jnp.stack(jax.vmap(bl.run("scalars", 7))(p), axis=1).reshape(3, 2, 2)
+    np.testing.assert_allclose(sc, arr, rtol=1e-12)
+    assert not np.allclose(arr, 0.3)  # it moved

@@ -48,6 +48,7 @@ def test_grid_random_and_axis_parsing():
     (lambda: sweep.check(teleop.make_setup(), sweep.grid({"params.valve.KQ[7]": [1.0]})),
      "out of range"),
     (lambda: sweep.run(CTRL, sweep.grid({"rho": [1.0]}), -1.0), "duration"),
+    (lambda: sweep.run(CTRL, sweep.grid({"rho": [1.0]}), 1.0, layout="aos"), "layout"),
 ])
 def test_bad_sweeps_are_refused_naming_the_field(call, match):
     with pytest.raises(ValueError, match=match):
