@@ -132,6 +132,8 @@ def _elementwise(prim, grids, params):
 def _fold(fn, g, axes):
     axes = tuple(sorted(axes))
     keep = [d for d in range(g.ndim) if d not in axes]
+    if not all(g.shape[d] for d in axes):
+        raise NotImplementedError("soa: reduction over an empty axis")
     moved = np.transpose(g, keep + list(axes)).reshape([g.shape[d] for d in keep] + [-1])
     out = np.empty(moved.shape[:-1], dtype=object)
     for idx in np.ndindex(out.shape):
@@ -151,6 +153,8 @@ def _dot_general(lhs, rhs, dimension_numbers, **_):
     nb, nlf, nrf = len(lb), len(lf), len(rf)
     out_shape = L.shape[:nb] + L.shape[nb:nb + nlf] + R.shape[nb:nb + nrf]
     csize = math.prod(L.shape[nb + nlf:])
+    if not csize:
+        raise NotImplementedError("soa: dot_general over an empty contraction")
     L = L.reshape(L.shape[:nb + nlf] + (csize,))
     R = R.reshape(R.shape[:nb + nrf] + (csize,))
     out = np.empty(out_shape, dtype=object)

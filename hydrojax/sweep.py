@@ -340,8 +340,7 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
     ``progress(done, total, elapsed_s)`` after each chunk (``True``: a line on stderr);
     ``stop_after``: return after that many newly computed chunks (a partial table);
     ``layout``: ``teleop.simulate``'s ("soa", the default, vectorises across the batch)."""
-    if layout not in ("array", "soa"):
-        raise ValueError(f"sweep: layout: expected 'array' or 'soa', got {layout!r}")
+    teleop.check_layout(layout, "sweep")
     if not duration > 0:
         raise ValueError(f"sweep: duration: expected a positive time (s), got {duration!r}")
     if not (isinstance(chunk, int) and chunk >= 1):

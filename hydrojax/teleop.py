@@ -396,6 +396,11 @@ def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
     return body
 
 
+def check_layout(layout, where="teleop.simulate"):
+    if layout not in ("array", "soa"):
+        raise ValueError(f"{where}: layout: expected 'array' or 'soa', got {layout!r}")
+
+
 def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integrate.SAMPLE_DT,
              substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), fd_tau=0.0, t0=0.0,
              checkpoint=True, layout="array"):
@@ -405,8 +410,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     False). ``layout="soa"`` runs the sample loop through ``soa.scan`` (every state
     element a scalar: under ``vmap`` the batch vectorises, ~1.3x the batched throughput;
     the same result to rounding; sweeps use it) — ``"array"`` is faster for one run."""
-    if layout not in ("array", "soa"):
-        raise ValueError(f"teleop.simulate: layout: expected 'array' or 'soa', got {layout!r}")
+    check_layout(layout)
     integrate.check_step(dt, substeps, "teleop.simulate")
     ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate")
     if not duration > 0:
