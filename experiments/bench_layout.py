@@ -5,17 +5,17 @@ code under ``vmap`` (state ``(batch, 2, 2)``), the same array code run through
 ``soa.scan`` (every element a ``(batch,)`` vector), and the field written by hand on
 scalars. Shows what the structure-of-arrays layout buys when nothing else costs
 (docs/sweep.md, "Where the time goes"). Prints a table (stderr) and JSON (stdout).
-Run: ``python experiments/bench_layout.py``.
+Run: ``python -m experiments.bench_layout``.
 """
 
 import json
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 
-from hydrojax import soa
+from experiments.bench_sweep import _time
+from hydrojax import integrate, soa
 
 H, STEPS = 1e-3, 4
 
@@ -35,16 +35,8 @@ def field_scalars(y, p):
 
 
 def _rk4(f, y, p):
-    def ax(a, k, y):
-        return jax.tree_util.tree_map(lambda yi, ki: yi + a * ki, y, k)
-
     for _ in range(STEPS):
-        k1 = f(y, p)
-        k2 = f(ax(0.5 * H, k1, y), p)
-        k3 = f(ax(0.5 * H, k2, y), p)
-        k4 = f(ax(H, k3, y), p)
-        y = jax.tree_util.tree_map(lambda a, b, c, d, e: a + H / 6 * (b + 2 * c + 2 * d + e),
-                                   y, k1, k2, k3, k4)
+        y = integrate.rk4_step(lambda t, y, u, p: f(y, p), 0.0, y, None, p, H)
     return y
 
 
@@ -61,24 +53,14 @@ def run(version, n):
     return fn
 
 
-def _time(fn, arg, repeat=5):
-    jax.block_until_ready(fn(arg))
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(arg))
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def main(n=4000, batch=256):
     p1 = jnp.array([1.0, 0.1])
     pb = jnp.stack([jnp.linspace(0.5, 2.0, batch), jnp.full(batch, 0.1)], axis=1)
     rows = []
     for version in ("array", "soa", "scalars"):
         fn = run(version, n)
-        t1 = _time(jax.jit(fn), p1)
-        tb = _time(jax.jit(jax.vmap(fn)), pb) / batch
+        t1 = _time(jax.jit(fn), p1, repeat=5)
+        tb = _time(jax.jit(jax.vmap(fn)), pb, repeat=5) / batch
         rows.append({"version": version, "single_s": t1, "s_per_trajectory": tb,
                      "speedup": t1 / tb})
     base = rows[0]["single_s"]
