@@ -43,23 +43,46 @@ def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
-def rk4_step(field, t, y, u, args, h):
-    """One classical Runge-Kutta step of size h."""
-    k1 = field(t, y, u, args)
-    k2 = field(t + 0.5 * h, _axpy(0.5 * h, k1, y), u, args)
-    k3 = field(t + 0.5 * h, _axpy(0.5 * h, k2, y), u, args)
-    k4 = field(t + h, _axpy(h, k3, y), u, args)
-    return jax.tree_util.tree_map(
-        lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, k1, k2, k3, k4)
+def rk4_step(field, t, y, u, args, h, stage_loop=False):
+    """One classical Runge-Kutta step of size h.
+
+    ``stage_loop=True`` runs the four stages as a loop over one evaluation of ``field``
+    (``lax.fori_loop``; the tableau's coefficients picked from the stage index with
+    ``where``, so that ``soa.evaluate`` runs it too) instead of four inlined copies, with
+    the same operations in the same order (bit-for-bit the same result). The compiled step
+    is then a quarter of the code: for the large closed-loop field run one trajectory at a
+    time that is ~1.5x faster on XLA CPU; for small fields, batched structure-of-arrays
+    runs and reverse mode the inlined stages are faster (``experiments/benchmarks.py``)."""
+    if not stage_loop:
+        k1 = field(t, y, u, args)
+        k2 = field(t + 0.5 * h, _axpy(0.5 * h, k1, y), u, args)
+        k3 = field(t + 0.5 * h, _axpy(0.5 * h, k2, y), u, args)
+        k4 = field(t + h, _axpy(h, k3, y), u, args)
+        return jax.tree_util.tree_map(
+            lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d),
+            y, k1, k2, k3, k4)
+
+    def stage(i, carry):
+        yi, acc = carry
+        dt = jnp.where(i == 0, 0.0, jnp.where(i == 3, h, 0.5 * h))  # nodes 0, h/2, h/2, h
+        k = field(t + dt, yi, u, args)
+        w = jnp.where((i == 0) | (i == 3), 1.0, 2.0)  # k1 + 2 k2 + 2 k3 + k4, in that order
+        acc = jax.tree_util.tree_map(lambda s, kk: jnp.where(i == 0, kk, s + w * kk), acc, k)
+        return _axpy(jnp.where(i == 2, h, 0.5 * h), k, y), acc
+
+    zero = jax.tree_util.tree_map(jnp.zeros_like, y)
+    _, acc = jax.lax.fori_loop(0, 4, stage, (y, zero))
+    return jax.tree_util.tree_map(lambda yi, s: yi + (h / 6.0) * s, y, acc)
 
 
-def advance(field, t, y, u, args, dt, substeps, checkpoint=False):
+def advance(field, t, y, u, args, dt, substeps, checkpoint=False, stage_loop=False):
     """Integrate one sample of length dt with ``substeps`` RK4 steps, u held
-    (``checkpoint``: each RK4 step under ``jax.checkpoint``; module docstring)."""
+    (``checkpoint``: each RK4 step under ``jax.checkpoint``, module docstring;
+    ``stage_loop``: as ``rk4_step``)."""
     h = dt / substeps
 
     def sub(i, yi):
-        return rk4_step(field, t + i * h, yi, u, args, h)
+        return rk4_step(field, t + i * h, yi, u, args, h, stage_loop)
 
     return jax.lax.fori_loop(0, substeps, jax.checkpoint(sub) if checkpoint else sub, y)
 

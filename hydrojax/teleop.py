@@ -373,11 +373,12 @@ def mismatched_estimate(params, inertia=0.9, volume=1.0, flow=1.0, friction=0.8)
 
 
 def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
-                substeps=integrate.SUBSTEPS, fd_tau=0.0, t0=0.0, checkpoint=False):
+                substeps=integrate.SUBSTEPS, fd_tau=0.0, t0=0.0, checkpoint=False,
+                stage_loop=False):
     """One 1 kHz sample of the closed loop as a scan body ``((X, c), k) -> ((X', c'), X')``:
     the sampled controller (``c``: the ``fd`` filter state) held over ``substeps`` RK4
-    steps, or the continuous loop integrated over the sample (``checkpoint``: each RK4 step
-    under ``jax.checkpoint``, as ``integrate.advance``)."""
+    steps, or the continuous loop integrated over the sample (``checkpoint``, ``stage_loop``:
+    as ``integrate.advance``)."""
     ctx = (controller, setup)
     t0 = jnp.asarray(t0, dtype=float)
 
@@ -390,7 +391,7 @@ def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
             u, c = fd_control(X, t, c, setup, controller.order, dt, fd_tau)
         else:  # exact Lie derivatives at the sample instant, held over the sample
             u = bondgraph_exact(X, t, setup, controller.order)[:2]
-        X = integrate.advance(field, t, X, u, ctx, dt, substeps, checkpoint)
+        X = integrate.advance(field, t, X, u, ctx, dt, substeps, checkpoint, stage_loop)
         return (X, c), X
 
     return body
@@ -409,7 +410,10 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     ``checkpoint``: as ``integrate.simulate`` (True: samples and RK4 steps; "substep";
     False). ``layout="soa"`` runs the sample loop through ``soa.scan`` (every state
     element a scalar: under ``vmap`` the batch vectorises, ~1.3x the batched throughput;
-    the same result to rounding; sweeps use it) — ``"array"`` is faster for one run."""
+    the same result to rounding; sweeps use it) — ``"array"`` is faster for one run. The
+    array layout runs each RK4 step's stages as a loop (``integrate.rk4_step(stage_loop=
+    True)``, the same arithmetic: ~1.5x faster alone); the SoA layout inlines them (faster
+    batched)."""
     check_layout(layout)
     integrate.check_step(dt, substeps, "teleop.simulate")
     ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate")
@@ -419,7 +423,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     n = int(round(duration / dt))
     X0 = initial_state(setup, E0, t0)
     body = sample_step(controller, setup, dt=dt, substeps=substeps, fd_tau=fd_tau, t0=t0,
-                       checkpoint=ck_sub)
+                       checkpoint=ck_sub, stage_loop=layout == "array")
     step = jax.checkpoint(body) if ck_sample else body
     _, ys = (soa.scan if layout == "soa" else jax.lax.scan)(step, (X0, _fd_init()),
                                                            jnp.arange(n))

@@ -37,6 +37,30 @@ def test_harmonic_oscillator_fourth_order():
     assert np.all(np.abs(rates - 4) < 0.3), rates
 
 
+def test_stage_loop_is_the_same_rk4_step(params):
+    """rk4_step(stage_loop=True) does the inlined step's arithmetic in the same order: equal
+    to a few ulps on the hydraulic slave (state, and reverse-mode gradient), also when run
+    through soa.evaluate (its coefficients are chosen elementwise)."""
+    s0, (Fx, Fe) = _inputs(params, 1)
+    u = (Fx[0], Fe[0])
+
+    def step(p, loop):
+        return integrate.rk4_step(slave_demo.field, 0.0, s0, u, p, 1e-4, stage_loop=loop)
+
+    ref = jax.jit(lambda p: step(p, False))(params)
+    for got in (jax.jit(lambda p: step(p, True))(params),
+                jax.jit(lambda p: hj.soa.evaluate(lambda q: step(q, True), p))(params)):
+        for a, b in zip(got, ref):
+            np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
+    leaves = jax.tree_util.tree_leaves(params)
+    sens = [[g * v for g, v in zip(jax.tree_util.tree_leaves(jax.jit(jax.grad(
+        lambda p, loop=loop: jnp.sum(step(p, loop).P1 * 1e-6)))(params)), leaves)]
+        for loop in (False, True)]  # g * p, as test_checkpoint_modes_give_the_same_gradient
+    scale = max(float(np.max(np.abs(r))) for r in sens[0])
+    for a, b in zip(sens[1], sens[0]):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13 * scale)
+
+
 def test_fourth_order_convergence_on_the_hydraulic_slave(params):
     """Against a 256-substep reference: order 4 once |lambda| h < ~0.5 (8+ substeps for the
     648 Hz mode). Measured relative errors (velocity/pressure fields dominate): 9e-4 at 8,
