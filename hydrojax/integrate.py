@@ -18,6 +18,12 @@ evaluations into per-sub-step buffers, ~3x slower (``experiments/benchmarks.py``
 ``checkpoint="substep"`` checkpoints only the sub-steps (O(30000 x substeps x state)
 memory, a further ~1.4x faster); ``checkpoint=False`` stores everything.
 
+Code size. ``rk4_step(stage_loop=True)`` evaluates the field once inside a four-stage
+loop instead of four inlined copies (the same arithmetic): XLA CPU executes one small
+compiled step faster than four large ones for the big closed-loop field, while small
+fields, batched structure-of-arrays runs and reverse mode are faster inlined — so it is
+an option, and ``teleop.simulate``'s array layout is its user.
+
 Stiffness. With hose-sized volumes the hydraulic-mechanical modes sit at a few hundred
 Hz (``hydrojax info``); RK4 is stable for ``|lambda| h < 2.78``, so the 1 kHz sample
 needs sub-steps; the default ``SUBSTEPS`` keeps ``|lambda| h`` near 0.4 for the fastest
