@@ -55,10 +55,11 @@ def rk4_step(field, t, y, u, args, h, stage_loop=False):
     ``stage_loop=True`` runs the four stages as a loop over one evaluation of ``field``
     (``lax.fori_loop``; the tableau's coefficients picked from the stage index with
     ``where``, so that ``soa.evaluate`` runs it too) instead of four inlined copies, with
-    the same operations in the same order (bit-for-bit the same result). The compiled step
-    is then a quarter of the code: for the large closed-loop field run one trajectory at a
-    time that is ~1.5x faster on XLA CPU; for small fields, batched structure-of-arrays
-    runs and reverse mode the inlined stages are faster (``experiments/benchmarks.py``)."""
+    the same operations in the same order (equal to rounding, 1e-14 in the tests). The
+    compiled step is then a quarter of the code: for the large closed-loop field run one
+    trajectory at a time that is ~1.5x faster on XLA CPU; for small fields, batched
+    structure-of-arrays runs and reverse mode the inlined stages are faster
+    (``docs/results.md``)."""
     if not stage_loop:
         k1 = field(t, y, u, args)
         k2 = field(t + 0.5 * h, _axpy(0.5 * h, k1, y), u, args)
@@ -70,11 +71,10 @@ def rk4_step(field, t, y, u, args, h, stage_loop=False):
 
     def stage(i, carry):
         yi, acc = carry
-        dt = jnp.where(i == 0, 0.0, jnp.where(i == 3, h, 0.5 * h))  # nodes 0, h/2, h/2, h
-        k = field(t + dt, yi, u, args)
-        w = jnp.where((i == 0) | (i == 3), 1.0, 2.0)  # k1 + 2 k2 + 2 k3 + k4, in that order
-        acc = jax.tree_util.tree_map(lambda s, kk: jnp.where(i == 0, kk, s + w * kk), acc, k)
-        return _axpy(jnp.where(i == 2, h, 0.5 * h), k, y), acc
+        node = jnp.where(i == 0, 0.0, jnp.where(i == 3, h, 0.5 * h))  # 0, h/2, h/2, h
+        k = field(t + node, yi, u, args)
+        w = jnp.where((i == 0) | (i == 3), 1.0, 2.0)  # ((k1 + 2 k2) + 2 k3) + k4, 0 + k1 = k1
+        return _axpy(jnp.where(i == 2, h, 0.5 * h), k, y), _axpy(w, k, acc)
 
     zero = jax.tree_util.tree_map(jnp.zeros_like, y)
     _, acc = jax.lax.fori_loop(0, 4, stage, (y, zero))
