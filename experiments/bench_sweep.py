@@ -10,11 +10,14 @@ nothing else): this times the closed-loop dynamics.
 ``devices``: the same 256-point batch sharded over 2 CPU devices vs 1 (run in a
 subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, both in that one
 process); ``scaling_1_to_2`` (goal ≥ 1.7).
+``kind``: the controller (default the locked 2nd-order one; ``benchmarks --quick`` passes
+"kinematic", whose loop compiles ~10x faster, so that the quick run is not all compilation).
 
 Prints a table (stderr) and one JSON object (stdout). Quote the ratios, not the times.
 Run: ``python experiments/bench_sweep.py [seconds] [--quick]``.
 """
 
+import functools
 import json
 import os
 import subprocess
@@ -27,18 +30,20 @@ import numpy as np
 
 from hydrojax import sweep, teleop
 
-CTRL = teleop.Controller(kind="locked2")
+KIND = "locked2"
 
 
-def _batched(seconds, devices=None, layout="soa"):
+@functools.lru_cache  # the flops section times the batch section's compiled program
+def _batched(seconds, devices=None, layout="soa", kind=KIND):
     """``fn(values)``: final states of the closed loop at each rho of ``values``, vmapped
     and jitted (``devices``: sharded over them, as a sweep runs; ``layout``: as
-    ``teleop.simulate``, a sweep's "soa" by default)."""
-    setup = teleop.make_setup(CTRL)
+    ``teleop.simulate``, a sweep's "soa" by default; ``kind``: the controller)."""
+    ctrl = teleop.Controller(kind=kind)
+    setup = teleop.make_setup(ctrl)
 
     def one(v):
         s = sweep.apply(setup, ("gains.rho",), v)
-        return teleop.simulate(CTRL, s, seconds, layout=layout).y.slave.x[-1]
+        return teleop.simulate(ctrl, s, seconds, layout=layout).y.slave.x[-1]
 
     return jax.jit(jax.vmap(one)) if devices is None else sweep.sharded(one, devices)
 
@@ -53,44 +58,48 @@ def _time(fn, arg, repeat=3):
     return best
 
 
-def batch_section(seconds, sizes=(1, 4, 16, 64, 256)):
+def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND):
     """Rows: the sweep's layout ("soa") per batch size, against the faster single
     trajectory of the two layouts (the array one); the array layout at the largest batch
     beside it (what a plain ``vmap`` of ``teleop.simulate`` gets)."""
     def single(layout):
-        return jax.jit(lambda r: _batched(seconds, layout=layout)(jnp.reshape(r, (1, 1))))
+        return jax.jit(lambda r: _batched(seconds, layout=layout, kind=kind)(
+            jnp.reshape(r, (1, 1))))
 
     singles = {lay: _time(single(lay), jnp.asarray(12.0)) for lay in ("array", "soa")}
     t1 = min(singles.values())
     rows = []
     for b in sizes:
         vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
-        tb = _time(_batched(seconds), vals)
+        tb = _time(_batched(seconds, kind=kind), vals)
         rows.append({"batch": b, "s_per_trajectory": tb / b, "speedup": t1 / (tb / b)})
     b = sizes[-1]
-    ta = _time(_batched(seconds, layout="array"), jnp.linspace(6.0, 18.0, b).reshape(b, 1)) / b
-    return {"seconds": seconds, "single_s": t1, "single_s_by_layout": singles,
+    vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
+    ta = _time(_batched(seconds, layout="array", kind=kind), vals) / b
+    return {"seconds": seconds, "controller": kind, "single_s": t1,
+            "single_s_by_layout": singles,
             "layout": "soa", "rows": rows,
             "array_layout": {"batch": b, "s_per_trajectory": ta, "speedup": t1 / ta},
             "per_traj_speedup_at_256": next((r["speedup"] for r in rows if r["batch"] == 256),
                                             None)}
 
 
-def devices_section(seconds, batch=256):
+def devices_section(seconds, batch=256, kind=KIND):
     """Runs in a 2-device subprocess (the device count is fixed at JAX's start)."""
     if len(jax.devices()) < 2:
         env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
         code = (f"import json, experiments.bench_sweep as b; "
-                f"print(json.dumps(b.devices_section({seconds!r}, {batch!r})))")
+                f"print(json.dumps(b.devices_section({seconds!r}, {batch!r}, {kind!r})))")
         p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                            text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
         if p.returncode:
             raise RuntimeError(p.stderr[-2000:])
         return json.loads(p.stdout.splitlines()[-1])
     vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
-    t1 = _time(_batched(seconds, jax.devices()[:1]), vals)
-    t2 = _time(_batched(seconds, jax.devices()[:2]), vals)
-    return {"batch": batch, "one_device_s": t1, "two_devices_s": t2, "scaling_1_to_2": t1 / t2}
+    t1 = _time(_batched(seconds, tuple(jax.devices()[:1]), kind=kind), vals)
+    t2 = _time(_batched(seconds, tuple(jax.devices()[:2]), kind=kind), vals)
+    return {"batch": batch, "controller": kind, "one_device_s": t1, "two_devices_s": t2,
+            "scaling_1_to_2": t1 / t2}
 
 
 def main(seconds=1.0, quick=False):

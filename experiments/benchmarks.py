@@ -24,8 +24,12 @@ Sections (each a function below returning a JSON-ready dict):
 ``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop times the
              samples, over the measured batch time, against this machine's FP64 peak.
 
-``--quick``: 0.5 s runs (2 s for grad), shorter logs, batch sizes 1, 16, 256; under 2
-minutes on 2 cores. Quote ratios, not times: the machines are shared.
+``--quick``: CI-sized checks that every section runs, not the goals' numbers: forward and
+grad 0.5 s (fewer reference and scipy runs, ``forward_section``), the batched sections
+50 ms of the kinematic controller (its loop compiles ~10x faster than the locked 2nd-order
+one's, 2.5 vs 22-44 s) at batch 1, 16, 256, shorter fit logs. About 5 minutes on 2 cores,
+not the 2 asked: compilation dominates (docs/results.md). Quote ratios, not times: the
+machines are shared.
 """
 
 import argparse
@@ -47,6 +51,7 @@ from hydrojax import integrate, slave_demo, teleop
 
 SECTIONS = ("forward", "batch", "devices", "grad", "fit", "flops")
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
+QUICK_RTOLS = (1e-6, 1e-8)  # --quick: two tries per scipy method, no pilot run
 
 
 def _best(fn, *a, repeat=3):
@@ -82,8 +87,8 @@ class _Timeout(Exception):
     pass
 
 
-def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None):
-    """Each method at the loosest rtol of RTOLS reaching the target accuracy (trying them
+def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS):
+    """Each method at the loosest of ``rtols`` reaching the target accuracy (trying them
     from ``start[method]`` on, tighter each time); a run past ``cap_s`` stops the search."""
     from scipy.integrate import solve_ivp
 
@@ -95,8 +100,9 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None):
         teleop.field(t, unravel(y), None, ctx))[0], argnums=1))
     n = int(round(seconds / integrate.SAMPLE_DT))
     ts = np.arange(n + 1) * integrate.SAMPLE_DT
-    flat(0.0, y0).block_until_ready()
-    jac(0.0, y0).block_until_ready()
+    for t in (0.0, np.float64(0.0)):  # compile for both: scipy passes either (weak/strong)
+        flat(t, np.asarray(y0)).block_until_ready()
+        jac(t, np.asarray(y0)).block_until_ready()
     unravel_batch = jax.vmap(unravel)
     ref = jax.tree_util.tree_map(lambda a: a[:n + 1], target["ref"])
     # per-component scale for atol: each state's range along the reference (a careful
@@ -107,8 +113,8 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None):
     rows = {}
     for method in ("RK45", "LSODA", "Radau"):
         tried = []
-        first = RTOLS.index((start or {}).get(method, RTOLS[0]))
-        for rtol in RTOLS[first:]:
+        first = rtols.index((start or {}).get(method, rtols[0]))
+        for rtol in rtols[first:]:
             deadline = time.perf_counter() + cap_s
             calls = [0]
 
@@ -185,19 +191,21 @@ def _diffrax_fn(ctrl, setup, seconds, substeps):
 ACCURACY = 1e-4  # stated accuracy of the forward comparison (relative to each state's range)
 
 
-def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY):
+def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
+    """``quick``: references at 20 and 40 sub-steps, the sub-step search from 6 on (0.5 s
+    of the transient needs 8), scipy at ``QUICK_RTOLS`` without the pilot run."""
     ctrl = teleop.Controller(kind="kinematic")
     setup = teleop.make_setup(ctrl)
 
     def sim(substeps):
         return jax.jit(lambda s: teleop.simulate(ctrl, s, seconds, substeps=substeps).y)
 
-    R = 8 * integrate.SUBSTEPS
+    R = (4 if quick else 8) * integrate.SUBSTEPS
     log(f"forward: {seconds:g} s closed loop, references at {R // 2} and {R} sub-steps ...")
     ref = jax.block_until_ready(sim(R)(setup))
     ref_check = rel_error(sim(R // 2)(setup), ref)
     # the fewest sub-steps per 1 ms sample that reach the stated accuracy
-    for S in (2, 3, 4, 5, 6, 8, 10, 16, 20):
+    for S in (6, 8, 10, 16, 20) if quick else (2, 3, 4, 5, 6, 8, 10, 16, 20):
         run = sim(S)
         hj_err = rel_error(run(setup), ref)
         if hj_err <= accuracy:
@@ -218,11 +226,14 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY):
     except ImportError:
         dfx_s = dfx_err = None
     target = {"ref": ref, "rel_error": max(hj_err, accuracy)}
-    pilot = max(seconds / 20, 0.1)  # the loosest adequate rtol, found on a short run first
-    log(f"forward: scipy solve_ivp (RK45, LSODA, Radau): pilot {pilot:g} s, then {seconds:g} s")
-    start = {k: v["tried"][-1]["rtol"] for k, v in _scipy_runs(
-        ctrl, setup, pilot, target, cap_s / 10).items()}
-    sp = _scipy_runs(ctrl, setup, seconds, target, cap_s, start)
+    log(f"forward: scipy solve_ivp (RK45, LSODA, Radau), {seconds:g} s")
+    if quick:
+        sp = _scipy_runs(ctrl, setup, seconds, target, cap_s, rtols=QUICK_RTOLS)
+    else:
+        pilot = max(seconds / 20, 0.1)  # the loosest adequate rtol, found on a short run first
+        start = {k: v["tried"][-1]["rtol"] for k, v in _scipy_runs(
+            ctrl, setup, pilot, target, cap_s / 10).items()}
+        sp = _scipy_runs(ctrl, setup, seconds, target, cap_s, start)
     times = [r["s"] for r in sp.values() if r["s"] is not None]
     best = min(times) if times else None
     return {"seconds": seconds, "samples_hz": 1 / integrate.SAMPLE_DT, "substeps": S,
@@ -272,15 +283,16 @@ def grad_section(seconds=30.0):
         jnp.asarray(x).dtype, jnp.floating)]
     n_params = int(sum(np.size(x) for x in leaves))
     log(f"grad: {seconds:g} s slave, {n_params} parameters: forward, reverse, jacfwd ...")
-    fwd = jax.jit(loss)
-    t_fwd = _best(fwd, p)
-    rev = jax.jit(jax.grad(loss))
+    def compiled(f):  # one compilation serves the timing and XLA's memory analysis
+        return jax.jit(f).lower(p).compile()
+
+    t_fwd = _best(compiled(loss), p)
+    rev = compiled(jax.grad(loss))
     t_rev = _best(rev, p, repeat=2)
     resid = lambda params: jnp.ravel(outputs(params) - data)  # noqa: E731
-    jf = jax.jit(jax.jacfwd(resid))
-    t_jf = _best(jf, p, repeat=1)
-    mem = {ck: _buffers_gib(jax.jit(jax.grad(lambda q, ck=ck: loss(q, ck))).lower(p).compile())
-           for ck in (True, False)}
+    t_jf = _best(compiled(jax.jacfwd(resid)), p, repeat=1)
+    mem = {True: _buffers_gib(rev),
+           False: _buffers_gib(compiled(jax.grad(lambda q: loss(q, False))))}
     g = rev(p)
     return {"seconds": seconds, "samples": n, "parameters": n_params,
             "forward_s": t_fwd, "reverse_s": t_rev, "reverse_over_forward": t_rev / t_fwd,
@@ -305,8 +317,8 @@ def fp64_peak_gflops(fma_units=2):
             "peak_gflops": cores * ghz * lanes * 2 * fma_units}
 
 
-def flops_section(seconds=1.0, batch=256):
-    ctrl = bench_sweep.CTRL
+def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND):
+    ctrl = teleop.Controller(kind=kind)
     setup = teleop.make_setup(ctrl)
     vals = jnp.linspace(6.0, 18.0, batch)
 
@@ -318,10 +330,11 @@ def flops_section(seconds=1.0, batch=256):
     cost = jax.jit(jax.vmap(one_sample)).lower(vals).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     n = int(round(seconds / integrate.SAMPLE_DT))
-    t = _best(bench_sweep._batched(seconds), vals.reshape(batch, 1))
+    t = _best(bench_sweep._batched(seconds, kind=kind), vals.reshape(batch, 1))
     flops = float(cost["flops"]) * n
     peak = fp64_peak_gflops()
-    return {"batch": batch, "seconds": seconds, "flops_per_sample_batch": float(cost["flops"]),
+    return {"batch": batch, "controller": kind, "seconds": seconds,
+            "flops_per_sample_batch": float(cost["flops"]),
             "flops": flops, "s": t, "achieved_gflops": flops / t / 1e9, **peak,
             "fraction_of_peak": flops / t / 1e9 / peak["peak_gflops"],
             "note": "flops of the initial-state construction are included in the per-sample "
@@ -356,16 +369,17 @@ def run(sections=SECTIONS, quick=False):
 
 
 def _section(name, T, quick):
-    """One section; full runs are 30 s (forward, grad) or 1 s (the batched sections)."""
-    t1 = T if quick else 1.0
+    """One section; full runs are 30 s (forward, grad) or 1 s (the batched sections, the
+    locked 2nd-order controller). Quick runs: module docstring."""
+    t1, kind = (0.05, "kinematic") if quick else (1.0, bench_sweep.KIND)
     return {
-        "forward": lambda: forward_section(T, cap_s=60.0 if quick else 900.0),
+        "forward": lambda: forward_section(T, cap_s=10.0 if quick else 900.0, quick=quick),
         "batch": lambda: bench_sweep.batch_section(
-            t1, (1, 16, 256) if quick else (1, 4, 16, 64, 256)),
-        "devices": lambda: bench_sweep.devices_section(t1),
-        "grad": lambda: grad_section(2.0 if quick else 30.0),
+            t1, (1, 16, 256) if quick else (1, 4, 16, 64, 256), kind),
+        "devices": lambda: bench_sweep.devices_section(t1, kind=kind),
+        "grad": lambda: grad_section(0.5 if quick else 30.0),
         "fit": lambda: bench_fit.fit_section(quick),
-        "flops": lambda: flops_section(t1),
+        "flops": lambda: flops_section(t1, kind=kind),
     }[name]()
 
 
@@ -403,7 +417,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    ap.add_argument("--quick", action="store_true", help="CI-sized runs (< 2 min)")
+    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~5 min on 2 cores)")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     a = ap.parse_args(argv)

@@ -409,7 +409,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     ``TeleopState`` at the sample rate (jit this function with ``controller`` static).
     ``checkpoint``: as ``integrate.simulate`` (True: samples and RK4 steps; "substep";
     False). ``layout="soa"`` runs the sample loop through ``soa.scan`` (every state
-    element a scalar: under ``vmap`` the batch vectorises, ~1.3x the batched throughput;
+    element a scalar: under ``vmap`` the batch vectorises, ~1.5x the batched throughput;
     the same result to rounding; sweeps use it) — ``"array"`` is faster for one run. The
     array layout runs each RK4 step's stages as a loop (``integrate.rk4_step(stage_loop=
     True)``, the same arithmetic: ~1.5x faster alone); the SoA layout inlines them (faster
