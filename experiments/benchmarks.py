@@ -27,7 +27,7 @@ Sections (each a function below returning a JSON-ready dict):
 ``--quick``: CI-sized checks that every section runs, not the goals' numbers: forward and
 grad 0.5 s (fewer reference and scipy runs, ``forward_section``), the batched sections
 50 ms of the kinematic controller (its loop compiles ~10x faster than the locked 2nd-order
-one's, 2.5 vs 22-44 s) at batch 1, 16, 256, shorter fit logs. About 5 minutes on 2 cores,
+one's, 2.5 vs 22-44 s) at batch 1, 16, 256, shorter fit logs. About 5.5 minutes on 2 cores,
 not the 2 asked: compilation dominates (docs/results.md). Quote ratios, not times: the
 machines are shared.
 """
