@@ -100,9 +100,10 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS):
         teleop.field(t, unravel(y), None, ctx))[0], argnums=1))
     n = int(round(seconds / integrate.SAMPLE_DT))
     ts = np.arange(n + 1) * integrate.SAMPLE_DT
-    for t in (0.0, np.float64(0.0)):  # compile for both: scipy passes either (weak/strong)
-        flat(t, np.asarray(y0)).block_until_ready()
-        jac(t, np.asarray(y0)).block_until_ready()
+    # scipy passes t as a Python float or a numpy float64 (weak/strong types: two compiled
+    # programs); every call casts to float64, so the warm-up compiles the one program used
+    flat(np.float64(0.0), np.asarray(y0)).block_until_ready()
+    jac(np.float64(0.0), np.asarray(y0)).block_until_ready()
     unravel_batch = jax.vmap(unravel)
     ref = jax.tree_util.tree_map(lambda a: a[:n + 1], target["ref"])
     # per-component scale for atol: each state's range along the reference (a careful
@@ -122,10 +123,10 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS):
                 calls[0] += 1
                 if time.perf_counter() > deadline:
                     raise _Timeout
-                return np.asarray(flat(t, y))
+                return np.asarray(flat(np.float64(t), y))
 
             def jfun(t, y):
-                return np.asarray(jac(t, y))
+                return np.asarray(jac(np.float64(t), y))
 
             t0 = time.perf_counter()
             try:
