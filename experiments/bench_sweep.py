@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import sweep, teleop
+from hydrojax import compiler, sweep, teleop
 
 KIND = "locked2"
 
@@ -45,7 +45,9 @@ def _batched(seconds, devices=None, layout="soa", kind=KIND):
         s = sweep.apply(setup, ("gains.rho",), v)
         return teleop.simulate(ctrl, s, seconds, layout=layout).y.slave.x[-1]
 
-    return jax.jit(jax.vmap(one)) if devices is None else sweep.sharded(one, devices)
+    if devices is not None:
+        return sweep.sharded(one, devices)
+    return jax.jit(jax.vmap(one), compiler_options=compiler.BATCHED if layout == "soa" else {})
 
 
 def _time(fn, arg, repeat=3):
@@ -62,9 +64,8 @@ def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND):
     """Rows: the sweep's layout ("soa") per batch size, against the faster single
     trajectory of the two layouts (the array one); the array layout at the largest batch
     beside it (what a plain ``vmap`` of ``teleop.simulate`` gets)."""
-    def single(layout):
-        return jax.jit(lambda r: _batched(seconds, layout=layout, kind=kind)(
-            jnp.reshape(r, (1, 1))))
+    def single(layout):  # a batch of one (not re-jitted: the batched program is top-level)
+        return lambda r: _batched(seconds, layout=layout, kind=kind)(jnp.reshape(r, (1, 1)))
 
     singles = {lay: _time(single(lay), jnp.asarray(12.0)) for lay in ("array", "soa")}
     t1 = min(singles.values())

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate, paths, teleop
+from hydrojax import compiler, integrate, paths, teleop
 from hydrojax.passivity import verify
 
 MISMATCH = ("inertia", "friction", "volume", "flow")
@@ -249,7 +249,8 @@ def sharded(fn, devices):
 
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    jitted = jax.jit(jax.vmap(fn), in_shardings=shard, out_shardings=shard)
+    jitted = jax.jit(jax.vmap(fn), in_shardings=shard, out_shardings=shard,
+                     compiler_options=compiler.BATCHED)
 
     def call(values):
         g = jax.make_array_from_callback(values.shape, shard, lambda idx: values[idx])

@@ -169,24 +169,33 @@ def _bondgraph_parts(X, t, setup):
     return dict(Tq=Tq, Fe=Fe, FL=FL, dec=dec, Fq=Fq, gD=linalg.mv(linalg.T(dec["Psi"]), D))
 
 
-def _rate0(X, t, setup):
-    """The true closed loop's rate with Fx = 0 (Fx enters only xv'): derivatives of the
-    controller's signals are those of the measured signals (a perfect differentiator; the
-    ``fd`` implementation approximates it), while the formulas use the estimates."""
-    parts = _bondgraph_parts(X, t, setup)
+def _rate0(X, t, setup, Fq):
+    """The true closed loop's rate with Fx = 0 (Fx enters only xv'), given the controller's
+    Fq: derivatives of the controller's signals are those of the measured signals (a
+    perfect differentiator; the ``fd`` implementation approximates it), while the formulas
+    use the estimates."""
     Tq, Fe = exogenous(X, t, setup.params, setup.scenario)
-    return plant_rate(X, parts["Fq"], jnp.zeros(2), Tq, Fe, setup.params)
+    return plant_rate(X, Fq, jnp.zeros(2), Tq, Fe, setup.params)
 
 
-def _lie(fn, X, t, setup):
-    """d/dt fn(X, t) along the closed loop (exact where Fx is absent from fn)."""
-    return jax.jvp(fn, (X, t), (_rate0(X, t, setup), jnp.ones_like(t)))[1]
+def _with_lie(fn, X, t, setup):
+    """``(value, d/dt value, aux)`` of ``fn(X, t) -> (value, aux)`` along the closed loop
+    (exact where Fx is absent from fn). ``aux`` must hold the controller's ``Fq``: the
+    direction, the loop's rate, needs it, so the primal is evaluated once
+    (``jax.linearize``) rather than once for the rate and again inside ``jax.jvp`` — the
+    nested derivatives of (5.16)/(5.28) otherwise multiply the program's size."""
+    value, lin, aux = jax.linearize(fn, X, t, has_aux=True)
+    return value, lin(_rate0(X, t, setup, aux["Fq"]), jnp.ones_like(t)), aux
 
 
 def _w(X, t, setup, order):
-    parts = _bondgraph_parts(X, t, setup)
-    dgD = _lie(lambda Y, s: _bondgraph_parts(Y, s, setup)["gD"], X, t, setup)
-    w = bondgraph.w_signal(order, parts["dec"], X.slave.xv, parts["FL"], parts["gD"], dgD,
+    """w of (5.18)/(5.30) (the valve-law offset) and the controller's parts."""
+    def gD(Y, s):
+        parts = _bondgraph_parts(Y, s, setup)
+        return parts["gD"], parts
+
+    gD, dgD, parts = _with_lie(gD, X, t, setup)
+    w = bondgraph.w_signal(order, parts["dec"], X.slave.xv, parts["FL"], gD, dgD,
                            setup.estimate, setup.gains)
     return w, parts
 
@@ -194,8 +203,7 @@ def _w(X, t, setup, order):
 def bondgraph_exact(X, t, setup, order):
     """(Fq, Fx, info) of the locked-system controller with exact Lie derivatives."""
     est, g = setup.estimate, setup.gains
-    w, parts = _w(X, t, setup, order)
-    dw0 = _lie(lambda Y, s: _w(Y, s, setup, order)[0], X, t, setup)
+    w, dw0, parts = _with_lie(lambda Y, s: _w(Y, s, setup, order), X, t, setup)
 
     # w depends on xv only through KT(xv, FL) Psi^T D: dw/dxv is diagonal
     v = est.valve

@@ -64,7 +64,10 @@ def test_kinematic_closed_loop_is_not_locally_passive(params):
     assert not lti.is_passive(lin.A, lin.B, lin.C, lin.D)
     assert lti.positive_real_margin(lin.A, lin.B, lin.C, lin.D)[0] < -1e-3
     r = lti.passivity_lmi(lin.A, lin.B, lin.C, lin.D)
-    assert r.ispassive and r.status == "unknown"  # ispassive alone would say "passive"
+    # cvxopt's outcome here turns on the last bits of A: "unknown" with control.ispassive
+    # True (which alone would say "passive") under XLA's fusion emitters, "primal
+    # infeasible" under the classic ones (hydrojax.compiler); only "optimal" counts
+    assert not r.passive and r.status in ("unknown", "primal infeasible")
 
 
 @pytest.mark.slow

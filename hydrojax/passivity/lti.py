@@ -47,8 +47,10 @@ What the check finds (``tests/test_lti.py``; default plant, g = 0, friction 0, r
   The nonlinear loop is passive w.r.t. (3.25) with W(0)
   including the flywheel's W0 = 200 J, which pays for what the ports take -- passivity
   bounds the energy that can be extracted; it does not make an equilibrium locally
-  passive (a storage linear in the state is no LTI storage). ``control.ispassive`` says
-  True here even on the balanced system, with status ``"unknown"``.
+  passive (a storage linear in the state is no LTI storage). ``control.ispassive`` can say
+  True here even on the balanced system, with status ``"unknown"`` (under XLA's fusion
+  emitters; under the classic ones, ``hydrojax.compiler``, cvxopt stops "primal
+  infeasible": the outcome turns on the last bits of A).
 * Equilibrium: ``teleop.initial_state`` in the ports scenario is an exact equilibrium
   with g = 0. With gravity the closed loops' spool rate is not 0 there (the laws do not
   cancel (3.17)'s ``-Gamma FL`` of the holding force; ``Linearization.residual``).

@@ -1,0 +1,57 @@
+"""XLA CPU settings that hydrojax picks, each measured (``docs/results.md``, "Compiler").
+
+The closed loop is thousands of scalar operations per vector-field evaluation (the
+locked-system controllers take nested Lie derivatives, (5.16)/(5.28)). XLA CPU's newer
+MLIR fusion emitters compile such programs ~2x slower than its classic elemental emitters,
+and the code they produce runs a single trajectory ~1.5–2x slower; for the batched
+structure-of-arrays programs of a sweep, whose kernels are vectors over the batch, they are
+faster (~1.5x at batch 256). So, at import, before JAX starts its CPU backend, hydrojax
+adds ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS`` (process-wide), and the
+sweep's batched program asks for the fusion emitters back with ``BATCHED`` (per-program
+``compiler_options``). Results agree to rounding (the emitters' transcendental functions
+differ in the last bits; tested).
+
+The flag is applied only where it is known to exist (an unknown name in ``XLA_FLAGS`` is a
+fatal error at backend start): jaxlib versions in ``TESTED``. It is not applied when
+``HYDROJAX_XLA_DEFAULTS=0``, when ``XLA_FLAGS`` already names it (yours wins), or when the
+backend started before hydrojax was imported (then it cannot take effect). ``APPLIED``
+says what happened.
+"""
+
+import os
+
+import jaxlib
+
+FLAG = "xla_cpu_use_fusion_emitters"
+TESTED = ((0, 10), (0, 11))  # [low, high) jaxlib (major, minor) with the flag, tested
+
+
+def _version():
+    try:
+        return tuple(int(p) for p in jaxlib.__version__.split(".")[:2])
+    except ValueError:
+        return None
+
+
+def _backend_started():
+    try:
+        from jax._src import xla_bridge
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):  # private API moved: assume started, stay out
+        return True
+
+
+def _apply():
+    flags = os.environ.get("XLA_FLAGS", "")
+    v = _version()
+    if (os.environ.get("HYDROJAX_XLA_DEFAULTS", "1") == "0" or FLAG in flags
+            or v is None or not TESTED[0] <= v < TESTED[1] or _backend_started()):
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} --{FLAG}=false".strip()
+    return True
+
+
+APPLIED = _apply()
+# per-program options for the batched sweep programs: the fusion emitters back on
+BATCHED = {FLAG: True} if APPLIED else {}
+
