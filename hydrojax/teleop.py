@@ -190,11 +190,11 @@ def _with_lie(fn, X, t, setup):
 
 def _w(X, t, setup, order):
     """w of (5.18)/(5.30) (the valve-law offset) and the controller's parts."""
-    def gD(Y, s):
+    def signal(Y, s):
         parts = _bondgraph_parts(Y, s, setup)
         return parts["gD"], parts
 
-    gD, dgD, parts = _with_lie(gD, X, t, setup)
+    gD, dgD, parts = _with_lie(signal, X, t, setup)
     w = bondgraph.w_signal(order, parts["dec"], X.slave.xv, parts["FL"], gD, dgD,
                            setup.estimate, setup.gains)
     return w, parts
