@@ -2,10 +2,11 @@
 
 The closed loop is thousands of scalar operations per vector-field evaluation (the
 locked-system controllers take nested Lie derivatives, (5.16)/(5.28)). XLA CPU's newer
-MLIR fusion emitters compile such programs ~2x slower than its classic elemental emitters,
-and the code they produce runs a single trajectory ~1.5–2x slower; for the batched
-structure-of-arrays programs of a sweep, whose kernels are vectors over the batch, they are
-faster (~1.5x at batch 256). So, at import, before JAX starts its CPU backend, hydrojax
+MLIR fusion emitters compile such programs 1.2–1.8x slower than its classic elemental
+emitters, and the code they produce runs a single trajectory 1.2–1.8x slower; for the
+batched structure-of-arrays program of a locked2 sweep, whose kernels are vectors over the
+batch, they are 1.5x faster at batch 256 (``python -m experiments.bench_compiler``). So, at
+import, before JAX starts its CPU backend, hydrojax
 adds ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS`` (process-wide), and the
 sweep's batched program asks for the fusion emitters back with ``BATCHED`` (per-program
 ``compiler_options``). Results agree to rounding (the emitters' transcendental functions
