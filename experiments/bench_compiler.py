@@ -16,21 +16,14 @@ import time
 import jax
 import jax.numpy as jnp
 
-from experiments.bench_sweep import _time
-from hydrojax import compiler, sweep, teleop
+from experiments.bench_sweep import _one, _time
+from hydrojax import compiler
 
 BATCH = 256
 
 
 def _program(kind, seconds, batch, fusion):
-    ctrl = teleop.Controller(kind=kind)
-    setup = teleop.make_setup(ctrl)
-    layout = "soa" if batch > 1 else "array"
-
-    def one(v):
-        s = sweep.apply(setup, ("gains.rho",), v)
-        return teleop.simulate(ctrl, s, seconds, layout=layout).y.slave.x[-1]
-
+    one = _one(seconds, "soa" if batch > 1 else "array", kind)
     fn = jax.vmap(one) if batch > 1 else lambda v: one(v[0])
     arg = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
     t0 = time.perf_counter()

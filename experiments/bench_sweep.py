@@ -33,11 +33,10 @@ from hydrojax import compiler, sweep, teleop
 KIND = "locked2"
 
 
-@functools.lru_cache  # the flops section times the batch section's compiled program
-def _batched(seconds, devices=None, layout="soa", kind=KIND):
-    """``fn(values)``: final states of the closed loop at each rho of ``values``, vmapped
-    and jitted (``devices``: sharded over them, as a sweep runs; ``layout``: as
-    ``teleop.simulate``, a sweep's "soa" by default; ``kind``: the controller)."""
+def _one(seconds, layout="soa", kind=KIND):
+    """``one(v)``, not jitted: the closed loop's final state at rho = v[0] (``layout``: as
+    ``teleop.simulate``; ``kind``: the controller). The one program every benchmark of the
+    sweep times, each jitting it with its own batching and compiler options."""
     ctrl = teleop.Controller(kind=kind)
     setup = teleop.make_setup(ctrl)
 
@@ -45,6 +44,14 @@ def _batched(seconds, devices=None, layout="soa", kind=KIND):
         s = sweep.apply(setup, ("gains.rho",), v)
         return teleop.simulate(ctrl, s, seconds, layout=layout).y.slave.x[-1]
 
+    return one
+
+
+@functools.lru_cache  # the flops section times the batch section's compiled program
+def _batched(seconds, devices=None, layout="soa", kind=KIND):
+    """``fn(values)``: ``_one`` at each rho of ``values``, vmapped and jitted (``devices``:
+    sharded over them, as a sweep runs; ``layout``: a sweep's "soa" by default)."""
+    one = _one(seconds, layout, kind)
     if devices is not None:
         return sweep.sharded(one, devices)
     return jax.jit(jax.vmap(one), compiler_options=compiler.BATCHED if layout == "soa" else {})

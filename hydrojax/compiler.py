@@ -16,7 +16,9 @@ The flag is applied only where it is known to exist (an unknown name in ``XLA_FL
 fatal error at backend start): jaxlib versions in ``TESTED``. It is not applied when
 ``HYDROJAX_XLA_DEFAULTS=0``, when ``XLA_FLAGS`` already names it (yours wins), or when the
 backend started before hydrojax was imported (then it cannot take effect). ``APPLIED``
-says what happened.
+says whether hydrojax's setting is in force. Setting the flag also sets ``MARK`` in the
+environment, so a child process (a test worker, a sweep's second process) that inherits
+``XLA_FLAGS`` knows the flag is hydrojax's, not the user's, and still asks for ``BATCHED``.
 """
 
 import os
@@ -25,6 +27,7 @@ import jaxlib
 
 FLAG = "xla_cpu_use_fusion_emitters"
 TESTED = ((0, 10), (0, 11))  # [low, high) jaxlib (major, minor) with the flag, tested
+MARK = "HYDROJAX_XLA_APPLIED"
 
 
 def _version():
@@ -44,11 +47,16 @@ def _backend_started():
 
 def _apply():
     flags = os.environ.get("XLA_FLAGS", "")
+    ours = f"--{FLAG}=false"
+    if os.environ.get("HYDROJAX_XLA_DEFAULTS", "1") != "0" and os.environ.get(MARK) == ours \
+            and ours in flags.split():
+        return True  # inherited from a hydrojax process: hydrojax's setting, in force
     v = _version()
     if (os.environ.get("HYDROJAX_XLA_DEFAULTS", "1") == "0" or FLAG in flags
             or v is None or not TESTED[0] <= v < TESTED[1] or _backend_started()):
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} --{FLAG}=false".strip()
+    os.environ["XLA_FLAGS"] = f"{flags} {ours}".strip()
+    os.environ[MARK] = ours
     return True
 
 

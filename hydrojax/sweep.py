@@ -261,9 +261,42 @@ def sharded(fn, devices):
     return call
 
 
+_EVALUATORS = {}  # compiled chunk programs of this process, newest last
+_KEEP = 4
+
+
+def _setup_key(setup):
+    """Hashable identity of a setup's values (they are compiled in as constants)."""
+    leaves, tree = jax.tree_util.tree_flatten(setup)
+    h = hashlib.sha256()
+    for x in leaves:
+        a = np.asarray(x)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return tree, h.hexdigest()
+
+
 def _evaluator(controller, setup, names, duration, substeps, refine, passivity, E0, supply,
                devices, layout="soa"):
-    """``fn(values) -> (metrics, records0, records1)`` for one chunk, jitted and sharded."""
+    """``_compile_evaluator``'s function, kept per process: a second ``run`` of the same
+    sweep (a resume, another design on the same axes) reuses its compiled programs; the
+    last ``_KEEP`` are kept."""
+    key = (controller, _setup_key(setup), tuple(names), float(duration), int(substeps),
+           int(refine), bool(passivity), tuple(map(float, E0)), supply, tuple(devices),
+           layout)
+    fn = _EVALUATORS.pop(key, None) or _compile_evaluator(
+        controller, setup, names, duration, substeps, refine, passivity, E0, supply, devices,
+        layout)
+    _EVALUATORS[key] = fn
+    while len(_EVALUATORS) > _KEEP:
+        del _EVALUATORS[next(iter(_EVALUATORS))]
+    return fn
+
+
+def _compile_evaluator(controller, setup, names, duration, substeps, refine, passivity, E0,
+                       supply, devices, layout):
+    """``fn(values) -> (metrics, records0, records1)`` for one chunk, jitted and sharded
+    (compiled at its first call for each chunk shape)."""
     def one(v, level):
         s = apply(setup, names, v, controller.model)
         tr, rec, res = verify.member(controller, s, duration,

@@ -9,9 +9,12 @@ true parameters in the controller; ``model="imperfect"`` uses ``estimate`` (its 
 pytree, so mismatch can be swept) and the robust terms. ``derivative="exact"`` takes the
 time derivatives of the controller's signals as Lie derivatives along the true closed loop
 (a perfect differentiator of the measured signals; the formulas use the estimates);
-``sampled=True`` (default) runs the laws as a sampled-data controller at the 1 kHz sample
+``sampled=True`` runs the laws as a sampled-data controller at the 1 kHz sample
 rate, inputs held over the sample, as the xPC target did; ``sampled=False`` evaluates them
 at every integrator stage (the continuous-time design, for verification; ~24x the cost).
+The default (``sampled=None``) is True except for ``locked4``, whose sampled loop diverges
+within 0.3 s with this plant (docs/teleoperation.md, finding 1), so it runs continuous;
+with ``derivative="fd"`` (which needs a sample rate) it is True for every kind.
 ``load`` (kinematic controller only): ``"model"`` designs on the kinematic model's FL = Fe
 (4.8), ``"measured"`` feeds it the FL of the pressures.
 ``derivative="fd"`` replaces the exact Lie derivatives by first-order-filtered backward
@@ -93,10 +96,15 @@ class Controller:
     kind: str = "locked2"
     model: str = "perfect"
     derivative: str = "exact"
-    sampled: bool = True
+    sampled: bool | None = None  # None: True, except locked4 (finding 1; module docstring)
     load: str = "model"
 
     def __post_init__(self):
+        if self.sampled is None:
+            object.__setattr__(self, "sampled", self.kind != "locked4" or self.derivative == "fd")
+        elif not isinstance(self.sampled, bool):
+            raise ValueError(f"Controller.sampled: expected True, False or None, got "
+                             f"{self.sampled!r}")
         if self.kind not in KINDS:
             raise ValueError(f"Controller.kind: expected one of {KINDS}, got {self.kind!r}")
         if self.model not in ("perfect", "imperfect"):

@@ -17,7 +17,8 @@ _PROBE = ("import os, hydrojax; print(hydrojax.compiler.APPLIED, "
 
 
 def _probe(**env):
-    e = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "HYDROJAX_XLA_DEFAULTS")}
+    e = {k: v for k, v in os.environ.items()
+         if k not in ("XLA_FLAGS", "HYDROJAX_XLA_DEFAULTS", compiler.MARK)}
     p = subprocess.run([sys.executable, "-c", _PROBE], env=dict(e, **env), capture_output=True,
                        text=True, check=True)
     applied, flags = p.stdout.split(" ", 1)
@@ -35,9 +36,14 @@ def test_classic_emitters_are_chosen_before_the_backend_starts():
     assert _probe(HYDROJAX_XLA_DEFAULTS="0") == (False, "")
     applied, flags = _probe(XLA_FLAGS="--xla_force_host_platform_device_count=2")
     assert flags.startswith("--xla_force_host_platform_device_count=2")
+    if tested:  # a child of a hydrojax process inherits hydrojax's setting, not the user's
+        ours = f"--{compiler.FLAG}=false"
+        assert _probe(XLA_FLAGS=ours, **{compiler.MARK: ours}) == (True, ours)
+        assert _probe(XLA_FLAGS=ours) == (False, ours)
     # too late once the backend runs: then nothing is touched
     p = subprocess.run([sys.executable, "-c", "import jax; jax.numpy.zeros(1); " + _PROBE],
-                       env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"},
+                       env={k: v for k, v in os.environ.items()
+                            if k not in ("XLA_FLAGS", compiler.MARK)},
                        capture_output=True, text=True, check=True)
     assert p.stdout.startswith("False")
 

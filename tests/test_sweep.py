@@ -86,7 +86,9 @@ def small_design():
 
 @pytest.fixture(scope="module")
 def small_table(small_design):
-    return sweep.run(CTRL, small_design, T, chunk=4, passivity=True)
+    # chunks of 2: the resume and CLI tests below run the same sweep in the same chunk
+    # shape, so they reuse this run's compiled programs (sweep._evaluator)
+    return sweep.run(CTRL, small_design, T, chunk=2, passivity=True)
 
 
 def test_sweep_points_equal_single_simulations(small_design, small_table):
@@ -103,6 +105,20 @@ def test_sweep_points_equal_single_simulations(small_design, small_table):
     assert [r["rho"] for r in small_table.rows] == [6.0, 6.0, 18.0, 18.0]
 
 
+def test_a_repeated_sweep_reuses_its_compiled_programs(monkeypatch):
+    monkeypatch.setattr(sweep, "_EVALUATORS", {})  # leave the other tests' programs alone
+    s = teleop.make_setup(CTRL)
+    opts = (("gains.rho",), T, 10, 2, True, (0.0, 0.0), "default", jax.devices())
+    f = sweep._evaluator(CTRL, s, *opts)
+    assert sweep._evaluator(CTRL, teleop.make_setup(CTRL), *opts) is f  # equal values
+    other = sweep.apply(s, ("gains.rho",), np.array([7.0]))  # other constants compiled in
+    assert sweep._evaluator(CTRL, other, *opts) is not f
+    assert sweep._evaluator(CTRL, s, *opts[:1], 2 * T, *opts[2:]) is not f
+    for k in range(sweep._KEEP + 1):  # bounded: the oldest are dropped
+        sweep._evaluator(CTRL, s, *opts[:1], T * (k + 3), *opts[2:])
+    assert len(sweep._EVALUATORS) == sweep._KEEP
+
+
 def test_chunked_sweep_resumes_to_the_same_table(tmp_path, small_design, small_table):
     out = str(tmp_path / "sw")
     part = sweep.run(CTRL, small_design, T, chunk=2, out=out, stop_after=1)  # "killed"
@@ -112,7 +128,7 @@ def test_chunked_sweep_resumes_to_the_same_table(tmp_path, small_design, small_t
     done = sweep.run(CTRL, small_design, T, chunk=2, out=out)
     assert os.stat(first).st_mtime_ns == stamp  # loaded, not recomputed
     assert done.rows[:2] == part.rows
-    _same_rows(done.rows, small_table.rows)  # chunks of 2 vs one of 4: equal to roundoff
+    _same_rows(done.rows, small_table.rows)
     with open(os.path.join(out, "sweep.json")) as f:
         assert json.load(f)["rows"] == done.rows
     header = open(os.path.join(out, "sweep.csv")).readline()
@@ -191,12 +207,13 @@ def test_cli_sweep_writes_rows_files_and_figures(tmp_path, capsys):
     from hydrojax import cli
 
     out = str(tmp_path / "cli")
+    # small_design's sweep (its compiled programs are reused: sweep._evaluator)
     rc = cli.main(["sweep", "--controller", "locked2", "--rho", "6,18", "--gains",
-                   "BE[0]=300,600", "--duration", str(T), "--chunk", "4", "--out", out,
-                   "--plot", "--json", "--quiet"])
+                   "mismatch.friction=0.8,1", "--duration", str(T), "--chunk", "2", "--out",
+                   out, "--plot", "--json", "--quiet"])
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["points"] == 4 and res["axes"] == ["gains.rho", "gains.BE[0]"]
+    assert res["points"] == 4 and res["axes"] == ["gains.rho", "mismatch.friction"]
     assert [r["rho"] for r in res["rows"]] == [6.0, 6.0, 18.0, 18.0]
     assert all(r["verdict"] == "passive" for r in res["rows"])
     for f in res["files"] + res["figures"]:

@@ -179,12 +179,33 @@ def test_controller_validation():
         teleop.Controller(kind="locked3")
     with pytest.raises(ValueError, match="Controller.sampled"):
         teleop.Controller(derivative="fd", sampled=False)
+    with pytest.raises(ValueError, match="Controller.sampled: expected True, False or None"):
+        teleop.Controller(sampled="yes")
+    # the default: sampled, except the 4th-order law (finding 1), unless fd needs a sample rate
+    assert teleop.Controller(kind="locked2").sampled is True
+    assert teleop.Controller(kind="locked4").sampled is False
+    assert teleop.Controller(kind="locked4", derivative="fd").sampled is True
     with pytest.raises(ValueError, match=r"BondgraphGains\.rho"):
         bondgraph.BondgraphGains(rho=-1.0)
     with pytest.raises(ValueError, match=r"KinematicGains\.Mf"):
         kinematic.KinematicGains(Mf=(1.0, 0.0))
     with pytest.raises(ValueError, match="duration"):
         teleop.simulate(teleop.Controller(), teleop.make_setup(), 0.0)
+
+
+@pytest.mark.slow
+def test_sampled_locked4_diverges_so_the_default_is_continuous():
+    """Finding 1 (docs/teleoperation.md): the 4th-order law held over 1 kHz samples
+    diverges in the digging task within 0.3 s; the default ``Controller(kind="locked4")``,
+    the continuous-time law, stays finite and bounded over the same run."""
+    def run(c):
+        tr = jax.jit(lambda s: teleop.simulate(c, s, 0.3))(teleop.make_setup(c))
+        return bool(tr.finite), float(jnp.nanmax(jnp.abs(tr.y.slave.x)))
+
+    finite, _ = run(teleop.Controller(kind="locked4", sampled=True))
+    assert not finite
+    finite, reach = run(teleop.Controller(kind="locked4"))
+    assert finite and reach < 2.0  # m: stroke-sized, not blown up
 
 
 RHOS = (1.0, 6.0, 12.0, 18.0, 24.0)
