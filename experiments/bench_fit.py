@@ -31,14 +31,14 @@ def fit_section(quick=False):
     """One row per fit: wall time, iterations, worst identifiable parameter's error."""
     p = hj.default_params()
     cases = [
-        ("inertia+friction (poses, LM)", "poses", 20.0 if quick else 60.0, inertia,
+        ("inertia+friction (poses, LM)", "poses", 10.0 if quick else 60.0, inertia,
          ("inertia", "friction"),
          scaled(p, backhoe={"phi": 1.3, "psi": 0.7, "coulomb": 1.3, "viscous": 0.7})),
-        ("valve (PRBS, output error, LM)", "valve-prbs", 4.0 if quick else 12.0, valve,
+        ("valve (PRBS, output error, LM)", "valve-prbs", 2.0 if quick else 12.0, valve,
          ("valve",), scaled(p, valve={"KQ": 1.3, "Omega1": 0.7, "Omega12": 1.3})),
         ("valve (digging, multiple shooting, LM)", "digging", 1.0 if quick else 2.0,
          trajectory, ("valve.KQ", "valve.Omega1"), scaled(p, valve={"KQ": 1.3, "Omega1": 0.7})),
-    ]
+    ][:2 if quick else 3]  # quick: not the digging log (its closed loop compiles for ~1 min)
     rows = []
     for label, scenario, T, module, groups, start in cases:
         log = synthetic_logs.make(scenario, duration=T, noise=1.0, seed=1)

@@ -67,14 +67,16 @@ def _time(fn, arg, repeat=3):
     return best
 
 
-def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND):
+def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False):
     """Rows: the sweep's layout ("soa") per batch size, against the faster single
     trajectory of the two layouts (the array one); the array layout at the largest batch
-    beside it (what a plain ``vmap`` of ``teleop.simulate`` gets)."""
+    beside it (what a plain ``vmap`` of ``teleop.simulate`` gets). ``quick``: neither the
+    SoA single run nor the array layout's batch (two compilations fewer)."""
     def single(layout):  # a batch of one (not re-jitted: the batched program is top-level)
         return lambda r: _batched(seconds, layout=layout, kind=kind)(jnp.reshape(r, (1, 1)))
 
-    singles = {lay: _time(single(lay), jnp.asarray(12.0)) for lay in ("array", "soa")}
+    singles = {lay: _time(single(lay), jnp.asarray(12.0))
+               for lay in (("array",) if quick else ("array", "soa"))}
     t1 = min(singles.values())
     rows = []
     for b in sizes:
@@ -83,30 +85,33 @@ def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND):
         rows.append({"batch": b, "s_per_trajectory": tb / b, "speedup": t1 / (tb / b)})
     b = sizes[-1]
     vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
-    ta = _time(_batched(seconds, layout="array", kind=kind), vals) / b
+    ta = None if quick else _time(_batched(seconds, layout="array", kind=kind), vals) / b
     return {"seconds": seconds, "controller": kind, "single_s": t1,
             "single_s_by_layout": singles,
             "layout": "soa", "rows": rows,
-            "array_layout": {"batch": b, "s_per_trajectory": ta, "speedup": t1 / ta},
+            "array_layout": None if ta is None else {"batch": b, "s_per_trajectory": ta,
+                                                     "speedup": t1 / ta},
             "per_traj_speedup_at_256": next((r["speedup"] for r in rows if r["batch"] == 256),
                                             None)}
 
 
-def devices_section(seconds, batch=256, kind=KIND):
-    """Runs in a 2-device subprocess (the device count is fixed at JAX's start)."""
+def devices_section(seconds, batch=256, kind=KIND, layout="soa"):
+    """Runs in a 2-device subprocess (the device count is fixed at JAX's start);
+    ``layout``: the sweep's "soa", or "array" (compiles faster)."""
     if len(jax.devices()) < 2:
         env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-        code = (f"import json, experiments.bench_sweep as b; "
-                f"print(json.dumps(b.devices_section({seconds!r}, {batch!r}, {kind!r})))")
+        code = (f"import json, experiments.bench_sweep as b; print(json.dumps("
+                f"b.devices_section({seconds!r}, {batch!r}, {kind!r}, {layout!r})))")
         p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                            text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
         if p.returncode:
             raise RuntimeError(p.stderr[-2000:])
         return json.loads(p.stdout.splitlines()[-1])
     vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
-    t1 = _time(_batched(seconds, tuple(jax.devices()[:1]), kind=kind), vals)
-    t2 = _time(_batched(seconds, tuple(jax.devices()[:2]), kind=kind), vals)
-    return {"batch": batch, "controller": kind, "one_device_s": t1, "two_devices_s": t2,
+    t1 = _time(_batched(seconds, tuple(jax.devices()[:1]), layout, kind), vals)
+    t2 = _time(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), vals)
+    return {"batch": batch, "controller": kind, "layout": layout, "one_device_s": t1,
+            "two_devices_s": t2,
             "scaling_1_to_2": t1 / t2}
 
 

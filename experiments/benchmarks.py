@@ -24,12 +24,14 @@ Sections (each a function below returning a JSON-ready dict):
 ``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop times the
              samples, over the measured batch time, against this machine's FP64 peak.
 
-``--quick``: CI-sized checks that every section runs, not the goals' numbers: forward and
-grad 0.5 s (fewer reference and scipy runs, ``forward_section``), the batched sections
-50 ms of the kinematic controller (its loop compiles ~10x faster than the locked 2nd-order
-one's, 2.5 vs 22-44 s) at batch 1, 16, 256, shorter fit logs. About 5.5 minutes on 2 cores,
-not the 2 asked: compilation dominates (docs/results.md). Quote ratios, not times: the
-machines are shared.
+``--quick``: CI-sized checks that every section runs, not the goals' numbers, with as
+few compilations as each section allows (compilation, not running, is what they cost):
+forward and grad 0.5 s (one reference, the setup as constants throughout, one scipy
+tolerance; no forward-mode Jacobian or uncheckpointed gradient), the batched sections
+50 ms of the kinematic controller (its loop compiles several times faster than the locked
+2nd-order one's) at batch 256 only, devices in the array layout, the two shorter fits.
+About 2.7 minutes on 2 cores, not the 2 asked (docs/results.md). Quote ratios, not
+times: the machines are shared.
 """
 
 import argparse
@@ -51,7 +53,7 @@ from hydrojax import integrate, slave_demo, teleop
 
 SECTIONS = ("forward", "batch", "devices", "grad", "fit", "flops")
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
-QUICK_RTOLS = (1e-6, 1e-8)  # --quick: two tries per scipy method, no pilot run
+QUICK_RTOLS = (1e-7,)  # --quick: one try per scipy method, no pilot run
 
 
 def _best(fn, *a, repeat=3):
@@ -193,21 +195,29 @@ ACCURACY = 1e-4  # stated accuracy of the forward comparison (relative to each s
 
 
 def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
-    """``quick``: references at 20 and 40 sub-steps, the sub-step search from 6 on (0.5 s
-    of the transient needs 8), scipy at ``QUICK_RTOLS`` without the pilot run."""
+    """``quick``: one reference (40 sub-steps, not checked at 20), the sub-step search from
+    8 on (0.5 s of the transient needs 8), every program with the setup as constants (no
+    traced timing), scipy at ``QUICK_RTOLS`` without the pilot run."""
     ctrl = teleop.Controller(kind="kinematic")
     setup = teleop.make_setup(ctrl)
 
     def sim(substeps):
         return jax.jit(lambda s: teleop.simulate(ctrl, s, seconds, substeps=substeps).y)
 
+    def sim_constants(substeps):
+        f = jax.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=substeps).y)
+        return lambda s: f()
+
     R = (4 if quick else 8) * integrate.SUBSTEPS
-    log(f"forward: {seconds:g} s closed loop, references at {R // 2} and {R} sub-steps ...")
-    ref = jax.block_until_ready(sim(R)(setup))
-    ref_check = rel_error(sim(R // 2)(setup), ref)
+    log(f"forward: {seconds:g} s closed loop, reference at {R} sub-steps"
+        + ("" if quick else f", checked at {R // 2}") + " ...")
+    # quick: every program with the setup as constants, no check of the reference, no
+    # traced-setup timing (each is one more compilation; quick numbers are not the goals')
+    ref = jax.block_until_ready((sim_constants if quick else sim)(R)(setup))
+    ref_check = None if quick else rel_error(sim(R // 2)(setup), ref)
     # the fewest sub-steps per 1 ms sample that reach the stated accuracy
-    for S in (6, 8, 10, 16, 20) if quick else (2, 3, 4, 5, 6, 8, 10, 16, 20):
-        run = sim(S)
+    for S in (8, 10, 16, 20) if quick else (2, 3, 4, 5, 6, 8, 10, 16, 20):
+        run = (sim_constants if quick else sim)(S)
         hj_err = rel_error(run(setup), ref)
         if hj_err <= accuracy:
             break
@@ -215,9 +225,13 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
     # (diffrax's and scipy's right-hand sides close over it): XLA then folds every
     # parameter-only expression. ``hydrojax_traced_s``: the setup as a traced pytree, as
     # sweeps and fits run it (measured ~1.5x slower for this loop).
-    hj_traced_s = _best(run, setup)
-    hj_s = _best(jax.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=S).y))
-    log(f"forward: hydrojax {hj_s:.3f} s (setup traced: {hj_traced_s:.3f} s), rel error "
+    if quick:
+        hj_traced_s, hj_s = None, _best(run, setup)
+    else:
+        hj_traced_s = _best(run, setup)
+        hj_s = _best(jax.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=S).y))
+    traced = "not timed" if hj_traced_s is None else f"{hj_traced_s:.3f} s"
+    log(f"forward: hydrojax {hj_s:.3f} s (setup traced: {traced}), rel error "
         f"{hj_err:.2e}; diffrax ...")
     try:
         dfx_run = _diffrax_fn(ctrl, setup, seconds, S)
@@ -265,7 +279,7 @@ def _buffers_gib(compiled):
     return total / 2**30
 
 
-def grad_section(seconds=30.0):
+def grad_section(seconds=30.0, quick=False):
     p = hj.default_params()
     n = int(round(seconds / integrate.SAMPLE_DT))
     s0, u = slave_demo.step_inputs(p, n)
@@ -291,13 +305,14 @@ def grad_section(seconds=30.0):
     rev = compiled(jax.grad(loss))
     t_rev = _best(rev, p, repeat=2)
     resid = lambda params: jnp.ravel(outputs(params) - data)  # noqa: E731
-    t_jf = _best(compiled(jax.jacfwd(resid)), p, repeat=1)
+    # quick: neither the forward-mode Jacobian nor the uncheckpointed gradient (two compiles)
+    t_jf = None if quick else _best(compiled(jax.jacfwd(resid)), p, repeat=1)
     mem = {True: _buffers_gib(rev),
-           False: _buffers_gib(compiled(jax.grad(lambda q: loss(q, False))))}
+           False: None if quick else _buffers_gib(compiled(jax.grad(lambda q: loss(q, False))))}
     g = rev(p)
     return {"seconds": seconds, "samples": n, "parameters": n_params,
             "forward_s": t_fwd, "reverse_s": t_rev, "reverse_over_forward": t_rev / t_fwd,
-            "jacfwd_s": t_jf, "jacfwd_over_forward": t_jf / t_fwd,
+            "jacfwd_s": t_jf, "jacfwd_over_forward": None if t_jf is None else t_jf / t_fwd,
             "peak_mem_gib_checkpoint": mem[True], "peak_mem_gib_no_checkpoint": mem[False],
             "gradient_finite": bool(all(np.all(np.isfinite(x))
                                         for x in jax.tree_util.tree_leaves(g)))}
@@ -319,27 +334,48 @@ def fp64_peak_gflops(fma_units=2):
 
 
 def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND):
+    """XLA's cost analysis counts a loop's body once, whatever its trip count, so one
+    sample's FLOPs are assembled: the sampled controller's evaluation (exact Lie
+    derivatives; none for a continuous controller) plus ``SUBSTEPS`` RK4 sub-steps, each
+    counted from a program with a single sub-step (a one-trip loop, which XLA removes)."""
     ctrl = teleop.Controller(kind=kind)
     setup = teleop.make_setup(ctrl)
     vals = jnp.linspace(6.0, 18.0, batch)
+    S = integrate.SUBSTEPS
 
-    def one_sample(rho):  # one scan body of teleop.simulate, per point
+    def cost(fn):
+        c = jax.jit(jax.vmap(fn)).lower(vals).compile().cost_analysis()
+        return float((c[0] if isinstance(c, list) else c).get("flops", 0.0))  # none: all folded
+
+    def state(rho):
         s = hj.sweep.apply(setup, ("gains.rho",), rho[None])
-        X0 = teleop.initial_state(s)
-        return teleop.sample_step(ctrl, s)((X0, teleop._fd_init()), 0)[1]
+        return s, teleop.initial_state(s)
 
-    cost = jax.jit(jax.vmap(one_sample)).lower(vals).compile().cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
+    def controller(rho):  # the initial state and, if sampled, the controller at it
+        s, X0 = state(rho)
+        return X0 if ctrl.continuous else teleop.bondgraph_exact(X0, 0.0, s, ctrl.order)[:2]
+
+    def one_substep(rho):  # the same, then one RK4 sub-step of the sample's length / S
+        s, X0 = state(rho)
+        body = teleop.sample_step(ctrl, s, dt=integrate.SAMPLE_DT / S, substeps=1)
+        return body((X0, teleop._fd_init()), 0)[1]
+
+    c_ctrl = cost(controller)
+    c_sub = cost(one_substep) - c_ctrl
+    per_sample = c_ctrl + S * c_sub
     n = int(round(seconds / integrate.SAMPLE_DT))
     t = _best(bench_sweep._batched(seconds, kind=kind), vals.reshape(batch, 1))
-    flops = float(cost["flops"]) * n
+    flops = per_sample * n
     peak = fp64_peak_gflops()
-    return {"batch": batch, "controller": kind, "seconds": seconds,
-            "flops_per_sample_batch": float(cost["flops"]),
+    return {"batch": batch, "controller": kind, "seconds": seconds, "substeps": S,
+            "flops_controller_batch": c_ctrl, "flops_per_substep_batch": c_sub,
+            "flops_per_sample_batch": per_sample,
             "flops": flops, "s": t, "achieved_gflops": flops / t / 1e9, **peak,
             "fraction_of_peak": flops / t / 1e9 / peak["peak_gflops"],
-            "note": "flops of the initial-state construction are included in the per-sample "
-                    "count (one-off, small); XLA counts a transcendental as one flop"}
+            "note": "per sample: controller + substeps x one RK4 sub-step, each from XLA's "
+                    "cost analysis (which counts a loop body once); the initial-state "
+                    "construction is included in the controller's count (small); XLA counts "
+                    "a transcendental as one flop"}
 
 
 # --- driver ------------------------------------------------------------------------------------
@@ -376,9 +412,10 @@ def _section(name, T, quick):
     return {
         "forward": lambda: forward_section(T, cap_s=10.0 if quick else 900.0, quick=quick),
         "batch": lambda: bench_sweep.batch_section(
-            t1, (1, 16, 256) if quick else (1, 4, 16, 64, 256), kind),
-        "devices": lambda: bench_sweep.devices_section(t1, kind=kind),
-        "grad": lambda: grad_section(0.5 if quick else 30.0),
+            t1, (256,) if quick else (1, 4, 16, 64, 256), kind, quick),
+        "devices": lambda: bench_sweep.devices_section(
+            t1, kind=kind, layout="array" if quick else "soa"),
+        "grad": lambda: grad_section(0.5 if quick else 30.0, quick),
         "fit": lambda: bench_fit.fit_section(quick),
         "flops": lambda: flops_section(t1, kind=kind),
     }[name]()
@@ -418,7 +455,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~5.5 min on 2 cores)")
+    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~2.7 min on 2 cores)")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     a = ap.parse_args(argv)

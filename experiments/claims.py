@@ -213,10 +213,13 @@ def _details(b):
     if "reverse_s" in g:
         out.append(f"grad: {g['seconds']:g} s slave, {g['parameters']} parameters: forward "
                    f"{g['forward_s']:.3g} s, reverse {g['reverse_s']:.3g} s "
-                   f"({g['reverse_over_forward']:.3g}×), forward-mode Jacobian "
-                   f"{g['jacfwd_s']:.3g} s ({g['jacfwd_over_forward']:.3g}×); XLA buffers "
-                   f"{g['peak_mem_gib_checkpoint']:.3g} GiB checkpointed, "
-                   f"{g['peak_mem_gib_no_checkpoint']:.3g} GiB not.")
+                   f"({g['reverse_over_forward']:.3g}×)"
+                   + ("" if g.get("jacfwd_s") is None else
+                      f", forward-mode Jacobian {g['jacfwd_s']:.3g} s "
+                      f"({g['jacfwd_over_forward']:.3g}×)")
+                   + f"; XLA buffers {g['peak_mem_gib_checkpoint']:.3g} GiB checkpointed"
+                   + ("" if g.get("peak_mem_gib_no_checkpoint") is None else
+                      f", {g['peak_mem_gib_no_checkpoint']:.3g} GiB not") + ".")
     bt = b.get("batch", {})
     if "rows" in bt:
         a = bt.get("array_layout")
