@@ -68,8 +68,8 @@ def _time(fn, arg, repeat=3):
 
 
 def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False):
-    """Rows: the sweep's layout ("soa") per batch size, against the faster single
-    trajectory of the two layouts (the array one); the array layout at the largest batch
+    """Rows: the sweep's layout ("soa") per batch size, against the faster of the two
+    layouts' single trajectories (batches of one); the array layout at the largest batch
     beside it (what a plain ``vmap`` of ``teleop.simulate`` gets). ``quick``: neither the
     SoA single run nor the array layout's batch (two compilations fewer)."""
     def single(layout):  # a batch of one (not re-jitted: the batched program is top-level)

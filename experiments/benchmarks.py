@@ -21,7 +21,8 @@ Sections (each a function below returning a JSON-ready dict):
              the forward run; the forward-mode Jacobian of the residuals; XLA's buffer
              sizes (arguments + outputs + temporaries) with and without checkpointing.
 ``fit``      wall time of the identification fits (``bench_fit.fit_section``).
-``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop times the
+``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop (the
+             controller plus each RK4 sub-step: XLA counts a loop body once) times the
              samples, over the measured batch time, against this machine's FP64 peak.
 
 ``--quick``: CI-sized checks that every section runs, not the goals' numbers, with as
