@@ -230,7 +230,7 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
         hj_traced_s, hj_s = None, _best(run, setup)
     else:
         hj_traced_s = _best(run, setup)
-        hj_s = _best(jax.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=S).y))
+        hj_s = _best(sim_constants(S), setup)
     traced = "not timed" if hj_traced_s is None else f"{hj_traced_s:.3f} s"
     log(f"forward: hydrojax {hj_s:.3f} s (setup traced: {traced}), rel error "
         f"{hj_err:.2e}; diffrax ...")

@@ -48,12 +48,12 @@ def _backend_started():
 def _apply():
     flags = os.environ.get("XLA_FLAGS", "")
     ours = f"--{FLAG}=false"
-    if os.environ.get("HYDROJAX_XLA_DEFAULTS", "1") != "0" and os.environ.get(MARK) == ours \
-            and ours in flags.split():
+    if os.environ.get("HYDROJAX_XLA_DEFAULTS", "1") == "0":
+        return False
+    if os.environ.get(MARK) == ours and ours in flags.split():
         return True  # inherited from a hydrojax process: hydrojax's setting, in force
     v = _version()
-    if (os.environ.get("HYDROJAX_XLA_DEFAULTS", "1") == "0" or FLAG in flags
-            or v is None or not TESTED[0] <= v < TESTED[1] or _backend_started()):
+    if FLAG in flags or v is None or not TESTED[0] <= v < TESTED[1] or _backend_started():
         return False
     os.environ["XLA_FLAGS"] = f"{flags} {ours}".strip()
     os.environ[MARK] = ours
