@@ -217,7 +217,7 @@ def cmd_sweep(args):
                f"on {nd} device(s){'' if args.no_passivity else ', with passivity verdicts'}")
     table = sweep.run(ctrl, design, args.duration, setup=setup, chunk=args.chunk,
                       out=args.out, passivity=not args.no_passivity, devices=devices,
-                      progress=not args.quiet)
+                      progress=not args.quiet, layout=args.layout)
     out = {"controller": args.controller, "model": args.model, "sampled": sampled,
            "axes": list(design.names), "points": len(design), "batch": args.chunk,
            "devices": nd, "processes": jax.process_count(), "rows": table.rows}
@@ -393,6 +393,9 @@ def build_parser():
     w.add_argument("--continuous", action="store_true",
                    help="locked-system laws in continuous time (default: sampled at 1 kHz)")
     w.add_argument("--chunk", type=int, default=256, help="points per batched call")
+    w.add_argument("--layout", default="soa", choices=["soa", "array"],
+                   help="batch layout: soa vectorises across points (faster for large "
+                        "chunks); array compiles ~2.5x faster (small sweeps)")
     w.add_argument("--out", default=None,
                    help="folder for chunk files and sweep.csv/json; rerun to resume")
     w.add_argument("--plot", action="store_true", help="write figures into --out")

@@ -88,8 +88,8 @@ def _runs_jit(ctl, n_steps, dt, substeps):
         out = []
         for sub in (substeps, 2 * substeps):
             tr = ctl.simulate(a, X0, n_steps, dt=dt, substeps=sub)
-            eps, z = jax.vmap(lambda t, X: ctl.coordinates(t, X, a))(tr.t, tr.y)
-            st_ = jax.vmap(lambda t, X: ctl.storage(t, X, a))(tr.t, tr.y)
+            eps, z = jax.jit(jax.vmap(lambda t, X: ctl.coordinates(t, X, a)))(tr.t, tr.y)
+            st_ = jax.jit(jax.vmap(lambda t, X: ctl.storage(t, X, a)))(tr.t, tr.y)
             out.append(dict(t=tr.t, eps=eps, zeta=z, ledger=tr.y.ledger, W=st_,
                             finite=tr.finite))
         return out

@@ -49,8 +49,8 @@ def test_haptic_torque_is_the_torque_that_drove_the_joystick():
     fd = (qd[2:] - qd[:-2]) / (2 * dt)
 
     def acc(F):
-        return np.asarray(jax.vmap(lambda q, v, f, T: joystick.acceleration(
-            q, v, f, T, s.params.joystick))(tr.y.q[1:-1], tr.y.qd[1:-1], F[1:-1], Tq[1:-1]))
+        return np.asarray(jax.jit(jax.vmap(lambda q, v, f, T: joystick.acceleration(
+            q, v, f, T, s.params.joystick)))(tr.y.q[1:-1], tr.y.qd[1:-1], F[1:-1], Tq[1:-1]))
 
     k = slice(50, None)
     scale = np.max(np.abs(fd[k]))
@@ -61,7 +61,8 @@ def test_haptic_torque_is_the_torque_that_drove_the_joystick():
 
 
 def test_digging_experiment_writes_its_json_and_figures(tmp_path):
-    res = _digging.experiment("locked2", (12.0, 18.0), 0.3, ("a.png", "b.png"), ("7.7", "7.8"),
+    # the kinematic loop compiles ~5x faster than locked2; the plumbing is the same
+    res = _digging.experiment("kinematic", (12.0, 18.0), 0.3, ("a.png", "b.png"), ("7.7", "7.8"),
                               "locked_force", str(tmp_path))
     assert [os.path.exists(tmp_path / f) for f in ("a.png", "b.png")] == [True, True]
     assert [r["rho"] for r in res["runs"]] == [12.0, 18.0]

@@ -155,6 +155,7 @@ def digging_log():
     return synthetic_logs.make("digging", duration=2.0, noise=1.0, seed=4)
 
 
+@pytest.mark.slow  # two Jacobian programs of the slave segments (~1 min to compile)
 def test_multiple_shooting_jacobian_is_the_residuals_jacobian(truth):
     import jax
 

@@ -80,10 +80,11 @@ def test_fourth_order_convergence_on_the_hydraulic_slave(params):
 
 
 def test_agrees_with_scipy_radau(params):
-    """Full hydraulic trajectory against scipy's Radau (rtol 1e-10), sample by sample."""
+    """Full hydraulic trajectory against scipy's Radau (rtol 1e-9: the fine run's error is
+    the same to 1e-11 against rtol 1e-10), sample by sample over 60 ms of valve steps."""
     from scipy.integrate import solve_ivp
 
-    n = 150
+    n = 60
     s0, (Fx, Fe) = _inputs(params, n)
     fine = _run(params, n, 64)
     default = _run(params, n, integrate.SUBSTEPS)
@@ -96,7 +97,7 @@ def test_agrees_with_scipy_radau(params):
     for k in range(n):
         a, b = Fx[k], Fe[k]
         sol = solve_ivp(lambda t, y, a=a, b=b: np.asarray(f(y, a, b)),
-                        (k * 1e-3, (k + 1) * 1e-3), y, method="Radau", rtol=1e-10, atol=1e-14,
+                        (k * 1e-3, (k + 1) * 1e-3), y, method="Radau", rtol=1e-9, atol=1e-14,
                         jac=lambda t, y, a=a, b=b: np.asarray(jac(y, a, b)))
         y = sol.y[:, -1]
         ys.append(y)
@@ -154,25 +155,28 @@ def test_reverse_and_forward_gradients_match_finite_differences(params):
     np.testing.assert_allclose(jf, g.valve.KQ, rtol=1e-9)
 
 
+def _band_run(p, n=300):
+    s0, hold = slave.holding_state(jnp.array([5.0, 3.0]) * INCH, p)
+    t = jnp.arange(n)[:, None] * 1e-3
+    Fx = hold + p.valve.Omega1 * 0.5 * jnp.sin(2 * jnp.pi * 8 * t)  # xv, x' reverse
+    return simulate(slave_demo.field, s0, p, (Fx, jnp.zeros((n, 2))))
+
+
+# jitted once at module level with the parameters traced: the three bands share one program
+_band_grad = jax.jit(jax.value_and_grad(
+    lambda p: (lambda y: jnp.sum(y.x**2) + jnp.sum(y.xv**2))(_band_run(p).y)))
+_band_xv = jax.jit(lambda p: _band_run(p).y.xv)
+
+
 @pytest.mark.parametrize("width", [1e-1, 1e-3, 1e-6])
 def test_gradients_finite_across_smoothing_bands(params, width):
     """Commands crossing xv = 0 and motion reversals (sgn(x') bands) keep gradients finite."""
-    n = 300
-    s0, hold = slave.holding_state(jnp.array([5.0, 3.0]) * INCH, params)
-    t = jnp.arange(n)[:, None] * 1e-3
-    Fx = hold + params.valve.Omega1 * 0.5 * jnp.sin(2 * jnp.pi * 8 * t)  # xv, x' reverse
-    Fe = jnp.zeros((n, 2))
-    sm = hj.Smoothing(xv=width, force=width * 1e3, velocity=width)
-    p = dataclasses.replace(params, smoothing=sm)
-
-    def loss(p):
-        tr = simulate(slave_demo.field, s0, p, (Fx, Fe))
-        return jnp.sum(tr.y.x**2) + jnp.sum(tr.y.xv**2)
-
-    g = jax.grad(loss)(p)
+    p = dataclasses.replace(params, smoothing=hj.Smoothing(xv=width, force=width * 1e3,
+                                                           velocity=width))
+    _, g = _band_grad(p)
     assert all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree_util.tree_leaves(g))
-    tr = simulate(slave_demo.field, s0, p, (Fx, Fe))
-    assert float(jnp.min(tr.y.xv)) < 0 < float(jnp.max(tr.y.xv))  # really crossed
+    xv = _band_xv(p)
+    assert float(jnp.min(xv)) < 0 < float(jnp.max(xv))  # really crossed
 
 
 def test_checkpointed_gradient_of_30s_fits_in_1gib(params):
@@ -187,6 +191,8 @@ def test_checkpointed_gradient_of_30s_fits_in_1gib(params):
     assert mem.temp_size_in_bytes < 64 * 2**20  # O(samples x state): a few MiB
 
 
+@pytest.mark.slow  # three reverse-mode compilations (~1 min); the fast suite checks the
+# default mode's gradient against finite differences
 def test_checkpoint_modes_give_the_same_gradient(params):
     """Checkpointing changes what is stored and recomputed, not the derivative."""
     n = 60

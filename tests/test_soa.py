@@ -71,7 +71,10 @@ def test_unsupported_primitive_is_named():
         soa.evaluate(lambda x, i: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), X, 1)
 
 
-@pytest.mark.parametrize("kind", ["locked2", "kinematic"])
+# locked2's nested Lie derivatives are the hardest case for soa.evaluate, but its SoA
+# program compiles for a minute: slow (the slow sweeps run it in the SoA layout too)
+@pytest.mark.parametrize("kind", [pytest.param("locked2", marks=pytest.mark.slow),
+                                  "kinematic"])
 def test_closed_loop_soa_layout_equals_array_layout(kind):
     ctrl = teleop.Controller(kind=kind)
     s = teleop.make_setup(ctrl)

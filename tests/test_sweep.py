@@ -14,8 +14,13 @@ import pytest
 
 from hydrojax import paths, sweep, teleop
 
-CTRL = teleop.Controller(kind="locked2")
+# The fast tests sweep the kinematic controller: the sweep's machinery does not depend on the
+# law, and its closed loop compiles ~5x faster than the locked 2nd-order one, which the slow
+# tests sweep (the same equalities, and sharded/multi-process runs)
+CTRL = teleop.Controller(kind="kinematic")
+LOCKED2 = teleop.Controller(kind="locked2")
 T = 0.05  # s: the equalities hold sample by sample; a short run keeps the test fast
+LAYOUT = "array"
 
 
 def test_grid_random_and_axis_parsing():
@@ -56,7 +61,7 @@ def test_bad_sweeps_are_refused_naming_the_field(call, match):
 
 
 def test_apply_builds_the_setup_of_a_point():
-    s = teleop.make_setup(CTRL)
+    s = teleop.make_setup(LOCKED2)
     names = ("gains.rho", "params.valve.KQ[1]", "gains.BE", "mismatch.inertia")
     got = jax.jit(lambda v: sweep.apply(s, names, v))(np.array([7.0, 0.05, 300.0, 0.9]))
     p = paths.put(s.params, "valve.KQ[1]", 0.05)
@@ -87,22 +92,34 @@ def small_design():
 @pytest.fixture(scope="module")
 def small_table(small_design):
     # chunks of 2: the resume and CLI tests below run the same sweep in the same chunk
-    # shape, so they reuse this run's compiled programs (sweep._evaluator)
-    return sweep.run(CTRL, small_design, T, chunk=2, passivity=True)
+    # shape, so they reuse this run's compiled programs (sweep._evaluator). The array
+    # layout compiles ~2.5x faster than the default SoA one (tests/test_soa.py equates the
+    # two; the slow locked2 and sharded sweeps run the default)
+    return sweep.run(CTRL, small_design, T, chunk=2, passivity=True, layout=LAYOUT)
 
 
-def test_sweep_points_equal_single_simulations(small_design, small_table):
-    s0 = teleop.make_setup(CTRL)
-    sim = jax.jit(lambda s: teleop.metrics(teleop.simulate(CTRL, s, T), s))
+def _points_equal_single_simulations(ctrl, design, table):
+    s0 = teleop.make_setup(ctrl)
+    sim = jax.jit(lambda s: teleop.metrics(teleop.simulate(ctrl, s, T), s))
     for i in (0, 3):
-        s = sweep.apply(s0, small_design.names, small_design.values[i])
+        s = sweep.apply(s0, design.names, design.values[i])
         m = sim(s)
-        row = small_table.rows[i]
+        row = table.rows[i]
         for k in ("max_abs_coordination_error_in", "locked_force_range_N",
                   "peak_pressure_psi", "supply_integral_min"):
             np.testing.assert_allclose(row[k], np.asarray(m[k]), rtol=1e-12, atol=0)
-    assert all(r["verdict"] == "passive" and r["margin"] >= 0 for r in small_table.rows)
-    assert [r["rho"] for r in small_table.rows] == [6.0, 6.0, 18.0, 18.0]
+    assert all(r["verdict"] == "passive" and r["margin"] >= 0 for r in table.rows)
+    assert [r["rho"] for r in table.rows] == [6.0, 6.0, 18.0, 18.0]
+
+
+def test_sweep_points_equal_single_simulations(small_design, small_table):
+    _points_equal_single_simulations(CTRL, small_design, small_table)
+
+
+@pytest.mark.slow
+def test_locked2_sweep_points_equal_single_simulations(small_design):
+    table = sweep.run(LOCKED2, small_design, T, chunk=2, passivity=True)
+    _points_equal_single_simulations(LOCKED2, small_design, table)
 
 
 def test_a_repeated_sweep_reuses_its_compiled_programs(monkeypatch):
@@ -121,11 +138,12 @@ def test_a_repeated_sweep_reuses_its_compiled_programs(monkeypatch):
 
 def test_chunked_sweep_resumes_to_the_same_table(tmp_path, small_design, small_table):
     out = str(tmp_path / "sw")
-    part = sweep.run(CTRL, small_design, T, chunk=2, out=out, stop_after=1)  # "killed"
+    part = sweep.run(CTRL, small_design, T, chunk=2, out=out, stop_after=1,  # "killed"
+                     layout=LAYOUT)
     assert len(part) == 2 and not os.path.exists(os.path.join(out, "sweep.csv"))
     first = os.path.join(out, "chunks", "000000.json")
     stamp = os.stat(first).st_mtime_ns
-    done = sweep.run(CTRL, small_design, T, chunk=2, out=out)
+    done = sweep.run(CTRL, small_design, T, chunk=2, out=out, layout=LAYOUT)
     assert os.stat(first).st_mtime_ns == stamp  # loaded, not recomputed
     assert done.rows[:2] == part.rows
     _same_rows(done.rows, small_table.rows)
@@ -134,7 +152,7 @@ def test_chunked_sweep_resumes_to_the_same_table(tmp_path, small_design, small_t
     header = open(os.path.join(out, "sweep.csv")).readline()
     assert "max_abs_coordination_error_in_2" in header and "verdict" in header
     with pytest.raises(ValueError, match="holds a different sweep"):
-        sweep.run(CTRL, small_design, 2 * T, chunk=2, out=out)
+        sweep.run(CTRL, small_design, 2 * T, chunk=2, out=out, layout=LAYOUT)
 
 
 _SHARDED = textwrap.dedent("""
@@ -208,9 +226,9 @@ def test_cli_sweep_writes_rows_files_and_figures(tmp_path, capsys):
 
     out = str(tmp_path / "cli")
     # small_design's sweep (its compiled programs are reused: sweep._evaluator)
-    rc = cli.main(["sweep", "--controller", "locked2", "--rho", "6,18", "--gains",
-                   "mismatch.friction=0.8,1", "--duration", str(T), "--chunk", "2", "--out",
-                   out, "--plot", "--json", "--quiet"])
+    rc = cli.main(["sweep", "--controller", "kinematic", "--rho", "6,18", "--gains",
+                   "mismatch.friction=0.8,1", "--duration", str(T), "--chunk", "2",
+                   "--layout", LAYOUT, "--out", out, "--plot", "--json", "--quiet"])
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
     assert res["points"] == 4 and res["axes"] == ["gains.rho", "mismatch.friction"]
@@ -219,6 +237,6 @@ def test_cli_sweep_writes_rows_files_and_figures(tmp_path, capsys):
     for f in res["files"] + res["figures"]:
         assert os.path.getsize(f) > 0
     assert any(f.endswith("sweep_heatmap.png") for f in res["figures"])
-    assert cli.main(["sweep", "--controller", "locked2", "--rho", "6", "--gains", "rhoo=1",
+    assert cli.main(["sweep", "--controller", "kinematic", "--rho", "6", "--gains", "rhoo=1",
                      "--duration", str(T), "--quiet"]) == 2
     assert "no field 'rhoo'" in capsys.readouterr().err

@@ -20,6 +20,13 @@ def setup2():
     return teleop.make_setup(teleop.Controller(kind="locked2"))
 
 
+@functools.lru_cache
+def _sim(controller, duration):
+    """``simulate`` jitted with the setup and E0 traced: the tests of one controller and
+    duration share one compiled program (a locked2 loop compiles for ~20 s)."""
+    return jax.jit(lambda s, E0: teleop.simulate(controller, s, duration, E0=E0))
+
+
 def _random_states(rng, setup, n=N):
     a = float(setup.gains.alpha)
     q = rng.uniform(0.3, 1.2, (n, 2))
@@ -48,7 +55,7 @@ def test_decomposition_splits_energy_and_keeps_skew_structure(setup2, rng):
         return (jnp.abs(ke - ke_split) / ke, jnp.max(jnp.abs(sE + sE.T)),
                 jnp.max(jnp.abs(sL + sL.T)), jnp.max(jnp.abs(d["CEL"] + d["CLE"].T)))
 
-    rel, skE, skL, cel = jax.vmap(check)(q, qd, x, xd)
+    rel, skE, skL, cel = jax.jit(jax.vmap(check))(q, qd, x, xd)
     assert float(jnp.max(rel)) < 1e-12
     assert float(jnp.max(skE)) < 1e-10 and float(jnp.max(skL)) < 1e-10
     assert float(jnp.max(cel)) < 1e-10
@@ -78,12 +85,12 @@ def test_coordination_law_gives_5_13_pointwise(setup2, rng):
         r = d["ME"] @ Edd + d["CE"] @ Ed + g.BE * Ed + g.KE * E
         return jnp.max(jnp.abs(r)) / (jnp.max(jnp.abs(g.KE * E)) + jnp.max(jnp.abs(FL)))
 
-    assert float(jnp.max(jax.vmap(residual)(q, qd, x, xd, FL, Tq, Fe))) < 1e-10
+    assert float(jnp.max(jax.jit(jax.vmap(residual))(q, qd, x, xd, FL, Tq, Fe))) < 1e-10
 
 
 def test_coordination_error_converges_from_nonzero_start(setup2):
     c = teleop.Controller(kind="locked2")
-    tr = jax.jit(lambda s: teleop.simulate(c, s, 1.0, E0=(0.2 * INCH, -0.2 * INCH)))(setup2)
+    tr = _sim(c, 1.0)(setup2, jnp.array([0.2 * INCH, -0.2 * INCH]))
     E = np.asarray(teleop.coordination_error(tr, setup2))
     assert bool(tr.finite)
     assert np.max(np.abs(E[-100:])) < 1e-3 * np.max(np.abs(E[0]))
@@ -127,8 +134,7 @@ def test_states_follow_the_desired_locked_dynamics(order):
     kind = "locked4" if order == 4 else "locked2"
     c = teleop.Controller(kind=kind, sampled=(order == 2))
     setup = teleop.make_setup(c)
-    tr = jax.jit(lambda s: teleop.simulate(c, s, 0.3 if order == 4 else 1.0,
-                                           E0=(0.05 * INCH, 0.0)))(setup)
+    tr = _sim(c, 0.3 if order == 4 else 1.0)(setup, jnp.array([0.05 * INCH, 0.0]))
     assert bool(tr.finite)
     idx = np.linspace(10, tr.t.shape[0] - 1, 6).astype(int)
     res = jax.jit(lambda X, t: _locked_residuals(X, t, setup, order))
@@ -155,7 +161,7 @@ def test_kinematic_controller_is_lossless_against_its_flywheel():
         sc = kinematic.controller_supply(X.qd, X.slave.xv, Fq, Fx, setup.estimate,
                                          setup.gains)
         return sc - X.fly @ info["Ff"]
-    e = jax.vmap(excess)(tr.y, tr.t)
+    e = jax.jit(jax.vmap(excess))(tr.y, tr.t)  # jitted: eager vmap compiles op by op
     assert float(jnp.max(jnp.abs(e))) < 1e-9
 
 
@@ -169,7 +175,7 @@ def test_environment_is_passive(setup2, rng):
         return xd @ environment.force(x, xd, soil, bh) - dU, environment.dissipation(x, xd,
                                                                                       soil, bh)
 
-    s_minus_dU, D = jax.vmap(excess)(x, xd)
+    s_minus_dU, D = jax.jit(jax.vmap(excess))(x, xd)
     np.testing.assert_allclose(s_minus_dU, D, atol=1e-9)
     assert float(jnp.min(D)) >= 0 and float(jnp.max(D)) > 0  # really in contact somewhere
 
@@ -310,6 +316,7 @@ def test_finite_differences_agree_with_exact_as_the_step_shrinks():
     assert diffs[0] > diffs[1] > diffs[2], diffs
 
 
+@pytest.mark.slow  # a vmapped locked2 loop (~45 s to compile); sweeps over mismatch are fast-tested
 def test_model_mismatch_can_be_swept_with_vmap():
     """The estimate is its own pytree: vmap over flow-gain estimates in one call."""
     c = teleop.Controller(kind="locked2", model="imperfect")

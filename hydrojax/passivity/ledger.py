@@ -26,6 +26,7 @@ Storages for the passivity inequality (``record``):
   ``ρĖᵀΨᵀTE``, vanishes once coordinated (theorem 3).
 """
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -84,6 +85,7 @@ def locked_storages(X, t, controller, setup):
     return {"locked": locked, "coordination": coordination}
 
 
+@functools.partial(jax.jit, static_argnums=1)  # on logged runs: eager ops compile one by one
 def energy_ledger(traj, controller, setup):
     """The ledger of one run (arrays over the samples, J): ``ports`` (in, out, net per
     port), ``stored`` (per element, and locked/coordination storages for ch. 5),
