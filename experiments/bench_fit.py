@@ -38,7 +38,8 @@ def fit_section(quick=False):
          ("valve",), scaled(p, valve={"KQ": 1.3, "Omega1": 0.7, "Omega12": 1.3})),
         ("valve (digging, multiple shooting, LM)", "digging", 1.0 if quick else 2.0,
          trajectory, ("valve.KQ", "valve.Omega1"), scaled(p, valve={"KQ": 1.3, "Omega1": 0.7})),
-    ][:2 if quick else 3]  # quick: not the digging log (its closed loop compiles for ~1 min)
+    ][:1 if quick else 3]  # quick: the poses fit only (the PRBS output-error fit compiles
+    # for ~30 s, the digging log's closed loop for ~1 min)
     rows = []
     for label, scenario, T, module, groups, start in cases:
         log = synthetic_logs.make(scenario, duration=T, noise=1.0, seed=1)

@@ -30,9 +30,9 @@ few compilations as each section allows (compilation, not running, is what they 
 forward and grad 0.5 s (one reference, the setup as constants throughout, one scipy
 tolerance; no forward-mode Jacobian or uncheckpointed gradient), the batched sections
 50 ms of the kinematic controller (its loop compiles several times faster than the locked
-2nd-order one's) at batch 256 only, devices in the array layout, the two shorter fits.
-About 2.7 minutes on 2 cores, not the 2 asked (docs/results.md). Quote ratios, not
-times: the machines are shared.
+2nd-order one's) at batch 256 only, devices in the array layout, the poses fit, the flops
+count read off the batch program. About 3 minutes on 2 cores, not the 2 asked
+(docs/results.md). Quote ratios, not times: the machines are shared.
 """
 
 import argparse
@@ -334,11 +334,14 @@ def fp64_peak_gflops(fma_units=2):
             "peak_gflops": cores * ghz * lanes * 2 * fma_units}
 
 
-def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND):
+def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False):
     """XLA's cost analysis counts a loop's body once, whatever its trip count, so one
     sample's FLOPs are assembled: the sampled controller's evaluation (exact Lie
     derivatives; none for a continuous controller) plus ``SUBSTEPS`` RK4 sub-steps, each
-    counted from a program with a single sub-step (a one-trip loop, which XLA removes)."""
+    counted from a program with a single sub-step (a one-trip loop, which XLA removes).
+    ``quick``: the sub-step is not compiled on its own (~20 s) but read off the timed batch
+    program, whose count holds each loop body once — one sub-step plus the rest of a
+    sample's body, so ``SUBSTEPS`` times it over-counts that rest (an upper bound)."""
     ctrl = teleop.Controller(kind=kind)
     setup = teleop.make_setup(ctrl)
     vals = jnp.linspace(6.0, 18.0, batch)
@@ -361,16 +364,23 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND):
         body = teleop.sample_step(ctrl, s, dt=integrate.SAMPLE_DT / S, substeps=1)
         return body((X0, teleop._fd_init()), 0)[1]
 
+    batched = bench_sweep._batched(seconds, kind=kind)  # the batch section's, compiled
     c_ctrl = cost(controller)
-    c_sub = cost(one_substep) - c_ctrl
+    if quick:
+        c = batched.lower(vals.reshape(batch, 1)).compile().cost_analysis()  # cached
+        c_sub = float((c[0] if isinstance(c, list) else c).get("flops", 0.0)) - c_ctrl
+    else:
+        c_sub = cost(one_substep) - c_ctrl
     per_sample = c_ctrl + S * c_sub
     n = int(round(seconds / integrate.SAMPLE_DT))
-    t = _best(bench_sweep._batched(seconds, kind=kind), vals.reshape(batch, 1))
+    t = _best(batched, vals.reshape(batch, 1))
     flops = per_sample * n
     peak = fp64_peak_gflops()
     return {"batch": batch, "controller": kind, "seconds": seconds, "substeps": S,
             "flops_controller_batch": c_ctrl, "flops_per_substep_batch": c_sub,
             "flops_per_sample_batch": per_sample,
+            "substep_counted_from": ("the batch program (quick: an upper bound)" if quick
+                                     else "a one-sub-step program"),
             "flops": flops, "s": t, "achieved_gflops": flops / t / 1e9, **peak,
             "fraction_of_peak": flops / t / 1e9 / peak["peak_gflops"],
             "note": "per sample: controller + substeps x one RK4 sub-step, each from XLA's "
@@ -418,7 +428,7 @@ def _section(name, T, quick):
             t1, kind=kind, layout="array" if quick else "soa"),
         "grad": lambda: grad_section(0.5 if quick else 30.0, quick),
         "fit": lambda: bench_fit.fit_section(quick),
-        "flops": lambda: flops_section(t1, kind=kind),
+        "flops": lambda: flops_section(t1, kind=kind, quick=quick),
     }[name]()
 
 
@@ -456,7 +466,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~2.7 min on 2 cores)")
+    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~3 min on 2 cores)")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     a = ap.parse_args(argv)
