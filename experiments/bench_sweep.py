@@ -95,24 +95,60 @@ def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False):
                                             None)}
 
 
-def devices_section(seconds, batch=256, kind=KIND, layout="soa"):
+_KERNEL = ("import time, numpy as np\n"
+           "a = np.random.default_rng(0).random(32768)\n"  # 256 KB: L2-resident
+           "t = time.perf_counter()\n"
+           "for _ in range(8000):\n"
+           "    b = np.exp(a) / (1.0 + a)\n"
+           "print(time.perf_counter() - t)\n")
+
+
+def parallel_ceiling():
+    """What the machine itself gives two independent single-threaded processes: a fixed
+    NumPy kernel alone, then two copies at once; ``2 * alone / slower`` (2.0 for two
+    independent cores; shared caches, memory bandwidth, host hyper-threads or clock limits
+    lower it). No JAX: a bound the 2-device scaling cannot beat on this machine."""
+    def run(k):
+        ps = [subprocess.Popen([sys.executable, "-c", _KERNEL], stdout=subprocess.PIPE,
+                               text=True) for _ in range(k)]
+        return [float(p.communicate()[0]) for p in ps]
+    alone = min(run(1)[0] for _ in range(2))
+    both = min(max(run(2)) for _ in range(2))
+    return {"kernel": "numpy exp/divide over 32768 float64, 8000 times", "alone_s": alone,
+            "two_at_once_s": both, "ceiling_1_to_2": 2 * alone / both}
+
+
+def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False):
     """Runs in a 2-device subprocess (the device count is fixed at JAX's start);
-    ``layout``: the sweep's "soa", or "array" (compiles faster)."""
+    ``layout``: the sweep's "soa", or "array" (compiles faster). ``scaling_1_to_2`` is
+    strong scaling: the same ``batch`` on one device and split over two, so each of the two
+    runs half the batch, at a smaller batch's per-trajectory efficiency (see the batch
+    section). ``weak``: also ``weak_scaling_1_to_2``, the throughput of ``2 * batch`` points
+    on two devices over ``batch`` on one (the same per-device batch; one more compile)."""
     if len(jax.devices()) < 2:
         env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
         code = (f"import json, experiments.bench_sweep as b; print(json.dumps("
-                f"b.devices_section({seconds!r}, {batch!r}, {kind!r}, {layout!r})))")
+                f"b.devices_section({seconds!r}, {batch!r}, {kind!r}, {layout!r}, "
+                f"{weak!r})))")
         p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                            text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
         if p.returncode:
             raise RuntimeError(p.stderr[-2000:])
-        return json.loads(p.stdout.splitlines()[-1])
+        return dict(json.loads(p.stdout.splitlines()[-1]), machine=parallel_ceiling())
     vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
     t1 = _time(_batched(seconds, tuple(jax.devices()[:1]), layout, kind), vals)
     t2 = _time(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), vals)
-    return {"batch": batch, "controller": kind, "layout": layout, "one_device_s": t1,
-            "two_devices_s": t2,
-            "scaling_1_to_2": t1 / t2}
+    one = _batched(seconds, tuple(jax.devices()[:1]), layout, kind)
+    w, c = time.perf_counter(), time.process_time()  # XLA CPU runs one device's kernels
+    jax.block_until_ready(one(vals))  # on several threads: how many cores it keeps busy
+    busy = (time.process_time() - c) / (time.perf_counter() - w)
+    out = {"batch": batch, "controller": kind, "layout": layout, "one_device_s": t1,
+           "two_devices_s": t2, "scaling_1_to_2": t1 / t2, "one_device_cores_busy": busy}
+    if weak:  # the same per-device batch: twice the points on two devices
+        v2 = jnp.linspace(6.0, 18.0, 2 * batch).reshape(2 * batch, 1)
+        t2w = _time(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), v2)
+        out.update(two_devices_double_batch_s=t2w, weak_scaling_1_to_2=2 * t1 / t2w)
+    return out
 
 
 def main(seconds=1.0, quick=False):

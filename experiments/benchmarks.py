@@ -425,7 +425,7 @@ def _section(name, T, quick):
         "batch": lambda: bench_sweep.batch_section(
             t1, (256,) if quick else (1, 4, 16, 64, 256), kind, quick),
         "devices": lambda: bench_sweep.devices_section(
-            t1, kind=kind, layout="array" if quick else "soa"),
+            t1, kind=kind, layout="array" if quick else "soa", weak=not quick),
         "grad": lambda: grad_section(0.5 if quick else 30.0, quick),
         "fit": lambda: bench_fit.fit_section(quick),
         "flops": lambda: flops_section(t1, kind=kind, quick=quick),
