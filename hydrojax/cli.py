@@ -220,6 +220,7 @@ def cmd_sweep(args):
                       progress=not args.quiet, layout=args.layout)
     out = {"controller": args.controller, "model": args.model, "sampled": sampled,
            "axes": list(design.names), "points": len(design), "batch": args.chunk,
+           "layout": args.layout,
            "devices": nd, "processes": jax.process_count(), "rows": table.rows}
     if args.out:
         out["files"] = [os.path.join(args.out, f) for f in ("sweep.csv", "sweep.json")]

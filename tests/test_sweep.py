@@ -232,6 +232,7 @@ def test_cli_sweep_writes_rows_files_and_figures(tmp_path, capsys):
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
     assert res["points"] == 4 and res["axes"] == ["gains.rho", "mismatch.friction"]
+    assert res["layout"] == LAYOUT
     assert [r["rho"] for r in res["rows"]] == [6.0, 6.0, 18.0, 18.0]
     assert all(r["verdict"] == "passive" for r in res["rows"])
     for f in res["files"] + res["figures"]:
