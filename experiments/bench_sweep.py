@@ -136,9 +136,9 @@ def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False):
             raise RuntimeError(p.stderr[-2000:])
         return dict(json.loads(p.stdout.splitlines()[-1]), machine=parallel_ceiling())
     vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
-    t1 = _time(_batched(seconds, tuple(jax.devices()[:1]), layout, kind), vals)
-    t2 = _time(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), vals)
     one = _batched(seconds, tuple(jax.devices()[:1]), layout, kind)
+    t1 = _time(one, vals)
+    t2 = _time(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), vals)
     w, c = time.perf_counter(), time.process_time()  # XLA CPU runs one device's kernels
     jax.block_until_ready(one(vals))  # on several threads: how many cores it keeps busy
     busy = (time.process_time() - c) / (time.perf_counter() - w)

@@ -347,9 +347,12 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False):
     vals = jnp.linspace(6.0, 18.0, batch)
     S = integrate.SUBSTEPS
 
-    def cost(fn):
-        c = jax.jit(jax.vmap(fn)).lower(vals).compile().cost_analysis()
+    def flops_of(compiled):
+        c = compiled.cost_analysis()
         return float((c[0] if isinstance(c, list) else c).get("flops", 0.0))  # none: all folded
+
+    def cost(fn):
+        return flops_of(jax.jit(jax.vmap(fn)).lower(vals).compile())
 
     def state(rho):
         s = hj.sweep.apply(setup, ("gains.rho",), rho[None])
@@ -367,8 +370,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False):
     batched = bench_sweep._batched(seconds, kind=kind)  # the batch section's, compiled
     c_ctrl = cost(controller)
     if quick:
-        c = batched.lower(vals.reshape(batch, 1)).compile().cost_analysis()  # cached
-        c_sub = float((c[0] if isinstance(c, list) else c).get("flops", 0.0)) - c_ctrl
+        c_sub = flops_of(batched.lower(vals.reshape(batch, 1)).compile()) - c_ctrl  # cached
     else:
         c_sub = cost(one_substep) - c_ctrl
     per_sample = c_ctrl + S * c_sub
