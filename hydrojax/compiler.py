@@ -19,6 +19,11 @@ backend started before hydrojax was imported (then it cannot take effect). ``APP
 says whether hydrojax's setting is in force. Setting the flag also sets ``MARK`` in the
 environment, so a child process (a test worker, a sweep's second process) that inherits
 ``XLA_FLAGS`` knows the flag is hydrojax's, not the user's, and still asks for ``BATCHED``.
+
+``BATCHED`` also asks for 512-bit vectors (``WIDTH``) where the CPU has AVX-512: LLVM's
+default of 256 bits left the batched locked2 sweep 1.24x slower (0.2 s at batch 256,
+alternating rounds in one process, ``docs/sweep.md`` round 6). A vector width changes no
+element's arithmetic (the SoA program has no reductions).
 """
 
 import os
@@ -28,6 +33,7 @@ import jaxlib
 FLAG = "xla_cpu_use_fusion_emitters"
 TESTED = ((0, 10), (0, 11))  # [low, high) jaxlib (major, minor) with the flag, tested
 MARK = "HYDROJAX_XLA_APPLIED"
+WIDTH = "xla_cpu_prefer_vector_width"
 
 
 def _version():
@@ -60,7 +66,18 @@ def _apply():
     return True
 
 
+def _avx512():
+    try:
+        with open("/proc/cpuinfo") as f:
+            return "avx512f" in f.read()
+    except OSError:
+        return False
+
+
 APPLIED = _apply()
-# per-program options for the batched sweep programs: the fusion emitters back on
-BATCHED = {FLAG: True} if APPLIED else {}
+_KNOWN = _version() is not None and TESTED[0] <= _version() < TESTED[1]
+# per-program options for the batched sweep programs: the fusion emitters back on, and
+# 512-bit vectors where the CPU has them (LLVM's default prefers 256)
+BATCHED = (({FLAG: True} if APPLIED else {})
+           | ({WIDTH: 512} if _KNOWN and _avx512() else {}))
 

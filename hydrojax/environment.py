@@ -22,7 +22,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from hydrojax import linalg, smooth
+from hydrojax import linalg, smooth, trig
 from hydrojax.models import backhoe
 from hydrojax.params import INCH, check_field, pytree_dataclass
 
@@ -112,7 +112,7 @@ class Forcing:
 
     def _series(self, t, c, s):
         wt = jnp.asarray(self.omega, dtype=float) * t
-        return linalg.vm(jnp.cos(wt), jnp.asarray(c)) + linalg.vm(jnp.sin(wt), jnp.asarray(s))
+        return linalg.vm(trig.cos(wt), jnp.asarray(c)) + linalg.vm(trig.sin(wt), jnp.asarray(s))
 
 
 def depth(level, y, width):
@@ -178,9 +178,9 @@ def dissipation(x, xd, soil, bh):
 def reference(t, op):
     """q_ref(t) (rad) and its time derivative."""
     w = 2 * jnp.pi / op.T
-    q = op.q_mean + op.a * jnp.sin(w * t + op.phase1) + op.b * jnp.sin(2 * w * t + op.phase2)
-    qd = (op.a * w * jnp.cos(w * t + op.phase1)
-          + op.b * 2 * w * jnp.cos(2 * w * t + op.phase2))
+    q = op.q_mean + op.a * trig.sin(w * t + op.phase1) + op.b * trig.sin(2 * w * t + op.phase2)
+    qd = (op.a * w * trig.cos(w * t + op.phase1)
+          + op.b * 2 * w * trig.cos(2 * w * t + op.phase2))
     return q, qd
 
 

@@ -48,7 +48,8 @@ def test_classic_emitters_are_chosen_before_the_backend_starts():
     assert p.stdout.startswith("False")
 
 
-@pytest.mark.skipif(not compiler.BATCHED, reason="the emitter flag is not known to this jaxlib")
+@pytest.mark.skipif(compiler.FLAG not in compiler.BATCHED,
+                    reason="the emitter flag is not known to this jaxlib")
 def test_both_emitters_give_the_closed_loop_to_rounding():
     c = teleop.Controller(kind="kinematic")
     s = teleop.make_setup(c)

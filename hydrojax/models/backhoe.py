@@ -23,7 +23,7 @@ dissipated, so ``dW/dt = s - (friction dissipation) <= s``.
 
 import jax.numpy as jnp
 
-from hydrojax import linalg, smooth
+from hydrojax import linalg, smooth, trig
 from hydrojax.models import rigid_body
 
 # --- joint space (Table 3.2) ----------------------------------------------------------
@@ -57,8 +57,8 @@ def _sym(m):
 def _joint_mass_entries(th, p):
     """(Mx, (dMx/dtheta_1, dMx/dtheta_2, dMx/dtheta_3)) of Table 3.2, nested tuples."""
     _, t2, t3 = th
-    c2, c3, c23 = jnp.cos(t2), jnp.cos(t3), jnp.cos(t2 + t3)
-    s2, s3, s23 = jnp.sin(t2), jnp.sin(t3), jnp.sin(t2 + t3)
+    c2, c3, c23 = trig.cos(t2), trig.cos(t3), trig.cos(t2 + t3)
+    s2, s3, s23 = trig.sin(t2), trig.sin(t3), trig.sin(t2 + t3)
     zero = _sym((0.0 * c2,) * 6)
     return (_sym(_mass_terms(p, c2, c3, c23)),
             (zero, _sym(_mass_terms(p, -s2, 0.0 * c2, -s23, const=False)),
@@ -78,12 +78,12 @@ def potential_energy_joint(theta, p):
     """U(theta) with ``dU/dtheta = Gr`` of Table 3.2 (J)."""
     phi1, phi2, phi3 = p.phi
     t1, t12, t123 = theta[0], theta[0] + theta[1], theta[0] + theta[1] + theta[2]
-    return p.g * (jnp.sin(t1) * phi3 + jnp.sin(t12) * phi1 + jnp.sin(t123) * phi2)
+    return p.g * (trig.sin(t1) * phi3 + trig.sin(t12) * phi1 + trig.sin(t123) * phi2)
 
 
 def _gravity_entries(th, p):
     phi1, phi2, phi3 = p.phi[0], p.phi[1], p.phi[2]
-    c1, c12, c123 = jnp.cos(th[0]), jnp.cos(th[0] + th[1]), jnp.cos(th[0] + th[1] + th[2])
+    c1, c12, c123 = trig.cos(th[0]), trig.cos(th[0] + th[1]), trig.cos(th[0] + th[1] + th[2])
     g2 = p.g * c123 * phi2
     g1 = p.g * c12 * phi1 + g2
     return (p.g * c1 * phi3 + g1, g1, g2)
@@ -112,7 +112,7 @@ def coriolis_matrix_printed(theta, omega, p):
     """Cx exactly as printed under Table 3.2 (C31 included as printed; C33 = 0)."""
     phi1, phi2, _ = p.phi
     l1, l2, _ = p.lengths
-    s2, s3, s23 = jnp.sin(theta[1]), jnp.sin(theta[2]), jnp.sin(theta[1] + theta[2])
+    s2, s3, s23 = trig.sin(theta[1]), trig.sin(theta[2]), trig.sin(theta[1] + theta[2])
     x1, x2, x3 = omega
     x12, x23, x123 = x1 + x2, x2 + x3, x1 + x2 + x3
     c11 = -l1 * s2 * x2 * phi1 - (l1 * s23 * x23 + l2 * s3 * x3) * phi2
@@ -252,8 +252,8 @@ def tip_kinematics(x, p):
     m per m of stroke), from one set of sines and cosines."""
     t1, t2, t3 = _angles(x, p)
     th = (t1, t1 + t2, t1 + t2 + t3)
-    lc = [p.lengths[i] * jnp.cos(th[i]) for i in range(3)]
-    ls = [p.lengths[i] * jnp.sin(th[i]) for i in range(3)]
+    lc = [p.lengths[i] * trig.cos(th[i]) for i in range(3)]
+    ls = [p.lengths[i] * trig.sin(th[i]) for i in range(3)]
     # dp/dtheta_j = sum_{i >= j} l_i [-sin, cos](theta_1 + ... + theta_i)
     dth = [(-(ls[j] + sum(ls[j + 1:])), lc[j] + sum(lc[j + 1:])) for j in range(3)]
     cols = [(dth[i][0] / p.moment_arm[i], dth[i][1] / p.moment_arm[i]) for i in _active(x)]

@@ -7,13 +7,13 @@ torque ``Tq``; horizontal plane, so no gravity. Storage (3.2) ``1/2 qd^T Mq qd``
 
 import jax.numpy as jnp
 
-from hydrojax import linalg
+from hydrojax import linalg, trig
 from hydrojax.models import rigid_body
 
 
 def mass_matrix(q, p):
     """Mq(q) of (3.1): [[m11 + 2h c2, m22 + h c2], [m22 + h c2, m22]]."""
-    c2 = jnp.cos(q[1])
+    c2 = trig.cos(q[1])
     m12 = p.m22 + p.h * c2
     return jnp.array([[p.m11 + 2.0 * p.h * c2, m12], [m12, p.m22]])
 
@@ -22,7 +22,7 @@ def coriolis_matrix(q, qd, p):
     """Cq(q, qd) of (3.1) as printed, with the extraction's ``sin(qd2)`` read as
     ``sin(q2) qd2``: h s2 [[-qd2, -(qd1 + qd2)], [qd1, 0]]. Equal to the Christoffel
     form derived from Mq (tested)."""
-    s2 = jnp.sin(q[1])
+    s2 = trig.sin(q[1])
     return p.h * s2 * jnp.array([[-qd[1], -(qd[0] + qd[1])], [qd[0], 0.0]])
 
 

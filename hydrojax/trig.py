@@ -1,0 +1,86 @@
+"""Sine and cosine from multiplies and adds, so that XLA CPU vectorises them in float64.
+
+XLA CPU lowers a float64 ``sin``/``cos`` to one scalar libm call per element (≈ 13 ns
+each on the 2-core benchmark machine, at any batch size), while multiplies, adds and
+``floor`` run four or eight elements per instruction. The closed loop evaluates ≈ 100
+sines and cosines per RK4 sub-step (Table 3.2's mass matrix, gravity and tip kinematics,
+(3.1)'s joystick, the operator's reference), and XLA duplicates them into each fused
+kernel that reads them (it counts them as cheap): in a batched sweep they were ≈ 3/4 of
+the run time (``docs/sweep.md``, round 6).
+
+Method: Cody–Waite reduction ``r = x − k π/2``, ``k = round(2x/π)``, with π/2 split into
+four parts, the first three of 26 significant bits (each ``k · part`` exact for
+``|k| < 2**27``, i.e. ``|x| < 2.1e8``); the minimax polynomials of fdlibm's
+``__kernel_sin``/``__kernel_cos`` on ``|r| ≤ π/4``; the quadrant ``k mod 4``. Within 2 ulp
+of libm up to ``|x| = XMAX = 1e13`` (tested); beyond it both functions return NaN rather
+than what the float64 reduction would give there (``simulate``'s finiteness flag then
+reports it). The model's arguments are joint angles and ``ω t`` with ``t`` in seconds.
+
+Derivatives are exact rules (``sin' = cos``, ``cos' = −sin``, ``jax.custom_jvp``), so nested
+forward-mode derivatives (the controllers' Lie derivatives) and reverse mode use these same
+two functions, not derivatives of the polynomials.
+"""
+
+import jax
+import jax.numpy as jnp
+
+# pi/2 = P1 + P2 + P3 + P4 (+ 2e-41): P1 to P3 with 26 significant bits, so k * Pi is exact
+# for |k| < 2**27; P4 rounded to 53 bits
+_P = (1.5707963407039642, -1.3909067675399456e-08, 6.123233932053594e-17,
+      6.36831716351095e-25)
+XMAX = 1e13
+_TWO_OVER_PI = 6.36619772367581382433e-01
+_S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
+      2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+_C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
+      -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
+
+
+def _horner(z, coefs):
+    acc = coefs[-1]
+    for c in reversed(coefs[:-1]):
+        acc = c + z * acc
+    return acc
+
+
+def _kernels(r):
+    """sin r, cos r for |r| <= pi/4 (fdlibm's kernels, without the reduction's tail)."""
+    z = r * r
+    s = r + r * z * _horner(z, _S)
+    hz = 0.5 * z
+    w = 1.0 - hz
+    c = w + (((1.0 - w) - hz) + z * z * _horner(z, _C))
+    return s, c
+
+
+@jax.custom_jvp
+def sincos(x):
+    """``(sin x, cos x)`` elementwise: within 2 ulp of libm for ``|x| <= XMAX``, NaN beyond."""
+    x = jnp.asarray(x, dtype=float)
+    k = jnp.floor(x * _TWO_OVER_PI + 0.5)
+    r = x
+    for part in _P:
+        r = r - k * part
+    s, c = _kernels(r)
+    q = k - 4.0 * jnp.floor(0.25 * k)  # k mod 4, exact, in {0, 1, 2, 3}
+    sin = jnp.where(q == 0.0, s, jnp.where(q == 1.0, c, jnp.where(q == 2.0, -s, -c)))
+    cos = jnp.where(q == 0.0, c, jnp.where(q == 1.0, -s, jnp.where(q == 2.0, -c, s)))
+    ok = jnp.abs(x) <= XMAX
+    return jnp.where(ok, sin, jnp.nan), jnp.where(ok, cos, jnp.nan)
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def sin(x):
+    """``sin x`` (see ``sincos``)."""
+    return sincos(x)[0]
+
+
+def cos(x):
+    """``cos x`` (see ``sincos``)."""
+    return sincos(x)[1]
