@@ -112,7 +112,8 @@ class Forcing:
 
     def _series(self, t, c, s):
         wt = jnp.asarray(self.omega, dtype=float) * t
-        return linalg.vm(trig.cos(wt), jnp.asarray(c)) + linalg.vm(trig.sin(wt), jnp.asarray(s))
+        sin, cos = trig.sincos(wt)
+        return linalg.vm(cos, jnp.asarray(c)) + linalg.vm(sin, jnp.asarray(s))
 
 
 def depth(level, y, width):
@@ -178,9 +179,10 @@ def dissipation(x, xd, soil, bh):
 def reference(t, op):
     """q_ref(t) (rad) and its time derivative."""
     w = 2 * jnp.pi / op.T
-    q = op.q_mean + op.a * trig.sin(w * t + op.phase1) + op.b * trig.sin(2 * w * t + op.phase2)
-    qd = (op.a * w * trig.cos(w * t + op.phase1)
-          + op.b * 2 * w * trig.cos(2 * w * t + op.phase2))
+    s1, c1 = trig.sincos(w * t + op.phase1)
+    s2, c2 = trig.sincos(2 * w * t + op.phase2)
+    q = op.q_mean + op.a * s1 + op.b * s2
+    qd = op.a * w * c1 + op.b * 2 * w * c2
     return q, qd
 
 

@@ -56,7 +56,11 @@ def _kernels(r):
 @jax.custom_jvp
 def sincos(x):
     """``(sin x, cos x)`` elementwise: within 2 ulp of libm for ``|x| <= XMAX``, NaN beyond."""
-    x = jnp.asarray(x, dtype=float)
+    return _sincos(jnp.asarray(x, dtype=float))
+
+
+@jax.jit  # traced once per shape: a closed loop calls it hundreds of times while tracing
+def _sincos(x):
     k = jnp.floor(x * _TWO_OVER_PI + 0.5)
     r = x
     for part in _P:

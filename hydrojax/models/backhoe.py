@@ -57,8 +57,7 @@ def _sym(m):
 def _joint_mass_entries(th, p):
     """(Mx, (dMx/dtheta_1, dMx/dtheta_2, dMx/dtheta_3)) of Table 3.2, nested tuples."""
     _, t2, t3 = th
-    c2, c3, c23 = trig.cos(t2), trig.cos(t3), trig.cos(t2 + t3)
-    s2, s3, s23 = trig.sin(t2), trig.sin(t3), trig.sin(t2 + t3)
+    (s2, c2), (s3, c3), (s23, c23) = trig.sincos(t2), trig.sincos(t3), trig.sincos(t2 + t3)
     zero = _sym((0.0 * c2,) * 6)
     return (_sym(_mass_terms(p, c2, c3, c23)),
             (zero, _sym(_mass_terms(p, -s2, 0.0 * c2, -s23, const=False)),
@@ -252,8 +251,9 @@ def tip_kinematics(x, p):
     m per m of stroke), from one set of sines and cosines."""
     t1, t2, t3 = _angles(x, p)
     th = (t1, t1 + t2, t1 + t2 + t3)
-    lc = [p.lengths[i] * trig.cos(th[i]) for i in range(3)]
-    ls = [p.lengths[i] * trig.sin(th[i]) for i in range(3)]
+    sc = [trig.sincos(th[i]) for i in range(3)]
+    lc = [p.lengths[i] * sc[i][1] for i in range(3)]
+    ls = [p.lengths[i] * sc[i][0] for i in range(3)]
     # dp/dtheta_j = sum_{i >= j} l_i [-sin, cos](theta_1 + ... + theta_i)
     dth = [(-(ls[j] + sum(ls[j + 1:])), lc[j] + sum(lc[j + 1:])) for j in range(3)]
     cols = [(dth[i][0] / p.moment_arm[i], dth[i][1] / p.moment_arm[i]) for i in _active(x)]
