@@ -17,6 +17,7 @@ from hydrojax import (  # noqa: E402
     soa,
     sweep,
     teleop,
+    trig,
 )
 from hydrojax.integrate import SimulationError, Trajectory, check_finite, simulate  # noqa: E402
 from hydrojax.models.slave import SlaveState  # noqa: E402
@@ -40,5 +41,5 @@ __all__ = [
     "SlaveState", "Smoothing", "SpoolParams", "Trajectory", "ValveParams", "check_finite",
     "compiler", "controllers", "default_params", "default_spool", "environment", "integrate",
     "models", "passivity",
-    "sharp", "simulate", "smooth", "soa", "sweep", "teleop",
+    "sharp", "simulate", "smooth", "soa", "sweep", "teleop", "trig",
 ]
