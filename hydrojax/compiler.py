@@ -43,6 +43,10 @@ def _version():
         return None
 
 
+def _tested(v):
+    return v is not None and TESTED[0] <= v < TESTED[1]
+
+
 def _backend_started():
     try:
         from jax._src import xla_bridge
@@ -59,7 +63,7 @@ def _apply():
     if os.environ.get(MARK) == ours and ours in flags.split():
         return True  # inherited from a hydrojax process: hydrojax's setting, in force
     v = _version()
-    if FLAG in flags or v is None or not TESTED[0] <= v < TESTED[1] or _backend_started():
+    if FLAG in flags or not _tested(v) or _backend_started():
         return False
     os.environ["XLA_FLAGS"] = f"{flags} {ours}".strip()
     os.environ[MARK] = ours
@@ -75,9 +79,8 @@ def _avx512():
 
 
 APPLIED = _apply()
-_KNOWN = _version() is not None and TESTED[0] <= _version() < TESTED[1]
 # per-program options for the batched sweep programs: the fusion emitters back on, and
 # 512-bit vectors where the CPU has them (LLVM's default prefers 256)
 BATCHED = (({FLAG: True} if APPLIED else {})
-           | ({WIDTH: 512} if _KNOWN and _avx512() else {}))
+           | ({WIDTH: 512} if _tested(_version()) and _avx512() else {}))
 
