@@ -67,11 +67,14 @@ def _time(fn, arg, repeat=3):
     return best
 
 
-def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False):
-    """Rows: the sweep's layout ("soa") per batch size, against the faster of the two
+def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False,
+                  layout="soa"):
+    """Rows: ``layout`` (the sweep's "soa" by default) per batch size, against the faster of the two
     layouts' single trajectories (batches of one); the array layout at the largest batch
     beside it (what a plain ``vmap`` of ``teleop.simulate`` gets). ``quick``: neither the
-    SoA single run nor the array layout's batch (two compilations fewer)."""
+    SoA single run nor the array layout's batch (two compilations fewer). ``benchmarks
+    --quick`` passes ``layout="array"``: the SoA program takes ~40 s to trace and compile
+    even for the kinematic loop, the array one ~12 s."""
     def single(layout):  # a batch of one (not re-jitted: the batched program is top-level)
         return lambda r: _batched(seconds, layout=layout, kind=kind)(jnp.reshape(r, (1, 1)))
 
@@ -81,14 +84,14 @@ def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False):
     rows = []
     for b in sizes:
         vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
-        tb = _time(_batched(seconds, kind=kind), vals)
+        tb = _time(_batched(seconds, layout=layout, kind=kind), vals)
         rows.append({"batch": b, "s_per_trajectory": tb / b, "speedup": t1 / (tb / b)})
     b = sizes[-1]
     vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
     ta = None if quick else _time(_batched(seconds, layout="array", kind=kind), vals) / b
     return {"seconds": seconds, "controller": kind, "single_s": t1,
             "single_s_by_layout": singles,
-            "layout": "soa", "rows": rows,
+            "layout": layout, "rows": rows,
             "array_layout": None if ta is None else {"batch": b, "s_per_trajectory": ta,
                                                      "speedup": t1 / ta},
             "per_traj_speedup_at_256": next((r["speedup"] for r in rows if r["batch"] == 256),
@@ -103,7 +106,7 @@ _KERNEL = ("import time, numpy as np\n"
            "print(time.perf_counter() - t)\n")
 
 
-def parallel_ceiling():
+def parallel_ceiling(rounds=2):
     """What the machine itself gives two independent single-threaded processes: a fixed
     NumPy kernel alone, then two copies at once; ``2 * alone / slower`` (2.0 for two
     independent cores; shared caches, memory bandwidth, host hyper-threads or clock limits
@@ -112,19 +115,20 @@ def parallel_ceiling():
         ps = [subprocess.Popen([sys.executable, "-c", _KERNEL], stdout=subprocess.PIPE,
                                text=True) for _ in range(k)]
         return [float(p.communicate()[0]) for p in ps]
-    alone = min(run(1)[0] for _ in range(2))
-    both = min(max(run(2)) for _ in range(2))
+    alone = min(run(1)[0] for _ in range(rounds))
+    both = min(max(run(2)) for _ in range(rounds))
     return {"kernel": "numpy exp/divide over 32768 float64, 8000 times", "alone_s": alone,
             "two_at_once_s": both, "ceiling_1_to_2": 2 * alone / both}
 
 
-def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False):
+def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False, rounds=2):
     """Runs in a 2-device subprocess (the device count is fixed at JAX's start);
     ``layout``: the sweep's "soa", or "array" (compiles faster). ``scaling_1_to_2`` is
     strong scaling: the same ``batch`` on one device and split over two, so each of the two
     runs half the batch, at a smaller batch's per-trajectory efficiency (see the batch
     section). ``weak``: also ``weak_scaling_1_to_2``, the throughput of ``2 * batch`` points
-    on two devices over ``batch`` on one (the same per-device batch; one more compile)."""
+    on two devices over ``batch`` on one (the same per-device batch; one more compile).
+    ``rounds``: of the machine's ceiling (``parallel_ceiling``)."""
     if len(jax.devices()) < 2:
         env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
         code = (f"import json, experiments.bench_sweep as b; print(json.dumps("
@@ -134,7 +138,7 @@ def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False):
                            text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
         if p.returncode:
             raise RuntimeError(p.stderr[-2000:])
-        return dict(json.loads(p.stdout.splitlines()[-1]), machine=parallel_ceiling())
+        return dict(json.loads(p.stdout.splitlines()[-1]), machine=parallel_ceiling(rounds))
     vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
     one = _batched(seconds, tuple(jax.devices()[:1]), layout, kind)
     t1 = _time(one, vals)

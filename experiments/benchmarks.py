@@ -28,11 +28,13 @@ Sections (each a function below returning a JSON-ready dict):
 ``--quick``: CI-sized checks that every section runs, not the goals' numbers, with as
 few compilations as each section allows (compilation, not running, is what they cost):
 forward and grad 0.5 s (one reference, the setup as constants throughout, one scipy
-tolerance; no forward-mode Jacobian or uncheckpointed gradient), the batched sections
-50 ms of the kinematic controller (its loop compiles several times faster than the locked
-2nd-order one's) at batch 256 only, devices in the array layout, the poses fit, the flops
-count read off the batch program. About 3 minutes on 2 cores, not the 2 asked
-(docs/results.md). Quote ratios, not times: the machines are shared.
+tolerance with scipy's own finite-difference Jacobian; no forward-mode Jacobian or
+uncheckpointed gradient), the batched sections 50 ms of the kinematic controller (its
+loop compiles several times faster than the locked 2nd-order one's) in the array layout
+(the SoA program's trace and compile alone take ~40 s), at batch 256 only (devices: 64,
+one round of the machine's ceiling), the poses fit, the flops count read off the batch
+program. Its JSON says which controller and layout each section timed. Quote ratios, not
+times: the machines are shared (docs/results.md, "--quick").
 """
 
 import argparse
@@ -90,23 +92,26 @@ class _Timeout(Exception):
     pass
 
 
-def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS):
+def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS, jac=True):
     """Each method at the loosest of ``rtols`` reaching the target accuracy (trying them
-    from ``start[method]`` on, tighter each time); a run past ``cap_s`` stops the search."""
+    from ``start[method]`` on, tighter each time); a run past ``cap_s`` stops the search.
+    ``jac``: LSODA and Radau get the jitted ``jacfwd`` (else scipy's finite differences;
+    ``--quick``, which saves its ~11 s compilation)."""
     from scipy.integrate import solve_ivp
 
     X0 = teleop.initial_state(setup)
     y0, unravel = ravel_pytree(X0)
     ctx = (ctrl, setup)
     flat = jax.jit(lambda t, y: ravel_pytree(teleop.field(t, unravel(y), None, ctx))[0])
-    jac = jax.jit(jax.jacfwd(lambda t, y: ravel_pytree(
+    jacobian = jax.jit(jax.jacfwd(lambda t, y: ravel_pytree(
         teleop.field(t, unravel(y), None, ctx))[0], argnums=1))
     n = int(round(seconds / integrate.SAMPLE_DT))
     ts = np.arange(n + 1) * integrate.SAMPLE_DT
     # scipy passes t as a Python float or a numpy float64 (weak/strong types: two compiled
     # programs); every call casts to float64, so the warm-up compiles the one program used
     flat(np.float64(0.0), np.asarray(y0)).block_until_ready()
-    jac(np.float64(0.0), np.asarray(y0)).block_until_ready()
+    if jac:
+        jacobian(np.float64(0.0), np.asarray(y0)).block_until_ready()
     unravel_batch = jax.vmap(unravel)
     ref = jax.tree_util.tree_map(lambda a: a[:n + 1], target["ref"])
     # per-component scale for atol: each state's range along the reference (a careful
@@ -129,11 +134,11 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS):
                 return np.asarray(flat(np.float64(t), y))
 
             def jfun(t, y):
-                return np.asarray(jac(np.float64(t), y))
+                return np.asarray(jacobian(np.float64(t), y))
 
             t0 = time.perf_counter()
             try:
-                kw = {"jac": jfun} if method != "RK45" else {}
+                kw = {"jac": jfun} if jac and method != "RK45" else {}
                 sol = solve_ivp(fun, (0.0, ts[-1]), np.asarray(y0), method=method, t_eval=ts,
                                 rtol=rtol, atol=rtol * scale, **kw)
                 wall = time.perf_counter() - t0
@@ -146,7 +151,9 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS):
                 break
         good = [r for r in tried if r["rel_error"] <= target["rel_error"]]
         rows[method] = {"s": good[0]["s"] if good else None, "tried": tried,
-                        "reached_accuracy": bool(good), "cap_s": cap_s}
+                        "reached_accuracy": bool(good), "cap_s": cap_s,
+                        "jacobian": None if method == "RK45" else (
+                            "jitted jacfwd" if jac else "scipy finite differences")}
     return rows
 
 
@@ -244,7 +251,7 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
     target = {"ref": ref, "rel_error": max(hj_err, accuracy)}
     log(f"forward: scipy solve_ivp (RK45, LSODA, Radau), {seconds:g} s")
     if quick:
-        sp = _scipy_runs(ctrl, setup, seconds, target, cap_s, rtols=QUICK_RTOLS)
+        sp = _scipy_runs(ctrl, setup, seconds, target, cap_s, rtols=QUICK_RTOLS, jac=False)
     else:
         pilot = max(seconds / 20, 0.1)  # the loosest adequate rtol, found on a short run first
         start = {k: v["tried"][-1]["rtol"] for k, v in _scipy_runs(
@@ -334,7 +341,7 @@ def fp64_peak_gflops(fma_units=2):
             "peak_gflops": cores * ghz * lanes * 2 * fma_units}
 
 
-def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False):
+def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, layout="soa"):
     """XLA's cost analysis counts a loop's body once, whatever its trip count, so one
     sample's FLOPs are assembled: the sampled controller's evaluation (exact Lie
     derivatives; none for a continuous controller) plus ``SUBSTEPS`` RK4 sub-steps, each
@@ -367,7 +374,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False):
         body = teleop.sample_step(ctrl, s, dt=integrate.SAMPLE_DT / S, substeps=1)
         return body((X0, teleop._fd_init()), 0)[1]
 
-    batched = bench_sweep._batched(seconds, kind=kind)  # the batch section's, compiled
+    batched = bench_sweep._batched(seconds, layout=layout, kind=kind)  # the batch section's
     c_ctrl = cost(controller)
     if quick:
         c_sub = flops_of(batched.lower(vals.reshape(batch, 1)).compile()) - c_ctrl  # cached
@@ -378,7 +385,8 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False):
     t = _best(batched, vals.reshape(batch, 1))
     flops = per_sample * n
     peak = fp64_peak_gflops()
-    return {"batch": batch, "controller": kind, "seconds": seconds, "substeps": S,
+    return {"batch": batch, "controller": kind, "layout": layout, "seconds": seconds,
+            "substeps": S,
             "flops_controller_batch": c_ctrl, "flops_per_substep_batch": c_sub,
             "flops_per_sample_batch": per_sample,
             "substep_counted_from": ("the batch program (quick: an upper bound)" if quick
@@ -421,16 +429,17 @@ def run(sections=SECTIONS, quick=False):
 def _section(name, T, quick):
     """One section; full runs are 30 s (forward, grad) or 1 s (the batched sections, the
     locked 2nd-order controller). Quick runs: module docstring."""
-    t1, kind = (0.05, "kinematic") if quick else (1.0, bench_sweep.KIND)
+    t1, kind, layout = (0.05, "kinematic", "array") if quick else (1.0, bench_sweep.KIND, "soa")
     return {
         "forward": lambda: forward_section(T, cap_s=10.0 if quick else 900.0, quick=quick),
         "batch": lambda: bench_sweep.batch_section(
-            t1, (256,) if quick else (1, 4, 16, 64, 256), kind, quick),
+            t1, (256,) if quick else (1, 4, 16, 64, 256), kind, quick, layout),
         "devices": lambda: bench_sweep.devices_section(
-            t1, kind=kind, layout="array" if quick else "soa", weak=not quick),
+            t1, 64 if quick else 256, kind, "array" if quick else "soa", weak=not quick,
+            rounds=1 if quick else 2),
         "grad": lambda: grad_section(0.5 if quick else 30.0, quick),
         "fit": lambda: bench_fit.fit_section(quick),
-        "flops": lambda: flops_section(t1, kind=kind, quick=quick),
+        "flops": lambda: flops_section(t1, kind=kind, quick=quick, layout=layout),
     }[name]()
 
 
@@ -468,7 +477,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~3 min on 2 cores)")
+    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~2.8 min on 2 cores)")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     a = ap.parse_args(argv)
