@@ -435,7 +435,7 @@ def _section(name, T, quick):
         "batch": lambda: bench_sweep.batch_section(
             t1, (256,) if quick else (1, 4, 16, 64, 256), kind, quick, layout),
         "devices": lambda: bench_sweep.devices_section(
-            t1, 64 if quick else 256, kind, "array" if quick else "soa", weak=not quick,
+            t1, 64 if quick else 256, kind, layout, weak=not quick,
             rounds=1 if quick else 2),
         "grad": lambda: grad_section(0.5 if quick else 30.0, quick),
         "fit": lambda: bench_fit.fit_section(quick),
