@@ -45,6 +45,28 @@ class Trajectory(NamedTuple):
     finite: jax.Array  # bool: every logged state finite
 
 
+def tie(init, *refs):
+    """``init`` with the same values, made to depend on the floating leaves of ``refs``.
+
+    A loop carry that starts independent of the parameters but is updated from them is
+    traced twice by each of JAX's scan rules — ``vmap`` (is the carry batched?), ``jvp``
+    (does it have a tangent?), partial evaluation (is it known?) — once to find out, once
+    more with the answer; nested loops multiply the passes. Tied to the parameters it
+    will depend on, the first pass is the last: a vmapped closed loop traces ~2x faster.
+    Each floating leaf gains ``+ z``, where ``z = where(False, sum(refs), -0.0)``:
+    ``x + (-0.0)`` is ``x`` bit for bit (NaN, inf and -0.0 included), ``z`` is batched
+    whenever a ref is, and its derivative is exactly zero whatever the refs hold."""
+    leaves = [x for x in jax.tree_util.tree_leaves(refs)
+              if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
+    if not leaves:
+        return init
+    a = sum(jnp.sum(x) for x in leaves)
+    z = jnp.where(False, a, -0.0)
+    return jax.tree_util.tree_map(
+        lambda x: x + z.astype(x.dtype) if jnp.issubdtype(jnp.result_type(x), jnp.floating)
+        else x, init)
+
+
 def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
@@ -76,7 +98,7 @@ def rk4_step(field, t, y, u, args, h, stage_loop=False):
         w = jnp.where((i == 0) | (i == 3), 1.0, 2.0)  # ((k1 + 2 k2) + 2 k3) + k4, 0 + k1 = k1
         return _axpy(jnp.where(i == 2, h, 0.5 * h), k, y), _axpy(w, k, acc)
 
-    zero = jax.tree_util.tree_map(jnp.zeros_like, y)
+    zero = tie(jax.tree_util.tree_map(jnp.zeros_like, y), y)
     _, acc = jax.lax.fori_loop(0, 4, stage, (y, zero))
     return jax.tree_util.tree_map(lambda yi, s: yi + (h / 6.0) * s, y, acc)
 
@@ -137,7 +159,7 @@ def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_
         return y1, y1
 
     ks = jnp.arange(n)
-    _, ys = jax.lax.scan(body, y0, (ks, inputs))
+    _, ys = jax.lax.scan(body, tie(y0, args, inputs), (ks, inputs))
     ys = stack_with_initial(y0, ys)
     return Trajectory(t0 + dt * jnp.arange(n + 1), ys, all_finite(ys))
 

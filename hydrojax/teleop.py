@@ -442,8 +442,8 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     body = sample_step(controller, setup, dt=dt, substeps=substeps, fd_tau=fd_tau, t0=t0,
                        checkpoint=ck_sub, stage_loop=layout == "array")
     step = jax.checkpoint(body) if ck_sample else body
-    _, ys = (soa.scan if layout == "soa" else jax.lax.scan)(step, (X0, _fd_init()),
-                                                           jnp.arange(n))
+    _, ys = (soa.scan if layout == "soa" else jax.lax.scan)(
+        step, integrate.tie((X0, _fd_init()), setup), jnp.arange(n))
     ys = integrate.stack_with_initial(X0, ys)
     t0 = jnp.asarray(t0, dtype=float)
     return integrate.Trajectory(t0 + dt * jnp.arange(n + 1), ys, integrate.all_finite(ys))

@@ -242,6 +242,48 @@ def test_vmap_over_parameters(params):
     assert float(jnp.max(jnp.abs(out[1] - out[0]))) > 0
 
 
+def test_tie_keeps_values_and_derivatives():
+    """``integrate.tie``: bit-identical values (-0.0, NaN and inf included), batched under
+    vmap when a ref is, derivative exactly zero even through non-finite refs."""
+    x = jnp.array([-0.0, 0.0, jnp.nan, jnp.inf, -jnp.inf, 1.5, -3e-300])
+    tied = integrate.tie((x, jnp.arange(3)), jnp.array([jnp.nan, jnp.inf]))
+    assert np.array_equal(np.asarray(tied[0]).view(np.int64), np.asarray(x).view(np.int64))
+    assert tied[1].dtype == jnp.arange(3).dtype  # non-floating leaves untouched
+    batched = jax.vmap(lambda r: integrate.tie(x, r))(jnp.ones(4))
+    assert batched.shape == (4, x.size)
+    g = jax.grad(lambda r: jnp.sum(integrate.tie(jnp.ones(2), r)))(jnp.array([jnp.nan, 1.0]))
+    assert np.array_equal(np.asarray(g), [0.0, 0.0])
+
+
+def test_vmapped_scan_is_batched_in_one_pass():
+    """The initial state is tied to the parameters, so vmap's scan rule batches the loop
+    body once instead of iterating to find the batched carry (which doubled the trace of
+    a vmapped closed loop). Counted with a custom_vmap rule inside the field: one pass over
+    the body's four RK4 evaluations calls it four times (seven without the tie)."""
+    from jax.custom_batching import custom_vmap
+
+    passes = []
+
+    @custom_vmap
+    def ident(y):
+        return y
+
+    @ident.def_vmap
+    def _(axis_size, in_batched, y):
+        passes.append(in_batched[0])
+        return y, in_batched[0]
+
+    def field(t, y, u, k):
+        return -k * ident(y) + u
+
+    def run(k):
+        return simulate(field, jnp.ones(2), k, jnp.zeros((5, 2)), checkpoint=False).y[-1]
+
+    out = jax.vmap(run)(jnp.array([1.0, 2.0, 3.0]))
+    assert len(passes) == 4 and all(passes), passes
+    np.testing.assert_allclose(out[:, 0], [run(k)[0] for k in (1.0, 2.0, 3.0)], rtol=1e-14)
+
+
 def test_bad_arguments_raise_clear_errors():
     def field(t, y, u, a):
         return -y
