@@ -55,7 +55,9 @@ def tie(init, *refs):
     will depend on, the first pass is the last: a vmapped closed loop traces ~2x faster.
     Each floating leaf gains ``+ z``, where ``z = where(False, sum(refs), -0.0)``:
     ``x + (-0.0)`` is ``x`` bit for bit (NaN, inf and -0.0 included), ``z`` is batched
-    whenever a ref is, and its derivative is exactly zero whatever the refs hold."""
+    whenever a ref is, and its derivative is exactly zero whatever the refs hold. For a
+    simulation's initial carry, evaluated once: inside a hot loop (the RK4 stage loop's
+    accumulator) the same tie made the batched kinematic loop 2x slower to run."""
     leaves = [x for x in jax.tree_util.tree_leaves(refs)
               if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
     if not leaves:
@@ -98,7 +100,7 @@ def rk4_step(field, t, y, u, args, h, stage_loop=False):
         w = jnp.where((i == 0) | (i == 3), 1.0, 2.0)  # ((k1 + 2 k2) + 2 k3) + k4, 0 + k1 = k1
         return _axpy(jnp.where(i == 2, h, 0.5 * h), k, y), _axpy(w, k, acc)
 
-    zero = tie(jax.tree_util.tree_map(jnp.zeros_like, y), y)
+    zero = jax.tree_util.tree_map(jnp.zeros_like, y)
     _, acc = jax.lax.fori_loop(0, 4, stage, (y, zero))
     return jax.tree_util.tree_map(lambda yi, s: yi + (h / 6.0) * s, y, acc)
 
