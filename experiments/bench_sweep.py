@@ -98,47 +98,67 @@ def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False,
                                             None)}
 
 
-_KERNEL = ("import time, numpy as np\n"
+_KERNEL = ("import sys, time, numpy as np\n"
            "a = np.random.default_rng(0).random(32768)\n"  # 256 KB: L2-resident
            "t = time.perf_counter()\n"
-           "for _ in range(8000):\n"
+           "for _ in range(int(sys.argv[1])):\n"
            "    b = np.exp(a) / (1.0 + a)\n"
            "print(time.perf_counter() - t)\n")
 
 
-def parallel_ceiling(rounds=2):
+def parallel_ceiling(rounds=2, repeats=8000):
     """What the machine itself gives two independent single-threaded processes: a fixed
     NumPy kernel alone, then two copies at once; ``2 * alone / slower`` (2.0 for two
     independent cores; shared caches, memory bandwidth, host hyper-threads or clock limits
-    lower it). No JAX: a bound the 2-device scaling cannot beat on this machine."""
+    lower it). No JAX: a bound the 2-device scaling cannot beat on this machine.
+    ``repeats``: of the kernel (8000: ~1.5 s alone)."""
     def run(k):
-        ps = [subprocess.Popen([sys.executable, "-c", _KERNEL], stdout=subprocess.PIPE,
-                               text=True) for _ in range(k)]
+        ps = [subprocess.Popen([sys.executable, "-c", _KERNEL, str(repeats)],
+                               stdout=subprocess.PIPE, text=True) for _ in range(k)]
         return [float(p.communicate()[0]) for p in ps]
     alone = min(run(1)[0] for _ in range(rounds))
     both = min(max(run(2)) for _ in range(rounds))
-    return {"kernel": "numpy exp/divide over 32768 float64, 8000 times", "alone_s": alone,
+    return {"kernel": f"numpy exp/divide over 32768 float64, {repeats} times", "alone_s": alone,
             "two_at_once_s": both, "ceiling_1_to_2": 2 * alone / both}
 
 
-def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False, rounds=2):
+def two_cpu_devices():
+    """Ask for two CPU devices in this process (``True`` if it has them): only possible
+    before JAX starts its backend, and not over a device count the user set."""
+    if "device_count" not in os.environ.get("XLA_FLAGS", ""):
+        try:
+            jax.config.update("jax_num_cpu_devices", 2)
+        except RuntimeError:  # the backend has started: the section uses a subprocess
+            pass
+    return len(jax.devices()) >= 2
+
+
+def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False, rounds=2,
+                    repeats=8000):
     """Runs in a 2-device subprocess (the device count is fixed at JAX's start);
     ``layout``: the sweep's "soa", or "array" (compiles faster). ``scaling_1_to_2`` is
     strong scaling: the same ``batch`` on one device and split over two, so each of the two
     runs half the batch, at a smaller batch's per-trajectory efficiency (see the batch
     section). ``weak``: also ``weak_scaling_1_to_2``, the throughput of ``2 * batch`` points
     on two devices over ``batch`` on one (the same per-device batch; one more compile).
-    ``rounds``: of the machine's ceiling (``parallel_ceiling``)."""
+    ``rounds``, ``repeats``: of the machine's ceiling (``parallel_ceiling``). In a process
+    that already has two devices (``two_cpu_devices``, as ``benchmarks --quick`` asks) it
+    runs in place."""
     if len(jax.devices()) < 2:
         env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
         code = (f"import json, experiments.bench_sweep as b; print(json.dumps("
-                f"b.devices_section({seconds!r}, {batch!r}, {kind!r}, {layout!r}, "
-                f"{weak!r})))")
+                f"b._devices({seconds!r}, {batch!r}, {kind!r}, {layout!r}, {weak!r})))")
         p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                            text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
         if p.returncode:
             raise RuntimeError(p.stderr[-2000:])
-        return dict(json.loads(p.stdout.splitlines()[-1]), machine=parallel_ceiling(rounds))
+        out, where = json.loads(p.stdout.splitlines()[-1]), "a subprocess with 2 CPU devices"
+    else:
+        out, where = _devices(seconds, batch, kind, layout, weak), "in place (2 CPU devices)"
+    return dict(out, machine=parallel_ceiling(rounds, repeats), process=where)
+
+
+def _devices(seconds, batch, kind, layout, weak):
     vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
     one = _batched(seconds, tuple(jax.devices()[:1]), layout, kind)
     t1 = _time(one, vals)

@@ -411,6 +411,8 @@ def _commit():
 
 
 def run(sections=SECTIONS, quick=False):
+    if quick and "devices" in sections:  # the devices section then runs in this process:
+        bench_sweep.two_cpu_devices()      # no second interpreter, JAX and set-up to start
     out = {"quick": quick, "jax": jax.__version__, "jax_devices": [str(d) for d in jax.devices()]}
     T = 0.5 if quick else 30.0
     for name in sections:
@@ -436,7 +438,7 @@ def _section(name, T, quick):
             t1, (256,) if quick else (1, 4, 16, 64, 256), kind, quick, layout),
         "devices": lambda: bench_sweep.devices_section(
             t1, 64 if quick else 256, kind, layout, weak=not quick,
-            rounds=1 if quick else 2),
+            rounds=1 if quick else 2, repeats=2000 if quick else 8000),
         "grad": lambda: grad_section(0.5 if quick else 30.0, quick),
         "fit": lambda: bench_fit.fit_section(quick),
         "flops": lambda: flops_section(t1, kind=kind, quick=quick, layout=layout),
