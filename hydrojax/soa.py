@@ -225,6 +225,8 @@ def _structural(name, grids, params):
         return _dot_general(*grids, **params)
     if name in _FOLD:
         return _fold(_FOLD[name], g, params["axes"])
+    if name in ("reshard", "sharding_constraint"):  # placement only; each element a value
+        return g  # (jnp.logaddexp's constant under a sweep's device mesh, for one)
     return None
 
 

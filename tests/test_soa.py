@@ -64,6 +64,18 @@ def test_scan_equals_lax_scan_and_holds_scalars_between_iterations():
     assert [v.aval.shape for v in scan.invars[nc:nc + ncarry]] == [()] * 6  # 2 + 4 scalars
 
 
+def test_resharding_is_placement_only():
+    """Under a sweep's device mesh JAX puts ``reshard`` into the models' jaxprs (one of
+    jnp.logaddexp's constants in smooth.softplus): the SoA evaluation passes the elements
+    through (it made every sharded SoA sweep fail)."""
+    def f(x):
+        return jax.sharding.reshard(x * 2.0, jax.sharding.PartitionSpec()) + 1.0
+
+    with jax.set_mesh(jax.make_mesh((1,), ("batch",))):
+        assert "reshard" in str(jax.make_jaxpr(f)(X))
+        _close(soa.evaluate(f, X), 2.0 * X + 1.0)
+
+
 def test_unsupported_primitive_is_named():
     with pytest.raises(NotImplementedError, match="'cumsum'"):
         soa.evaluate(jnp.cumsum, X)
