@@ -31,10 +31,11 @@ forward and grad 0.5 s (one reference, the setup as constants throughout, one sc
 tolerance with scipy's own finite-difference Jacobian; no forward-mode Jacobian or
 uncheckpointed gradient), the batched sections 50 ms of the kinematic controller (its
 loop compiles several times faster than the locked 2nd-order one's) in the array layout
-(the SoA program's trace and compile alone take ~40 s), at batch 256 only (devices: 64,
-one round of the machine's ceiling), the poses fit, the flops count read off the batch
-program. Its JSON says which controller and layout each section timed. Quote ratios, not
-times: the machines are shared (docs/results.md, "--quick").
+(the SoA program's trace and compile alone take ~30 s), at batch 256 only (devices: 64,
+in this process, which asks for two CPU devices before JAX starts; one short round of the
+machine's ceiling), the poses fit, the flops count read off the batch program. Its JSON
+says which controller and layout each section timed. Quote ratios, not times: the
+machines are shared (docs/results.md, "--quick").
 """
 
 import argparse
@@ -479,7 +480,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~2.8 min on 2 cores)")
+    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~1 min on 2 cores)")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     a = ap.parse_args(argv)
