@@ -124,6 +124,28 @@ def test_benchmark_goal_rows():
     assert "NO" in benchmarks.table(out)
 
 
+@pytest.mark.slow
+def test_quick_benchmarks_run_every_section(tmp_path):
+    """``python -m experiments.benchmarks --quick`` as CI-sized checks: every section runs
+    (devices in the quick process itself, with two CPU devices) and its JSON has each
+    goal's number; written to a temporary folder, not over the committed one."""
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.run([sys.executable, "-m", "experiments.benchmarks", "--quick", "--out",
+                        str(tmp_path)], cwd=root, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    with open(tmp_path / "benchmarks_quick.json") as f:
+        out = json.load(f)
+    assert out["quick"] and len(out["jax_devices"]) == 2
+    for name in benchmarks.SECTIONS:
+        assert "error" not in out[name], (name, out[name].get("error"))
+    assert out["devices"]["process"].startswith("in place")
+    assert all(r["value"] is not None for r in out["goals"]), out["goals"]
+    assert out["grad"]["gradient_finite"]
+
+
 def test_rel_error_is_per_component_range():
     X = teleop.initial_state(teleop.make_setup())
     Y = jax.tree_util.tree_map(lambda a: np.stack([a, a + 1.0]), X)
