@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax import soa, teleop
+from hydrojax import soa, sweep, teleop
 
 
 def _mixed(x, M):
@@ -88,10 +88,16 @@ def test_unsupported_primitive_is_named():
 @pytest.mark.parametrize("kind", [pytest.param("locked2", marks=pytest.mark.slow),
                                   "kinematic"])
 def test_closed_loop_soa_layout_equals_array_layout(kind):
+    """The SoA side runs as a sweep runs it: vmapped over rho and sharded over a device
+    mesh (``sweep.sharded``, one device), where JAX adds primitives of its own (a
+    ``reshard`` once made every sharded SoA sweep fail)."""
     ctrl = teleop.Controller(kind=kind)
     s = teleop.make_setup(ctrl)
-    run = jax.jit(lambda s, layout: teleop.simulate(ctrl, s, 0.03, substeps=4,
-                                                    layout=layout), static_argnums=1)
-    _close(run(s, "soa").y, run(s, "array").y, 1e-12)
+    array = jax.jit(lambda s: teleop.simulate(ctrl, s, 0.03, substeps=4, layout="array"))(s)
+    soa_sweep = sweep.sharded(lambda v: teleop.simulate(
+        ctrl, sweep.apply(s, ("gains.rho",), v), 0.03, substeps=4, layout="soa").y,
+        tuple(jax.devices()[:1]))
+    out = soa_sweep(np.array([[float(s.gains.rho)]]))
+    _close(jax.tree_util.tree_map(lambda a: a[0], out), array.y, 1e-12)
     with pytest.raises(ValueError, match="layout"):
         teleop.simulate(ctrl, s, 0.03, layout="aos")
