@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hydrojax.models import actuator, backhoe, slave, valve
@@ -76,11 +76,15 @@ gamma_not_one = st.one_of(st.floats(0.1, 0.8), st.floats(1.25, 10.0))
 
 @settings(max_examples=6, deadline=None)
 @given(blocks, gamma_not_one, st.sampled_from(["sum_supply", "unit_storage"]))
+@example(d={"g1": 1.0, "g2": 0.5, "M": [1.0, 1.0], "B": [0.0, 0.0], "K": [1.0, 59.0],
+            "C": [2.0, 0.0], "M2": [1.0, 1.0], "seed": 23280}, g1=0.5, wrong="sum_supply")
 def test_wrong_scaling_is_violated(d, g1, wrong):
     """Supply with gamma1 + gamma2 (storage W1 + W2), or the right supply with W1 + W2: both
     break the balance for some input when gamma1 != 1. The witness: the worst random point,
-    held for 20 ms -- the lemma's deficit stays within the integration error there, the
-    wrong one exceeds it a hundredfold."""
+    held for 0.2 ms and sampled every 10 us -- the lemma's deficit stays within the
+    integration error there, the wrong one exceeds it a hundredfold. (The excess can be
+    brief: in the @example the alternative deficit rises at 0.63 W from the witness and is
+    negative again before 1 ms, so 1 ms samples, as this test first used, missed it.)"""
     d = dict(d, g1=g1)
     sys = _system(d)
     gs = d["g1"] + d["g2"] if wrong == "sum_supply" else d["g1"] * d["g2"]
@@ -88,10 +92,11 @@ def test_wrong_scaling_is_violated(d, g1, wrong):
                        gamma_supply=gs, gamma_storage=1.0)
     assert float(r.max_rel_excess_alt) > 1e-2
     x0, a, b = r.witness
-    n = 20
+    n, dt = 20, 1e-5
     u1, u2 = jnp.broadcast_to(a, (n, 2)), jnp.broadcast_to(b, (n, 2))
-    run = ic.simulate(sys, u1, u2, x0, substeps=SUBSTEPS, gamma_supply=gs, gamma_storage=1.0)
-    fine = ic.simulate(sys, u1, u2, x0, substeps=2 * SUBSTEPS, gamma_supply=gs,
+    run = ic.simulate(sys, u1, u2, x0, dt=dt, substeps=SUBSTEPS, gamma_supply=gs,
+                      gamma_storage=1.0)
+    fine = ic.simulate(sys, u1, u2, x0, dt=dt, substeps=2 * SUBSTEPS, gamma_supply=gs,
                        gamma_storage=1.0)
     tol, _ = _tolerance(run, fine)
     alt_err = float(jnp.max(jnp.abs(run.alt_deficit - fine.alt_deficit)))
