@@ -27,6 +27,11 @@ blocks = st.fixed_dictionaries(dict(
     M2=_pair(0.2, 5.0), seed=st.integers(0, 2**31 - 1)))
 
 
+# The fast suite draws the same examples every run (derandomized, as test_cascade's FAST);
+# the slow suite draws fresh ones (test_properties_on_fresh_random_draws).
+FAST = settings(max_examples=6, deadline=None, derandomize=True)
+
+
 def _system(d):
     return ic.cascade(ic.Mass(M=d["M"], B=d["B"], gamma=d["g1"]),
                       ic.SpringDamperMass(K=d["K"], C=d["C"], M2=d["M2"], gamma=d["g2"]))
@@ -45,7 +50,7 @@ def _tolerance(run, fine):
     return 2.0 * float(jnp.max(jnp.abs(run.deficit - fine.deficit))) + 1e-12 * scale, scale
 
 
-@settings(max_examples=6, deadline=None)
+@FAST
 @given(blocks)
 def test_cascade_dissipation_deficit_within_integration_error(d):
     """W(t) - W(0) - int (2.3) <= integration error + roundoff, over a band-limited run from
@@ -63,7 +68,7 @@ def test_cascade_dissipation_deficit_within_integration_error(d):
     assert float(jnp.max(fine.deficit)) <= tol
 
 
-@settings(max_examples=6, deadline=None)
+@FAST
 @given(blocks)
 def test_lemma_pointwise(d):
     """dW/dt - s <= 0 (relative 1e-9) at random states and inputs, by jax.jvp."""
@@ -74,7 +79,7 @@ def test_lemma_pointwise(d):
 gamma_not_one = st.one_of(st.floats(0.1, 0.8), st.floats(1.25, 10.0))
 
 
-@settings(max_examples=6, deadline=None)
+@FAST
 @given(blocks, gamma_not_one, st.sampled_from(["sum_supply", "unit_storage"]))
 @example(d={"g1": 1.0, "g2": 0.5, "M": [1.0, 1.0], "B": [0.0, 0.0], "K": [1.0, 59.0],
             "C": [2.0, 0.0], "M2": [1.0, 1.0], "seed": 23280}, g1=0.5, wrong="sum_supply")
@@ -102,6 +107,19 @@ def test_wrong_scaling_is_violated(d, g1, wrong):
     alt_err = float(jnp.max(jnp.abs(run.alt_deficit - fine.alt_deficit)))
     assert float(jnp.max(run.deficit)) <= tol
     assert float(jnp.max(run.alt_deficit)) > 100 * (tol + 2 * alt_err)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("test, strategies", [
+    (test_cascade_dissipation_deficit_within_integration_error, (blocks,)),
+    (test_lemma_pointwise, (blocks,)),
+    (test_wrong_scaling_is_violated,
+     (blocks, gamma_not_one, st.sampled_from(["sum_supply", "unit_storage"])))],
+    ids=["deficit", "pointwise", "wrong-scaling"])
+def test_properties_on_fresh_random_draws(test, strategies):
+    """The three properties above on 100 fresh random examples each."""
+    inner = test.hypothesis.inner_test
+    settings(max_examples=100, deadline=None, database=None)(given(*strategies)(inner))()
 
 
 def test_full_matrix_blocks_and_default_wrong_scaling():
