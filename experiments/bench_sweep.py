@@ -123,14 +123,14 @@ def parallel_ceiling(rounds=2, repeats=8000):
 
 
 def two_cpu_devices():
-    """Ask for two CPU devices in this process (``True`` if it has them): only possible
-    before JAX starts its backend, and not over a device count the user set."""
+    """Ask for two CPU devices in this process: only possible before JAX starts its
+    backend, and not over a device count the user set (``devices_section`` then uses a
+    subprocess)."""
     if "device_count" not in os.environ.get("XLA_FLAGS", ""):
         try:
             jax.config.update("jax_num_cpu_devices", 2)
-        except RuntimeError:  # the backend has started: the section uses a subprocess
+        except RuntimeError:  # the backend has started
             pass
-    return len(jax.devices()) >= 2
 
 
 def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False, rounds=2,

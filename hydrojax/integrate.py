@@ -58,15 +58,14 @@ def tie(init, *refs):
     whenever a ref is, and its derivative is exactly zero whatever the refs hold. For a
     simulation's initial carry, evaluated once: inside a hot loop (the RK4 stage loop's
     accumulator) the same tie made the batched kinematic loop 2x slower to run."""
-    leaves = [x for x in jax.tree_util.tree_leaves(refs)
-              if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
+    def floating(x):
+        return jnp.issubdtype(jnp.result_type(x), jnp.floating)
+
+    leaves = [x for x in jax.tree_util.tree_leaves(refs) if floating(x)]
     if not leaves:
         return init
-    a = sum(jnp.sum(x) for x in leaves)
-    z = jnp.where(False, a, -0.0)
-    return jax.tree_util.tree_map(
-        lambda x: x + z.astype(x.dtype) if jnp.issubdtype(jnp.result_type(x), jnp.floating)
-        else x, init)
+    z = jnp.where(False, sum(jnp.sum(x) for x in leaves), -0.0)
+    return jax.tree_util.tree_map(lambda x: x + z.astype(x.dtype) if floating(x) else x, init)
 
 
 def _axpy(a, x, y):

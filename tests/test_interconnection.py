@@ -77,10 +77,11 @@ def test_lemma_pointwise(d):
 
 
 gamma_not_one = st.one_of(st.floats(0.1, 0.8), st.floats(1.25, 10.0))
+wrong_scalings = (blocks, gamma_not_one, st.sampled_from(["sum_supply", "unit_storage"]))
 
 
 @FAST
-@given(blocks, gamma_not_one, st.sampled_from(["sum_supply", "unit_storage"]))
+@given(*wrong_scalings)
 @example(d={"g1": 1.0, "g2": 0.5, "M": [1.0, 1.0], "B": [0.0, 0.0], "K": [1.0, 59.0],
             "C": [2.0, 0.0], "M2": [1.0, 1.0], "seed": 23280}, g1=0.5, wrong="sum_supply")
 def test_wrong_scaling_is_violated(d, g1, wrong):
@@ -113,8 +114,7 @@ def test_wrong_scaling_is_violated(d, g1, wrong):
 @pytest.mark.parametrize("test, strategies", [
     (test_cascade_dissipation_deficit_within_integration_error, (blocks,)),
     (test_lemma_pointwise, (blocks,)),
-    (test_wrong_scaling_is_violated,
-     (blocks, gamma_not_one, st.sampled_from(["sum_supply", "unit_storage"])))],
+    (test_wrong_scaling_is_violated, wrong_scalings)],
     ids=["deficit", "pointwise", "wrong-scaling"])
 def test_properties_on_fresh_random_draws(test, strategies):
     """The three properties above on 100 fresh random examples each."""
