@@ -116,10 +116,11 @@ def advance(field, t, y, u, args, dt, substeps, checkpoint=False, stage_loop=Fal
     return jax.lax.fori_loop(0, substeps, jax.checkpoint(sub) if checkpoint else sub, y)
 
 
-def check_checkpoint(checkpoint, where="simulate"):
-    if checkpoint not in (True, False, "substep"):
-        raise ValueError(f"{where}: checkpoint: expected True, False or 'substep', got "
-                         f"{checkpoint!r}")
+def check_checkpoint(checkpoint, where="simulate", adjoint=False):
+    allowed = (True, False, "substep") + (("adjoint",) if adjoint else ())
+    if checkpoint not in allowed:
+        names = ", ".join(repr(a) for a in allowed)
+        raise ValueError(f"{where}: checkpoint: expected one of {names}, got {checkpoint!r}")
     return checkpoint is not False, checkpoint is True  # (sub-steps, samples)
 
 
@@ -145,8 +146,14 @@ def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_
              checkpoint: bool | str = True) -> Trajectory:
     """Integrate ``field(t, y, u, args)`` from y0 over len(inputs) samples of length dt."""
     check_step(dt, substeps)
-    ck_sub, ck_sample = check_checkpoint(checkpoint)
+    ck_sub, ck_sample = check_checkpoint(checkpoint, adjoint=True)
     n = _n_samples(inputs, n_steps)
+    if checkpoint == "adjoint":
+        from hydrojax import adjoint
+        ys = adjoint.trajectory(field, y0, args, inputs,
+                                adjoint.Config(n, float(dt), substeps, float(t0)))
+        ys = stack_with_initial(y0, ys)
+        return Trajectory(t0 + dt * jnp.arange(n + 1), ys, all_finite(ys))
 
     def sample(y, k_u):
         k, u = k_u

@@ -212,7 +212,8 @@ def test_checkpoint_modes_give_the_same_gradient(params):
     for ck in (True, "substep"):
         for a, b in zip([g * v for g, v in zip(grad(ck), p)], ref):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13 * scale)
-    with pytest.raises(ValueError, match="checkpoint: expected True, False or 'substep'"):
+    with pytest.raises(ValueError, match="checkpoint: expected one of True, False, 'substep', "
+                                         "'adjoint', got 'sample'"):
         simulate(slave_demo.field, s0, params, u, checkpoint="sample")
 
 

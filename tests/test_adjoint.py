@@ -1,0 +1,141 @@
+"""``integrate.simulate(checkpoint="adjoint")``: the same forward pass, and a reverse mode
+computed across time (hydrojax/adjoint.py) that must be the scan's gradient."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hydrojax import adjoint, integrate, simulate, slave_demo
+
+
+def _oscillator(t, y, u, args):
+    """A forced, damped, stiffening oscillator: y = (position, velocity); args hold float
+    gains and an integer leaf (a mode switch, not differentiated); u = (force, int flag)."""
+    k, c, eps, mode = args["k"], args["c"], args["eps"], args["mode"]
+    force, flag = u
+    sign = jnp.where(mode == 1, 1.0, -1.0)
+    a = -k * y["x"] - c * y["v"] - eps * y["x"] ** 3 + force * flag + sign * 0.1 * jnp.sin(3 * t)
+    return {"x": y["v"], "v": a}
+
+
+ARGS = {"k": jnp.array([4.0, 9.0]), "c": jnp.asarray(0.3), "eps": jnp.asarray(0.5),
+        "mode": jnp.asarray(1, jnp.int32)}
+Y0 = {"x": jnp.array([1.0, -0.5]), "v": jnp.array([0.0, 0.2])}
+
+
+def _inputs(n):
+    t = jnp.arange(n) * 0.01
+    return (jnp.stack([jnp.cos(t), jnp.sin(2 * t)], 1), (jnp.arange(n) % 3 > 0).astype(jnp.int32))
+
+
+def _loss(ck, n, dt=0.01, substeps=3, t0=0.25):
+    def loss(y0, args, u):
+        y = simulate(_oscillator, y0, args, u, dt=dt, substeps=substeps, t0=t0,
+                     checkpoint=ck).y
+        w = jnp.linspace(0.5, 1.5, n + 1)[:, None]
+        return jnp.sum(w * y["x"] ** 2) + 0.3 * jnp.sum(y["v"][-1] ** 3)
+    return loss
+
+
+def _grads(ck, n, **kw):
+    return jax.jit(jax.grad(_loss(ck, n, **kw), argnums=(0, 1, 2), allow_int=True))(
+        Y0, ARGS, _inputs(n))
+
+
+@pytest.mark.parametrize("n", [7, 250])  # shorter than one chunk; two chunks and a padded one
+def test_gradient_is_the_scans_gradient(n):
+    """w.r.t. the initial state, every float parameter and every float input sample; the
+    integer leaves get float0 cotangents, as from jax.grad of the scan."""
+    assert n < adjoint.CHUNK or n % adjoint.CHUNK
+    got, ref = _grads("adjoint", n), _grads(True, n)
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(ref)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        if a.dtype != jax.dtypes.float0:
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12 * np.max(np.abs(b)))
+    assert got[1]["mode"].dtype == jax.dtypes.float0 and got[2][1].dtype == jax.dtypes.float0
+
+
+def test_gradient_matches_finite_differences():
+    n = 120
+    loss = jax.jit(_loss("adjoint", n))
+    u = _inputs(n)
+    g = jax.grad(loss, argnums=1, allow_int=True)(Y0, ARGS, u)
+    for name, idx in (("k", 1), ("c", ()), ("eps", ())):
+        e = 1e-6 * max(1.0, abs(float(ARGS[name][idx])))
+
+        def at(d, name=name, idx=idx):
+            return float(loss(Y0, {**ARGS, name: ARGS[name].at[idx].add(d)}, u))
+
+        fd = (at(e) - at(-e)) / (2 * e)
+        np.testing.assert_allclose(g[name][idx], fd, rtol=1e-6)
+
+
+def test_forward_pass_is_unchanged():
+    n = 250
+    run = lambda ck: jax.jit(lambda: simulate(  # noqa: E731
+        _oscillator, Y0, ARGS, _inputs(n), dt=0.01, substeps=3, checkpoint=ck))()
+    a, b = run("adjoint"), run(True)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_without_inputs_and_under_vmap():
+    """inputs=None (n_steps), and a vmapped gradient over a batch of parameter values."""
+    def loss(k):
+        y = simulate(_oscillator, Y0, {**ARGS, "k": k}, (jnp.zeros((60, 2)), jnp.ones(60)),
+                     dt=0.01, substeps=2, checkpoint="adjoint").y
+        return jnp.sum(y["x"] ** 2)
+
+    ks = jnp.array([[4.0, 9.0], [2.0, 5.0], [6.0, 1.0]])
+    batched = jax.jit(jax.vmap(jax.grad(loss)))(ks)
+    for k, g in zip(ks, batched):
+        np.testing.assert_allclose(g, jax.jit(jax.grad(loss))(k), rtol=1e-12)
+
+    def free(y0):
+        def f(t, y, u, args):
+            return {"x": y["v"], "v": -4.0 * y["x"] - 0.1 * y["v"]}
+        tr = simulate(f, y0, None, None, n_steps=40, dt=0.05, substeps=2, checkpoint="adjoint")
+        return jnp.sum(tr.y["x"][-1])
+
+    ref = jax.grad(lambda y0: jnp.sum(simulate(
+        lambda t, y, u, a: {"x": y["v"], "v": -4.0 * y["x"] - 0.1 * y["v"]}, y0, None, None,
+        n_steps=40, dt=0.05, substeps=2).y["x"][-1]))(Y0)
+    got = jax.jit(jax.grad(free))(Y0)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+
+
+def test_hydraulic_slave_gradient(params):
+    """The slave's output-error gradient (the benchmark's loss, 0.23 s: three chunks, the
+    last padded) w.r.t. every parameter leaf equals the scan's, as sensitivities g * p."""
+    n = 230
+    s0, u = slave_demo.step_inputs(params, n, t_step=0.02)
+
+    def grad(ck):
+        def loss(p):
+            y = simulate(slave_demo.field, s0, p, u, checkpoint=ck).y
+            return jnp.sum((y.x * 1e2) ** 2) + jnp.sum((y.P1 * 1e-6) ** 2)
+        return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(params))
+
+    p = jax.tree_util.tree_leaves(params)
+    ref = [g * v for g, v in zip(grad(True), p)]
+    scale = max(float(np.max(np.abs(r))) for r in ref)
+    for a, b in zip([g * v for g, v in zip(grad("adjoint"), p)], ref):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * scale)
+
+
+def test_forward_mode_and_bad_modes_raise():
+    f = lambda k: simulate(_oscillator, Y0, {**ARGS, "k": k}, _inputs(5),  # noqa: E731
+                           checkpoint="adjoint").y["x"]
+    with pytest.raises(TypeError, match="custom_vjp"):
+        jax.jvp(f, (ARGS["k"],), (jnp.ones(2),))
+    with pytest.raises(ValueError, match="checkpoint: expected one of .*'adjoint'"):
+        simulate(_oscillator, Y0, ARGS, _inputs(5), checkpoint="adjoin")
+    from hydrojax import teleop
+    ctrl = teleop.Controller(kind="kinematic")
+    with pytest.raises(ValueError, match="checkpoint: expected one of True, False, 'substep',"
+                                         " got 'adjoint'"):
+        teleop.simulate(ctrl, teleop.make_setup(ctrl), 0.01, checkpoint="adjoint")
+    assert integrate.check_checkpoint("adjoint", adjoint=True) == (True, False)
