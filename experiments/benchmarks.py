@@ -17,9 +17,12 @@ Sections (each a function below returning a JSON-ready dict):
 ``batch``    time per trajectory for batch 1 ... 256 (``bench_sweep.batch_section``).
 ``devices``  1 -> 2 CPU devices at batch 256 (``bench_sweep.devices_section``).
 ``grad``     gradient of a 30 s output-error loss of the hydraulic slave (valve commands
-             in, strokes and pressures out) w.r.t. every parameter leaf, reverse mode over
-             the forward run; the forward-mode Jacobian of the residuals; XLA's buffer
-             sizes (arguments + outputs + temporaries) with and without checkpointing.
+             in, strokes and pressures out) w.r.t. every parameter leaf over the forward
+             run: ``checkpoint="adjoint"`` (the discrete adjoint across time,
+             hydrojax/adjoint.py; the goal's number) beside the scan's checkpointed
+             reverse mode (the default); the forward-mode Jacobian of the residuals; XLA's
+             buffer sizes (arguments + outputs + temporaries) for the adjoint, with and
+             without the scan's checkpointing.
 ``fit``      wall time of the identification fits (``bench_fit.fit_section``).
 ``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop (the
              controller plus each RK4 sub-step: XLA counts a loop body once) times the
@@ -28,10 +31,10 @@ Sections (each a function below returning a JSON-ready dict):
 ``--quick``: CI-sized checks that every section runs, not the goals' numbers, with as
 few compilations as each section allows (compilation, not running, is what they cost):
 forward and grad 0.5 s (one reference, the setup as constants throughout, one scipy
-tolerance with scipy's own finite-difference Jacobian; no forward-mode Jacobian or
-uncheckpointed gradient), the batched sections 50 ms of the kinematic controller (its
-loop compiles several times faster than the locked 2nd-order one's) in the array layout
-(the SoA program's trace and compile alone take ~30 s), at batch 256 only (devices: 64,
+tolerance with scipy's own finite-difference Jacobian; of the gradients the adjoint's
+only), the batched sections 50 ms of the kinematic controller (its loop compiles
+several times faster than the locked 2nd-order one's) in the array layout (the SoA
+program's trace and compile alone take ~30 s), at batch 256 only (devices: 64,
 in this process, which asks for two CPU devices before JAX starts; one short round of the
 machine's ceiling), the poses fit, the flops count read off the batch program. Its JSON
 says which controller and layout each section timed. Quote ratios, not times: the
@@ -281,6 +284,21 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
 # --- grad --------------------------------------------------------------------------------------
 
 
+def _alternating(progs, *args, rounds=3):
+    """Each program run once per round, in turn (after a warm-up call each): every run's
+    seconds. This machine's speed drifts within seconds; alternating puts the programs
+    whose ratio is quoted under the same conditions."""
+    for f in progs.values():
+        jax.block_until_ready(f(*args))
+    times = {k: [] for k in progs}
+    for _ in range(rounds):
+        for k, f in progs.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            times[k].append(time.perf_counter() - t0)
+    return times
+
+
 def _buffers_gib(compiled):
     m = compiled.memory_analysis()
     total = (m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes
@@ -310,18 +328,30 @@ def grad_section(seconds=30.0, quick=False):
     def compiled(f):  # one compilation serves the timing and XLA's memory analysis
         return jax.jit(f).lower(p).compile()
 
-    t_fwd = _best(compiled(loss), p)
-    rev = compiled(jax.grad(loss))
-    t_rev = _best(rev, p, repeat=2)
+    # the goal's reverse mode: the discrete adjoint computed across time (hydrojax/adjoint.py);
+    # beside it the scan's own reverse mode, checkpointed (the default; quick: not timed)
+    progs = {"forward": compiled(loss), "adjoint": compiled(jax.grad(lambda q: loss(q, "adjoint")))}
+    if not quick:
+        progs["scan"] = compiled(jax.grad(loss))
+    times = _alternating(progs, p, rounds=1 if quick else 4)
+    t_fwd, t_adj = min(times["forward"]), min(times["adjoint"])
+    t_rev = min(times["scan"]) if "scan" in times else None
+    adj, rev = progs["adjoint"], progs.get("scan")
     resid = lambda params: jnp.ravel(outputs(params) - data)  # noqa: E731
-    # quick: neither the forward-mode Jacobian nor the uncheckpointed gradient (two compiles)
+    # quick: neither the forward-mode Jacobian nor the uncheckpointed gradient (compiles)
     t_jf = None if quick else _best(compiled(jax.jacfwd(resid)), p, repeat=1)
-    mem = {True: _buffers_gib(rev),
+    mem = {"adjoint": _buffers_gib(adj), True: None if quick else _buffers_gib(rev),
            False: None if quick else _buffers_gib(compiled(jax.grad(lambda q: loss(q, False))))}
-    g = rev(p)
+    g = adj(p)
+    ratio = (lambda t: None if t is None else t / t_fwd)  # noqa: E731
     return {"seconds": seconds, "samples": n, "parameters": n_params,
-            "forward_s": t_fwd, "reverse_s": t_rev, "reverse_over_forward": t_rev / t_fwd,
-            "jacfwd_s": t_jf, "jacfwd_over_forward": None if t_jf is None else t_jf / t_fwd,
+            "forward_s": t_fwd, "reverse_mode": "checkpoint='adjoint'", "rounds_s": times,
+            "reverse_over_forward_per_round": [a / f for a, f in zip(times["adjoint"],
+                                                                     times["forward"])],
+            "reverse_s": t_adj, "reverse_over_forward": t_adj / t_fwd,
+            "reverse_scan_s": t_rev, "reverse_scan_over_forward": ratio(t_rev),
+            "jacfwd_s": t_jf, "jacfwd_over_forward": ratio(t_jf),
+            "peak_mem_gib_adjoint": mem["adjoint"],
             "peak_mem_gib_checkpoint": mem[True], "peak_mem_gib_no_checkpoint": mem[False],
             "gradient_finite": bool(all(np.all(np.isfinite(x))
                                         for x in jax.tree_util.tree_leaves(g)))}
@@ -448,7 +478,7 @@ def _section(name, T, quick):
 
 GOALS = [("forward", "speedup_vs_scipy", ">=", 50), ("forward", "ratio_vs_diffrax", "<=", 1.0),
          ("batch", "per_traj_speedup_at_256", ">=", 30), ("devices", "scaling_1_to_2", ">=", 1.7),
-         ("grad", "reverse_over_forward", "<=", 4), ("grad", "peak_mem_gib_checkpoint", "<=", 1)]
+         ("grad", "reverse_over_forward", "<=", 4), ("grad", "peak_mem_gib_adjoint", "<=", 1)]
 
 
 def goals(out):

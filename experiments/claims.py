@@ -211,15 +211,22 @@ def _details(b):
                    + ", ".join(f"{k} {n}" for k, n in calls.items()) + ".")
     g = b.get("grad", {})
     if "reverse_s" in g:
+        scan = g.get("reverse_scan_s")
         out.append(f"grad: {g['seconds']:g} s slave, {g['parameters']} parameters: forward "
                    f"{g['forward_s']:.3g} s, reverse {g['reverse_s']:.3g} s "
-                   f"({g['reverse_over_forward']:.3g}×)"
+                   f"({g['reverse_over_forward']:.3g}×, {g.get('reverse_mode', 'the scan')})"
+                   + ("" if scan is None else
+                      f", the scan's checkpointed reverse mode {scan:.3g} s "
+                      f"({g['reverse_scan_over_forward']:.3g}×)")
                    + ("" if g.get("jacfwd_s") is None else
                       f", forward-mode Jacobian {g['jacfwd_s']:.3g} s "
                       f"({g['jacfwd_over_forward']:.3g}×)")
-                   + f"; XLA buffers {g['peak_mem_gib_checkpoint']:.3g} GiB checkpointed"
-                   + ("" if g.get("peak_mem_gib_no_checkpoint") is None else
-                      f", {g['peak_mem_gib_no_checkpoint']:.3g} GiB not") + ".")
+                   + "; XLA buffers "
+                   + ", ".join(f"{g[k]:.3g} GiB {name}" for k, name in (
+                       ("peak_mem_gib_adjoint", "adjoint"),
+                       ("peak_mem_gib_checkpoint", "checkpointed"),
+                       ("peak_mem_gib_no_checkpoint", "not checkpointed"))
+                       if g.get(k) is not None) + ".")
     bt = b.get("batch", {})
     if "rows" in bt:
         a = bt.get("array_layout")

@@ -73,16 +73,9 @@ def _cotangent(leaves, treedef, idx, cts):
 
 
 def forward(field, y0, args, inputs, cfg):
-    """The sample loop of ``integrate.simulate`` (no checkpoints: nothing differentiates
-    through it); returns the states after each sample, leading axis n."""
-
-    def body(y, k_u):
-        k, u = k_u
-        y1 = integrate.advance(field, cfg.t0 + k * cfg.dt, y, u, args, cfg.dt, cfg.substeps)
-        return y1, y1
-
-    _, ys = jax.lax.scan(body, integrate.tie(y0, args, inputs), (jnp.arange(cfg.n), inputs))
-    return ys
+    """``integrate.simulate``'s sample loop (no checkpoints: nothing differentiates
+    through it); the states after each sample, leading axis n."""
+    return integrate.sample_loop(field, y0, args, inputs, cfg.n, cfg.dt, cfg.substeps, cfg.t0)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 4))

@@ -17,6 +17,10 @@ it fast: without it the inner loop's backward pass stacks every intermediate of 
 evaluations into per-sub-step buffers, ~3x slower (``experiments/benchmarks.py``, grad).
 ``checkpoint="substep"`` checkpoints only the sub-steps (O(30000 x substeps x state)
 memory, a further ~1.4x faster); ``checkpoint=False`` stores everything.
+``checkpoint="adjoint"`` replaces the scan's reverse mode by the discrete adjoint computed
+across time (``hydrojax/adjoint.py``: the same gradient to rounding, ~3x faster than
+``True`` on the 30 s slave, O(samples x state) memory; reverse mode only, so not for
+``jacfwd`` and the Levenberg-Marquardt fits).
 
 Code size. ``rk4_step(stage_loop=True)`` evaluates the field once inside a four-stage
 loop instead of four inlined copies (the same arithmetic): XLA CPU executes one small
@@ -144,17 +148,23 @@ def _n_samples(inputs, n_steps):
 def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_DT,
              substeps: int = SUBSTEPS, n_steps: int | None = None, t0: float = 0.0,
              checkpoint: bool | str = True) -> Trajectory:
-    """Integrate ``field(t, y, u, args)`` from y0 over len(inputs) samples of length dt."""
+    """Integrate ``field(t, y, u, args)`` from y0 over len(inputs) samples of length dt
+    (``checkpoint``: True, "substep", False or "adjoint", the module docstring)."""
     check_step(dt, substeps)
     ck_sub, ck_sample = check_checkpoint(checkpoint, adjoint=True)
     n = _n_samples(inputs, n_steps)
     if checkpoint == "adjoint":
-        from hydrojax import adjoint
+        from hydrojax import adjoint  # here: adjoint builds on this module
         ys = adjoint.trajectory(field, y0, args, inputs,
                                 adjoint.Config(n, float(dt), substeps, float(t0)))
-        ys = stack_with_initial(y0, ys)
-        return Trajectory(t0 + dt * jnp.arange(n + 1), ys, all_finite(ys))
+    else:
+        ys = sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub, ck_sample)
+    ys = stack_with_initial(y0, ys)
+    return Trajectory(t0 + dt * jnp.arange(n + 1), ys, all_finite(ys))
 
+
+def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_sample=False):
+    """The states after each of the n samples (leading axis n): ``simulate``'s scan."""
     def sample(y, k_u):
         k, u = k_u
         return advance(field, t0 + k * dt, y, u, args, dt, substeps, ck_sub)
@@ -166,10 +176,8 @@ def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_
         y1 = sample(y, k_u)
         return y1, y1
 
-    ks = jnp.arange(n)
-    _, ys = jax.lax.scan(body, tie(y0, args, inputs), (ks, inputs))
-    ys = stack_with_initial(y0, ys)
-    return Trajectory(t0 + dt * jnp.arange(n + 1), ys, all_finite(ys))
+    _, ys = jax.lax.scan(body, tie(y0, args, inputs), (jnp.arange(n), inputs))
+    return ys
 
 
 def check_step(dt, substeps, where="simulate"):
