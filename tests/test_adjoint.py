@@ -139,3 +139,16 @@ def test_forward_mode_and_bad_modes_raise():
                                          " got 'adjoint'"):
         teleop.simulate(ctrl, teleop.make_setup(ctrl), 0.01, checkpoint="adjoint")
     assert integrate.check_checkpoint("adjoint", adjoint=True) == (True, False)
+
+
+@pytest.mark.slow  # one more 30 s reverse-mode compilation (~30 s)
+def test_adjoint_gradient_of_30s_needs_little_memory(params):
+    """O(samples x state) as checkpoint=True: the trajectory and one chunk's buffers."""
+    n = 30_000
+    s0, u = slave_demo.step_inputs(params, n)
+
+    def loss(p):
+        return jnp.sum(simulate(slave_demo.field, s0, p, u, checkpoint="adjoint").y.x ** 2)
+
+    mem = jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis()
+    assert mem.temp_size_in_bytes < 64 * 2**20, mem.temp_size_in_bytes
