@@ -112,7 +112,7 @@ def _bwd(field, cfg, res, ct_ys):
 
     # chunks of C samples; padding at the end repeats the last sample with zero cotangent,
     # so lambda stays zero through it and its contributions vanish
-    C = min(CHUNK, n)
+    C = max(1, min(CHUNK, n))
     nc = -(-n // C)
     pad = nc * C - n
 
@@ -120,7 +120,7 @@ def _bwd(field, cfg, res, ct_ys):
         a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
         return a.reshape((nc, C) + a.shape[1:])
 
-    starts = jnp.concatenate([y0f[None], ysf[:-1]])
+    starts = jnp.concatenate([y0f[None], ysf[:-1]])[:n]
     ks = jnp.arange(n)
     cts = jnp.concatenate([ctf, jnp.zeros((pad, N), ctf.dtype)]) if pad else ctf
     xs = (chunked(starts), [chunked(x) for x in u_leaves], cts.reshape(nc, C, N), chunked(ks))

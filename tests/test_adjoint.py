@@ -99,6 +99,9 @@ def test_without_inputs_and_under_vmap():
         tr = simulate(f, y0, None, None, n_steps=40, dt=0.05, substeps=2, checkpoint="adjoint")
         return jnp.sum(tr.y["x"][-1])
 
+    empty = jax.grad(lambda y0: jnp.sum(simulate(  # no samples: y0 only
+        _oscillator, y0, ARGS, (jnp.zeros((0, 2)), jnp.ones(0)), checkpoint="adjoint").y["x"]))
+    np.testing.assert_array_equal(empty(Y0)["x"], jnp.ones(2))
     ref = jax.grad(lambda y0: jnp.sum(simulate(
         lambda t, y, u, a: {"x": y["v"], "v": -4.0 * y["x"] - 0.1 * y["v"]}, y0, None, None,
         n_steps=40, dt=0.05, substeps=2).y["x"][-1]))(Y0)
