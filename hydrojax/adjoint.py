@@ -55,10 +55,6 @@ class Config(NamedTuple):
     t0: float
 
 
-def _floating(x):
-    return jnp.issubdtype(jnp.result_type(x), jnp.floating)
-
-
 def _with(leaves, idx, new):
     out = list(leaves)
     for i, x in zip(idx, new):
@@ -72,20 +68,19 @@ def _cotangent(leaves, treedef, idx, cts):
     return jax.tree_util.tree_unflatten(treedef, _with(zeros, idx, cts))
 
 
-def forward(field, y0, args, inputs, cfg):
-    """``integrate.simulate``'s sample loop (no checkpoints: nothing differentiates
-    through it); the states after each sample, leading axis n."""
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 4))
+def trajectory(field, y0, args, inputs, cfg: Config):
+    """``integrate.sample_loop`` (no checkpoints: nothing differentiates through it) with
+    the reverse mode described in the module docstring."""
+    return _forward(field, y0, args, inputs, cfg)
+
+
+def _forward(field, y0, args, inputs, cfg):
     return integrate.sample_loop(field, y0, args, inputs, cfg.n, cfg.dt, cfg.substeps, cfg.t0)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 4))
-def trajectory(field, y0, args, inputs, cfg: Config):
-    """``forward`` with the reverse mode described in the module docstring."""
-    return forward(field, y0, args, inputs, cfg)
-
-
 def _fwd(field, y0, args, inputs, cfg):
-    ys = forward(field, y0, args, inputs, cfg)
+    ys = _forward(field, y0, args, inputs, cfg)
     return ys, (y0, args, inputs, ys)
 
 
@@ -100,8 +95,8 @@ def _bwd(field, cfg, res, ct_ys):
     ctf = jax.vmap(ravel)(ct_ys).astype(ysf.dtype)
     a_leaves, a_def = jax.tree_util.tree_flatten(args)
     u_leaves, u_def = jax.tree_util.tree_flatten(inputs)
-    ai = [i for i, x in enumerate(a_leaves) if _floating(x)]
-    ui = [i for i, x in enumerate(u_leaves) if _floating(x)]
+    ai = [i for i, x in enumerate(a_leaves) if integrate.floating(x)]
+    ui = [i for i, x in enumerate(u_leaves) if integrate.floating(x)]
     a_f = [a_leaves[i] for i in ai]
 
     def step(yf, ul, af, t):  # one RK4 sub-step on flat states; ul: one sample's inputs

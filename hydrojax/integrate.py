@@ -49,6 +49,11 @@ class Trajectory(NamedTuple):
     finite: jax.Array  # bool: every logged state finite
 
 
+def floating(x):
+    """Whether a leaf is floating point (what is differentiated and tied)."""
+    return jnp.issubdtype(jnp.result_type(x), jnp.floating)
+
+
 def tie(init, *refs):
     """``init`` with the same values, made to depend on the floating leaves of ``refs``.
 
@@ -62,9 +67,6 @@ def tie(init, *refs):
     whenever a ref is, and its derivative is exactly zero whatever the refs hold. For a
     simulation's initial carry, evaluated once: inside a hot loop (the RK4 stage loop's
     accumulator) the same tie made the batched kinematic loop 2x slower to run."""
-    def floating(x):
-        return jnp.issubdtype(jnp.result_type(x), jnp.floating)
-
     leaves = [x for x in jax.tree_util.tree_leaves(refs) if floating(x)]
     if not leaves:
         return init
