@@ -8,14 +8,21 @@ floating-point operations forward; the tests compare it with the scan's gradient
 
 1. The forward pass keeps the state at every sample (the trajectory it returns anyway).
 2. Backwards over chunks of ``CHUNK`` samples (a reverse ``scan`` over the chunks):
-   a. the chunk's sub-step states, recomputed from its stored sample states, the chunk's
-      samples side by side (``vmap``: they are independent given their start states);
-   b. every sub-step's Jacobian ``A = dy'/dy`` (``jacfwd`` of one RK4 step), all the
-      chunk's sub-steps at once;
+   a. the chunk's sub-steps recomputed from its stored sample states, the chunk's samples
+      side by side (``vmap``: they are independent given their start states), keeping the
+      four points ``z_i`` at which each RK4 sub-step evaluated the field
+      (``integrate.rk4_stages``);
+   b. the field's Jacobians ``J_i = df/dz`` at all those points at once, one ``jacfwd``
+      per leaf of the state (JAX's symbolic zeros keep a leaf's tangents out of the parts
+      of the field that do not read it: a valve's spool position never enters the
+      backhoe's inertia), and from them each sub-step's Jacobian ``A = dy'/dy`` by RK4's
+      tableau (``dk_i = J_i dz_i``, three batched 10 x 10 products);
    c. the adjoint recursion ``lambda <- A^T (lambda + dL/dy_k)``, the only sequential part:
       a chain of small mat-vecs;
-   d. the cotangents of the parameters and inputs, ``(dy'/d(args, u))^T lambda``, one
-      ``vjp`` per sub-step, all the chunk's sub-steps at once, summed.
+   d. the stages' cotangents ``mu_i = dL/dk_i`` from ``lambda`` and the ``J_i`` (the reverse
+      of the tableau), then the cotangents of the parameters and inputs,
+      ``sum_i (df/d(args, u))^T mu_i``, one ``vjp`` of the field per stage point, all the
+      chunk's points at once, summed.
 
 Why. XLA CPU executes a small model's field as many tiny kernels whose cost is their
 launch, not their arithmetic. JAX's transpose of the scan runs the adjoint of every
@@ -23,11 +30,14 @@ sub-step one after another: a backward body ~5x the forward's kernels, each laun
 300,000 times for 30 s at 10 sub-steps (docs/results.md, "grad"). Here only step (c) is
 sequential and it is a few kernels per sub-step; the Jacobians and vjps run as wide,
 vectorised batches (the batched simulation's throughput advantage, ``docs/sweep.md``).
-The cost is N tangents per sub-step in (b) (N: the state's size), so it pays for small
-states; ``experiments/benchmarks.py`` (grad) measures it against the scan's gradient.
+The cost is up to N tangents per field evaluation in (b) (N: the state's size), so it pays
+for small states; ``experiments/benchmarks.py`` (grad) measures it against the scan's
+gradient. Differentiating the field stage by stage rather than ``jacfwd`` of the whole
+RK4 step is what lets (b) use the symbolic zeros (in a whole step every tangent reaches
+every stage through ``k_1``): 3.6x cheaper Jacobians on the slave (docs/results.md).
 
-Memory: the trajectory (n x N, returned anyway), one chunk's sub-step states and
-Jacobians (CHUNK x substeps x N x N), and the chunk's vjp residuals.
+Memory: the trajectory (n x N, returned anyway), one chunk's stage points and Jacobians
+(CHUNK x substeps x 4 x N x N), and the chunk's vjp residuals.
 
 Limits. Reverse mode only: ``jax.jvp``/``jacfwd`` through it raise JAX's error for
 ``custom_vjp`` functions (use ``checkpoint=True`` for forward mode). The state's leaves
@@ -99,11 +109,31 @@ def _bwd(field, cfg, res, ct_ys):
     ui = [i for i, x in enumerate(u_leaves) if integrate.floating(x)]
     a_f = [a_leaves[i] for i in ai]
 
-    def step(yf, ul, af, t):  # one RK4 sub-step on flat states; ul: one sample's inputs
-        args_k = jax.tree_util.tree_unflatten(a_def, _with(a_leaves, ai, af))
-        y1 = integrate.rk4_step(field, t, unravel(yf), jax.tree_util.tree_unflatten(u_def, ul),
-                                args_k, h)
-        return ravel(y1)
+    s_leaves, s_def = jax.tree_util.tree_flatten(y0)
+
+    def unpack(ul, af):
+        return (jax.tree_util.tree_unflatten(u_def, ul),
+                jax.tree_util.tree_unflatten(a_def, _with(a_leaves, ai, af)))
+
+    def stages(yf, ul, t):  # one RK4 sub-step on flat states: next state, stage points
+        u_k, args_k = unpack(ul, a_f)
+        y1, pts = integrate.rk4_stages(field, t, unravel(yf), u_k, args_k, h)
+        return ravel(y1), jnp.stack([ti for ti, _ in pts]), jnp.stack([ravel(z) for _, z in pts])
+
+    def field_flat(z, ul, af, t):
+        u_k, args_k = unpack(ul, af)
+        return ravel(field(t, z, u_k, args_k))
+
+    def jacobian(zf, ul, t):
+        """d field / d z, one jacfwd per leaf of the state: JAX's symbolic zeros keep each
+        leaf's tangents out of the parts of the field that do not depend on it."""
+        z = jax.tree_util.tree_leaves(unravel(zf))
+        cols = []
+        for j in range(len(z)):
+            g = lambda leaf, j=j: field_flat(  # noqa: E731
+                jax.tree_util.tree_unflatten(s_def, _with(z, [j], [leaf])), ul, a_f, t)
+            cols.append(jax.jacfwd(g)(z[j]).reshape(N, -1))
+        return jnp.concatenate(cols, axis=1)
 
     # chunks of C samples; padding at the end repeats the last sample with zero cotangent,
     # so lambda stays zero through it and its contributions vanish
@@ -119,23 +149,31 @@ def _bwd(field, cfg, res, ct_ys):
     ks = jnp.arange(n)
     cts = jnp.concatenate([ctf, jnp.zeros((pad, N), ctf.dtype)]) if pad else ctf
     xs = (chunked(starts), [chunked(x) for x in u_leaves], cts.reshape(nc, C, N), chunked(ks))
+    eye = jnp.eye(N, dtype=ysf.dtype)
 
     def one_chunk(carry, xc):
         lam, g_args = carry
         st, uc, ctc, kc = xc
         tk = cfg.t0 + kc * dt  # as integrate.advance: t = t0 + k dt, then t + i h
 
-        def substates(y, uk, t):  # the S sub-step start states of one sample
+        def sample_stages(y, uk, t):  # the S sub-steps' stage times and points, one sample
             def sub(yy, i):
-                return step(yy, uk, a_f, t + i * h), yy
+                y1, ti, zi = stages(yy, uk, t + i * h)
+                return y1, (ti, zi)
             return jax.lax.scan(sub, y, jnp.arange(S))[1]
 
-        Y = jax.vmap(substates)(st, uc, tk)  # (C, S, N)
-        T = tk[:, None] + jnp.arange(S)[None] * h
-        U = [jnp.broadcast_to(x[:, None], (C, S) + x.shape[1:]) for x in uc]
-        flat = lambda a: a.reshape((C * S,) + a.shape[2:])  # noqa: E731
-        Yf, Tf, Uf = flat(Y), flat(T), [flat(x) for x in U]
-        A = jax.vmap(lambda y, uk, t: jax.jacfwd(step)(y, uk, a_f, t))(Yf, Uf, Tf)
+        T, Z = jax.vmap(sample_stages)(st, uc, tk)  # (C, S, 4), (C, S, 4, N)
+        M = C * S * 4  # stage points
+        U4 = [jnp.broadcast_to(x[:, None, None], (C, S, 4) + x.shape[1:]).reshape(
+            (M,) + x.shape[1:]) for x in uc]
+        Tf, Zf = T.reshape(M), Z.reshape(M, N)
+        J = jax.vmap(jacobian)(Zf, U4, Tf).reshape(C * S, 4, N, N)
+        J1, J2, J3, J4 = (J[:, i] for i in range(4))
+        # the sub-step's Jacobian from the stages' (rk4_stages): dk_i = J_i dz_i
+        K2 = J2 + (0.5 * h) * J2 @ J1
+        K3 = J3 + (0.5 * h) * J3 @ K2
+        K4 = J4 + h * J4 @ K3
+        A = eye + (h / 6.0) * (J1 + 2.0 * K2 + 2.0 * K3 + K4)
         ct_sub = jnp.zeros((C, S, N), ctc.dtype).at[:, -1].set(ctc).reshape(C * S, N)
 
         def back(l, a_c):
@@ -144,14 +182,22 @@ def _bwd(field, cfg, res, ct_ys):
             return Ak.T @ l, l
 
         lam, lam_end = jax.lax.scan(back, lam, (A, ct_sub), reverse=True)
+        # the stages' cotangents mu_i = dL/dk_i, the reverse of rk4_stages
+        tr = lambda Ji, v: jnp.einsum("mij,mi->mj", Ji, v)  # noqa: E731
+        mu4 = (h / 6.0) * lam_end
+        mu3 = (h / 3.0) * lam_end + h * tr(J4, mu4)
+        mu2 = (h / 3.0) * lam_end + (0.5 * h) * tr(J3, mu3)
+        mu1 = (h / 6.0) * lam_end + (0.5 * h) * tr(J2, mu2)
+        mu = jnp.stack([mu1, mu2, mu3, mu4], axis=1).reshape(M, N)
 
-        def vjp_au(y, ul, t, l):
+        def vjp_au(z, ul, t, m):  # (d field / d(args, u))^T mu at one stage point
             uf = [ul[i] for i in ui]
-            return jax.vjp(lambda af, uf: step(y, _with(ul, ui, uf), af, t), a_f, uf)[1](l)
+            return jax.vjp(lambda af, uf: field_flat(unravel(z), _with(ul, ui, uf), af, t),
+                           a_f, uf)[1](m)
 
-        ga, gu = jax.vmap(vjp_au)(Yf, Uf, Tf, lam_end)
+        ga, gu = jax.vmap(vjp_au)(Zf, U4, Tf, mu)
         g_args = [g + d.sum(0) for g, d in zip(g_args, ga)]
-        gu = [d.reshape((C, S) + d.shape[1:]).sum(1) for d in gu]
+        gu = [d.reshape((C, S * 4) + d.shape[1:]).sum(1) for d in gu]
         return (lam, g_args), gu
 
     init = (jnp.zeros(N, ysf.dtype), [jnp.zeros_like(x) for x in a_f])

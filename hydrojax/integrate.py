@@ -18,7 +18,7 @@ evaluations into per-sub-step buffers, ~3x slower (``experiments/benchmarks.py``
 ``checkpoint="substep"`` checkpoints only the sub-steps (O(30000 x substeps x state)
 memory, a further ~1.4x faster); ``checkpoint=False`` stores everything.
 ``checkpoint="adjoint"`` replaces the scan's reverse mode by the discrete adjoint computed
-across time (``hydrojax/adjoint.py``: the same gradient to rounding, ~3x faster than
+across time (``hydrojax/adjoint.py``: the same gradient to rounding, ~5x faster than
 ``True`` on the 30 s slave, O(samples x state) memory; reverse mode only, so not for
 ``jacfwd`` and the Levenberg-Marquardt fits).
 
@@ -78,6 +78,22 @@ def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
+def rk4_stages(field, t, y, u, args, h):
+    """``rk4_step``'s inlined stages: the next state and the four points ``(t_i, z_i)`` at
+    which the field was evaluated, ``k_i = field(t_i, z_i)``. With ``z_1 = y``,
+    ``z_2 = y + h/2 k_1``, ``z_3 = y + h/2 k_2``, ``z_4 = y + h k_3`` and
+    ``y' = y + h/6 (k_1 + 2 k_2 + 2 k_3 + k_4)`` (the tableau ``adjoint.py`` differentiates
+    stage by stage)."""
+    z, k = [y], [field(t, y, u, args)]
+    ts = [t, t + 0.5 * h, t + 0.5 * h, t + h]
+    for ti, a in zip(ts[1:], (0.5 * h, 0.5 * h, h)):
+        z.append(_axpy(a, k[-1], y))
+        k.append(field(ti, z[-1], u, args))
+    y1 = jax.tree_util.tree_map(
+        lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, *k)
+    return y1, tuple(zip(ts, z))
+
+
 def rk4_step(field, t, y, u, args, h, stage_loop=False):
     """One classical Runge-Kutta step of size h.
 
@@ -90,13 +106,7 @@ def rk4_step(field, t, y, u, args, h, stage_loop=False):
     structure-of-arrays runs and reverse mode the inlined stages are faster
     (``docs/results.md``)."""
     if not stage_loop:
-        k1 = field(t, y, u, args)
-        k2 = field(t + 0.5 * h, _axpy(0.5 * h, k1, y), u, args)
-        k3 = field(t + 0.5 * h, _axpy(0.5 * h, k2, y), u, args)
-        k4 = field(t + h, _axpy(h, k3, y), u, args)
-        return jax.tree_util.tree_map(
-            lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d),
-            y, k1, k2, k3, k4)
+        return rk4_stages(field, t, y, u, args, h)[0]
 
     def stage(i, carry):
         yi, acc = carry

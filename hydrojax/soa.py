@@ -10,8 +10,8 @@ LLVM vectorises (docs/sweep.md, "Where the time goes").
 
 How. ``evaluate(fn, *args)`` traces ``fn`` to a jaxpr and interprets it with every
 value a numpy object array of 0-d JAX values: elementwise primitives are bound once
-per element; ``broadcast_in_dim``, ``reshape``, ``slice``, ``concatenate``, ``stack``,
-``transpose``, ``pad`` … only rearrange the grid (free at trace time); ``reduce_*`` and
+per element; ``broadcast_in_dim``, ``reshape``, ``slice``, ``split``, ``concatenate``,
+``stack``, ``transpose``, ``pad`` … only rearrange the grid (free at trace time); ``reduce_*`` and
 ``dot_general`` are written out as sums of products; nested ``jit``, ``custom_jvp`` /
 ``custom_vjp`` calls (their primal function: derivatives of the result follow the
 primal's operations, not the custom rule), ``checkpoint`` (kept, around the element
@@ -282,6 +282,12 @@ def _eqn(eqn, grids):
     out_avals = [v.aval for v in eqn.outvars]
     if name in ELEMENTWISE:
         return [_elementwise(eqn.primitive, grids, params)]
+    if name == "split":  # several outputs: consecutive pieces along one axis
+        edges = np.cumsum((0,) + tuple(params["sizes"]))
+        ax = params["axis"]
+        return [np.take(grids[0], range(a, b), axis=ax) for a, b in zip(edges[:-1], edges[1:])]
+    if name == "unstack":  # several outputs: the slices along one axis
+        return list(np.moveaxis(grids[0], params["axis"], 0))
     out = _structural(name, grids, params)
     if out is not None:
         return [out]

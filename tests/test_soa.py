@@ -16,7 +16,9 @@ def _mixed(x, M):
     loop = jax.lax.fori_loop(0, 3, lambda i, c: c * 1.1 + jnp.sqrt(i + c**2), y[1])
     wl = jax.lax.while_loop(lambda c: c[0] < 4, lambda c: (c[0] + 1, c[1] * y), (0, x))[1]
     ck = jax.checkpoint(lambda a: jnp.exp(-a) * jnp.cos(a))(x)
-    return {"w": w, "b": jnp.max(y) + jax.nn.softplus(y[0]) + loop,
+    head, tail = jnp.split(jnp.concatenate([x, y, z]), [3])  # ravel_pytree's unravel
+    return {"s": head * tail[:3].sum() - tail[-1],
+            "w": w, "b": jnp.max(y) + jax.nn.softplus(y[0]) + loop,
             "m": jnp.where(x > 0, M, jnp.broadcast_to(x, (2, 2))), "wl": wl + ck,
             "n": jnp.linalg.norm(M, axis=0) + jnp.prod(x) + jnp.min(M)}
 
@@ -44,6 +46,21 @@ def test_evaluate_equals_the_array_function_under_jit_vmap_and_grad():
 
     _close(jax.jacfwd(loss(lambda x: soa.evaluate(_mixed, x, MAT)))(X),  # while: no reverse
            jax.jacfwd(loss(lambda x: _mixed(x, MAT)))(X), 1e-12)
+
+
+def test_evaluate_runs_reverse_mode_programs():
+    """A vjp transposes ``stack`` and ``concatenate`` into ``unstack`` and ``split`` (the
+    adjoint's vjps and ravel_pytree's unravel)."""
+    def f(x):
+        return jnp.concatenate([jnp.stack([jnp.sin(x), x * MAT[0]]).ravel(), x[:1] ** 3])
+
+    def vjp(x, ct):
+        return jax.vjp(f, x)[1](ct)
+
+    ct = jnp.arange(5.0) - 1.5
+    names = {e.primitive.name for e in jax.make_jaxpr(vjp)(X, ct).jaxpr.eqns}
+    assert {"unstack", "split"} <= names
+    _close(soa.evaluate(vjp, X, ct), vjp(X, ct))
 
 
 def test_scan_equals_lax_scan_and_holds_scalars_between_iterations():
