@@ -57,6 +57,32 @@ def test_gradient_is_the_scans_gradient(n):
     assert got[1]["mode"].dtype == jax.dtypes.float0 and got[2][1].dtype == jax.dtypes.float0
 
 
+def _coupled(t, y, u, args):
+    """State leaves of three shapes, each read by the others' rates (the Jacobian's columns
+    come one leaf at a time, in ravel_pytree's order), and an explicit time dependence."""
+    a, b, m = y["a"], y["b"], y["m"]
+    return {"a": -args["g"] * a + jnp.sum(b * jnp.cos(3.0 * t)) + m[0, 1] * u,
+            "b": -2.0 * b + a * jnp.arange(1.0, 4.0) + jnp.tanh(m.ravel()[:3]),
+            "m": -m + 0.5 * jnp.outer(b[:2], b[1:]) + a * u * args["w"]}
+
+
+def test_state_leaves_of_several_shapes():
+    y0 = {"a": jnp.asarray(0.7), "b": jnp.array([0.1, -0.4, 0.3]),
+          "m": jnp.array([[0.2, -0.1], [0.5, 0.0]])}
+    args = {"g": jnp.asarray(1.5), "w": jnp.array([[1.0, -2.0], [0.5, 3.0]])}
+    u = jnp.sin(jnp.arange(130) * 0.1)
+
+    def grads(ck):
+        def loss(y0, args, u):
+            y = simulate(_coupled, y0, args, u, dt=0.02, substeps=2, t0=0.1, checkpoint=ck).y
+            return jnp.sum(y["a"] ** 2) + jnp.sum(jnp.sin(y["b"])) + jnp.sum(y["m"][-40:] ** 3)
+        return jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(y0, args, u)
+
+    got, ref = grads("adjoint"), grads(True)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-13 * np.max(np.abs(b)))
+
+
 def test_gradient_matches_finite_differences():
     n = 120
     loss = jax.jit(_loss("adjoint", n))
