@@ -64,13 +64,8 @@ QUICK_RTOLS = (1e-7,)  # --quick: one try per scipy method, no pilot run
 
 
 def _best(fn, *a, repeat=3):
-    jax.block_until_ready(fn(*a))  # compile + warm-up
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*a))
-        best = min(best, time.perf_counter() - t0)
-    return best
+    """The fastest of ``repeat`` runs after a warm-up (compile) call."""
+    return min(_alternating({"fn": fn}, *a, rounds=repeat)["fn"])
 
 
 # --- forward ---------------------------------------------------------------------------------

@@ -109,7 +109,7 @@ def _bwd(field, cfg, res, ct_ys):
     ui = [i for i, x in enumerate(u_leaves) if integrate.floating(x)]
     a_f = [a_leaves[i] for i in ai]
 
-    s_leaves, s_def = jax.tree_util.tree_flatten(y0)
+    s_def = jax.tree_util.tree_structure(y0)
 
     def unpack(ul, af):
         return (jax.tree_util.tree_unflatten(u_def, ul),
@@ -168,12 +168,12 @@ def _bwd(field, cfg, res, ct_ys):
             (M,) + x.shape[1:]) for x in uc]
         Tf, Zf = T.reshape(M), Z.reshape(M, N)
         J = jax.vmap(jacobian)(Zf, U4, Tf).reshape(C * S, 4, N, N)
-        J1, J2, J3, J4 = (J[:, i] for i in range(4))
-        # the sub-step's Jacobian from the stages' (rk4_stages): dk_i = J_i dz_i
-        K2 = J2 + (0.5 * h) * J2 @ J1
-        K3 = J3 + (0.5 * h) * J3 @ K2
-        K4 = J4 + h * J4 @ K3
-        A = eye + (h / 6.0) * (J1 + 2.0 * K2 + 2.0 * K3 + K4)
+        # the sub-step's Jacobian from the stages' (rk4_stages): dk_i/dy = K_i,
+        # K_{i+1} = J_{i+1} (I + a_i h K_i)
+        K = [J[:, 0]]
+        for i, a in enumerate(integrate.RK4_A):
+            K.append(J[:, i + 1] + (a * h) * J[:, i + 1] @ K[-1])
+        A = eye + h * sum(b * Ki for b, Ki in zip(integrate.RK4_B, K))
         ct_sub = jnp.zeros((C, S, N), ctc.dtype).at[:, -1].set(ctc).reshape(C * S, N)
 
         def back(l, a_c):
@@ -182,13 +182,13 @@ def _bwd(field, cfg, res, ct_ys):
             return Ak.T @ l, l
 
         lam, lam_end = jax.lax.scan(back, lam, (A, ct_sub), reverse=True)
-        # the stages' cotangents mu_i = dL/dk_i, the reverse of rk4_stages
-        tr = lambda Ji, v: jnp.einsum("mij,mi->mj", Ji, v)  # noqa: E731
-        mu4 = (h / 6.0) * lam_end
-        mu3 = (h / 3.0) * lam_end + h * tr(J4, mu4)
-        mu2 = (h / 3.0) * lam_end + (0.5 * h) * tr(J3, mu3)
-        mu1 = (h / 6.0) * lam_end + (0.5 * h) * tr(J2, mu2)
-        mu = jnp.stack([mu1, mu2, mu3, mu4], axis=1).reshape(M, N)
+        # the stages' cotangents mu_i = dL/dk_i, the reverse of rk4_stages:
+        # mu_i = b_i h lambda + a_i h J_{i+1}^T mu_{i+1}
+        mu = [(integrate.RK4_B[3] * h) * lam_end]
+        for i in (2, 1, 0):
+            mu.insert(0, (integrate.RK4_B[i] * h) * lam_end + (integrate.RK4_A[i] * h)
+                      * jnp.einsum("mij,mi->mj", J[:, i + 1], mu[0]))
+        mu = jnp.stack(mu, axis=1).reshape(M, N)
 
         def vjp_au(z, ul, t, m):  # (d field / d(args, u))^T mu at one stage point
             uf = [ul[i] for i in ui]

@@ -78,17 +78,22 @@ def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
+# classical RK4's tableau: z_{i+1} = y + RK4_A[i] h k_i at t + RK4_A[i] h, and
+# y' = y + h sum_i RK4_B[i] k_i (rk4_stages; adjoint.py differentiates it stage by stage)
+RK4_A = (0.5, 0.5, 1.0)
+RK4_B = (1 / 6, 1 / 3, 1 / 3, 1 / 6)
+
+
 def rk4_stages(field, t, y, u, args, h):
     """``rk4_step``'s inlined stages: the next state and the four points ``(t_i, z_i)`` at
     which the field was evaluated, ``k_i = field(t_i, z_i)``. With ``z_1 = y``,
     ``z_2 = y + h/2 k_1``, ``z_3 = y + h/2 k_2``, ``z_4 = y + h k_3`` and
-    ``y' = y + h/6 (k_1 + 2 k_2 + 2 k_3 + k_4)`` (the tableau ``adjoint.py`` differentiates
-    stage by stage)."""
-    z, k = [y], [field(t, y, u, args)]
-    ts = [t, t + 0.5 * h, t + 0.5 * h, t + h]
-    for ti, a in zip(ts[1:], (0.5 * h, 0.5 * h, h)):
-        z.append(_axpy(a, k[-1], y))
-        k.append(field(ti, z[-1], u, args))
+    ``y' = y + h/6 (k_1 + 2 k_2 + 2 k_3 + k_4)`` (``RK4_A``, ``RK4_B``)."""
+    z, k, ts = [y], [field(t, y, u, args)], [t]
+    for a in RK4_A:
+        ts.append(t + a * h)
+        z.append(_axpy(a * h, k[-1], y))
+        k.append(field(ts[-1], z[-1], u, args))
     y1 = jax.tree_util.tree_map(
         lambda yi, a, b, c, d: yi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, *k)
     return y1, tuple(zip(ts, z))
