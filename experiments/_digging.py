@@ -3,7 +3,6 @@ controller at several rho in one vmapped run and measure what the thesis says ab
 the maximum coordination error, the locked-system force range, and whether the force the
 operator feels oscillates when the bucket hits the buried box."""
 
-import dataclasses
 import os
 import time
 
@@ -18,24 +17,23 @@ from hydrojax.params import INCH
 ALPHA = 5.0 * INCH  # m/rad, chapter 7
 HIGHPASS_HZ = 10.0  # above the operator's digging motion (< 1 Hz), below the valve (≈ 50 Hz)
 WINDOW_S = (-0.1, 1.0)  # around each contact onset
-# The default task's operator digs 4-30 mm into the soil (by controller), short of the box
-# 40 mm down: the experiments raise the box top to 2 mm below the ground so that every
-# controller hits it, as the thesis's runs did.
-BOX_TOP_BELOW_GROUND = 0.002  # m
 
 
 def scenario():
-    sc = teleop.digging()
-    soil = dataclasses.replace(sc.soil, y_box=sc.soil.y_ground - BOX_TOP_BELOW_GROUND)
-    return dataclasses.replace(sc, soil=soil)
+    """The default digging task: the operator reaches the box 40 mm under the ground with
+    every controller (his integral action holds the weight each one reflects)."""
+    return teleop.digging()
+
+
+def box_penetration(traj, setup):
+    p = setup.params.backhoe
+    return np.asarray(jax.vmap(lambda x: environment.box_penetration(
+        x, setup.scenario.soil, p))(traj.y.slave.x))
 
 
 def contact_onsets(traj, setup, threshold=1e-4):
     """Times (s) at which the bucket tip enters the buried box (penetration > threshold m)."""
-    p = setup.params.backhoe
-    d = np.asarray(jax.vmap(lambda x: environment.box_penetration(x, setup.scenario.soil, p))(
-        traj.y.slave.x))
-    inside = d > threshold
+    inside = box_penetration(traj, setup) > threshold
     k = np.flatnonzero(inside[1:] & ~inside[:-1]) + 1
     return np.asarray(traj.t)[k]
 
@@ -80,7 +78,7 @@ def highpass_fraction(t, f, onsets, dt):
 def run(kind, rhos, duration, model="perfect"):
     """Simulate ``kind`` at each rho; returns (controller, [(rho, traj, signals, setup)], wall_s).
     ``signals`` adds the haptic torque ``Fq`` to ``teleop.signals``."""
-    ctrl = teleop.Controller(kind=kind, model=model, sampled=(kind != "locked4"))
+    ctrl = teleop.Controller(kind=kind, model=model)
     base = teleop.make_setup(ctrl, alpha=ALPHA, scenario=scenario())
 
     def one(rho):
@@ -109,7 +107,9 @@ def measure(runs):
         dt = float(t[1] - t[0])
         on = contact_onsets(tr, s)
         m = {k: np.asarray(v).tolist() for k, v in teleop.metrics(tr, s).items()}
+        pen = box_penetration(tr, s)
         rows.append({"rho": rho, **m, "box_contacts_s": on.tolist(),
+                     "box_spring_force_peak_N": float(s.scenario.soil.k_box * pen.max()),
                      "haptic_extrema": ringing(t, sig["Fq"], on),
                      "locked_force_extrema": ringing(t, sig["locked_force"], on),
                      "haptic_highpass_fraction": highpass_fraction(t, sig["Fq"], on, dt),
@@ -132,9 +132,10 @@ def experiment(kind, rhos, duration, names, figs, force, out_dir):
     os.makedirs(out_dir, exist_ok=True)
     ctrl, runs, wall = run(kind, rhos, duration)
     rows = measure(runs)
+    res_soil = runs[0][3].scenario.soil
     paths = plots.digging_figures(runs, out_dir, names=names, force=force, figs=figs)
-    return {"controller": kind, "model": ctrl.model, "sampled": not ctrl.continuous,
-            "box_top_below_ground_m": BOX_TOP_BELOW_GROUND,
+    return {"controller": kind, "model": ctrl.model, "law": ctrl.law,
+            "box_top_below_ground_m": float(res_soil.y_ground - res_soil.y_box),
             "alpha_in_per_rad": ALPHA / INCH, "duration_s": duration,
             "highpass_hz": HIGHPASS_HZ, "window_s": list(WINDOW_S), "runs": rows,
             "figures": [p.rsplit("/", 1)[-1] for p in paths], "wall_s": wall}

@@ -76,36 +76,45 @@ def claims(out_dir=OUT):
                      f"{sig:g} N sensor noise (R² {_links(f['r2'], lambda x: f'{x:.2f}')}, "
                      f"{len(f['poses_strokes_in'])} poses)",
                      "agrees" if res <= 1.2 * sig else "differs",
-                     "the model explains the forces down to the load-cell noise; R² is bounded "
-                     "by the light arm's ≈ 10 N RMS forces. Synthetic poses test, inertia and "
-                     "friction fitted from 30 % off; the boom (locked) has no counterpart"))
+                     "the model explains the forces down to the load-cell noise. Synthetic "
+                     "poses test, inertia and friction fitted from 30 % off; the boom (locked) "
+                     "has no counterpart"))
     kin, l4, l2 = (_load(n, out_dir) for n in ("fig7_3_kinematic", "fig7_5_locked4",
                                               "fig7_7_locked2"))
-    why_small = ("no sensor noise, quantisation, valve deadband or structural modes in the "
-                 "simulation (docs/teleoperation.md, finding 3)")
-    for res, bound, src, label in ((kin, 0.5, "§7.2, Fig. 7.3", "kinematic"),
-                                   (l4, 0.1, "§7.3.1, Fig. 7.5", "4th-order locked"),
-                                   (l2, 0.01, "§7.3.2, Fig. 7.7", "2nd-order locked")):
-        if not res:
-            continue
-        e = _maxE(res)
-        rows.append((f"max coordination error, {label}", src, f"within {bound:g} in",
-                     f"{e:.2g} in", "agrees (bound)" if e <= bound else "differs",
-                     "round-off: from E(0) = 0 the exact continuous-time law keeps the "
-                     "coordination dynamics (5.13) identically (finding 1)" if e < 1e-10 else
-                     f"{bound / e:.0f}× below the bound: {why_small}"
-                     if e <= bound / 10 else "" if e <= bound else
-                     "above the experiment's bound although the simulation lacks the real "
-                     "rig's error sources: a regression to investigate"))
-    if kin and l4 and l2:
-        e = {"kinematic": _maxE(kin), "4th": _maxE(l4), "2nd": _maxE(l2)}
+    rig = _load("rig_errors", out_dir)
+    if rig:
+        def err(kind, case):
+            return max(rig["controllers"][kind][case]["max_abs_coordination_error_in"])
+
+        causes = {"kinematic": "its (4.8) design neglects the arm's inertia and the fluid; "
+                               "the rig adds the valve deadband, which it does not correct",
+                  "locked4": "the cylinder position sensors' 0.0025 in resolution and noise "
+                             "set most of it, the encoders some",
+                  "locked2": "the cylinder position sensors' 0.0025 in resolution and noise "
+                             "set most of it, the encoders some"}
+        for kind, src, label in (("kinematic", "§7.2, Fig. 7.3", "kinematic"),
+                                 ("locked4", "§7.3.1, Fig. 7.5", "4th-order locked"),
+                                 ("locked2", "§7.3.2, Fig. 7.7", "2nd-order locked")):
+            bound, e, e0 = rig["thesis_in"][kind], err(kind, "rig"), err(kind, "ideal")
+            ratio = bound / e
+            rows.append((f"max coordination error, {label}", src, f"within {bound:g} in",
+                         f"{e:.2g} in with the rig's sensors and valve ({e0:.2g} in ideal)",
+                         "agrees (bound)" if e <= bound else "differs",
+                         f"{causes[kind]} (experiments/rig_errors.py)"
+                         + (f"; {ratio:.0f}× below the thesis's hardware number "
+                            "(docs/teleoperation.md, finding 3)" if ratio >= 3 else "")))
+        e = {"kinematic": err("kinematic", "rig"), "4th": err("locked4", "rig"),
+             "2nd": err("locked2", "rig")}
         order = " > ".join(sorted(e, key=e.get, reverse=True))
+        close = abs(e["4th"] - e["2nd"]) / max(e["4th"], e["2nd"])
         rows.append(("coordination ranks kinematic > 4th > 2nd", "ch. 7", "kinematic > 4th > 2nd",
                      order, "agrees" if order == "kinematic > 4th > 2nd" else "differs",
                      "" if order == "kinematic > 4th > 2nd" else
-                     "the 4th-order law runs here as the exact continuous-time law (it "
-                     "cannot be sampled at 1 kHz with this plant: finding 1), so (5.13) holds "
-                     "to round-off; the 2nd-order one is sampled at 1 kHz"))
+                     f"the 4th- and 2nd-order errors are within {close:.0%} of each other, "
+                     "with ideal sensors and with the rig's, at every reading of Table 3.2: "
+                     "the thesis's decade between them is not reproduced (candidate causes "
+                     "the model lacks: structural vibration, the rig's derivative estimates; "
+                     "docs/teleoperation.md, finding 3)"))
     if l4 and l2:
         T = min(l4["duration_s"], l2["duration_s"])
         ratios = []
@@ -117,20 +126,20 @@ def claims(out_dir=OUT):
                      "≈ 20 %", f"{lo:.0%} … {hi:.0%} (links × ρ = 12, 18; first {T:g} s)",
                      "agrees" if 0.1 <= lo and hi <= 0.4 else "differs",
                      "" if 0.1 <= lo and hi <= 0.4 else
-                     "the 4th-order haptics here are dominated by the valve's fictitious "
-                     "damping reflected through Ψ⁻ᵀΨ⁻¹ (finding 1), not by the thesis's "
-                     "inertial feel"))
+                     "both forces are set by the operator model (its impedance and the load "
+                     "it holds) as much as by the plant: docs/teleoperation.md, finding 5"))
     if kin:
         n = _extrema(kin, "haptic_extrema")
         rows.append(("haptic torque oscillates on box contact, kinematic", "§7.2, Fig. 7.4",
                      "severe oscillation", "no contact" if n is None else
                      f"{n} extrema in the contact window (ringing ≥ {RINGING})",
                      "—" if n is None else "agrees" if n >= RINGING else "differs",
-                     "" if n is None or n >= RINGING else
-                     "the thesis blames the neglected fluid compliance; here the passified "
-                     "valves' pressure feedback damps the stiff, light plant's hydraulic "
-                     "modes (257/648 Hz, `hydrojax info`) and there is no structural mode, "
-                     "so contact excites no ringing the operator would feel"))
+                     "the sampled law rings at the sample rate's Nyquist frequency: (4.8)'s "
+                     "FL = Fe feeds the box's stiffness straight into the valve command, as "
+                     "if the fluid were rigid — the thesis's cause, the neglected "
+                     "compressibility (docs/teleoperation.md, finding 4)" if n is not None
+                     and n >= RINGING else "" if n is None else
+                     "no ringing on contact: docs/teleoperation.md, finding 4"))
     for res, src, label in ((l4, "§7.3.1, Fig. 7.6", "4th-order"),
                             (l2, "§7.3.2, Fig. 7.8", "2nd-order")):
         if not res:
@@ -141,18 +150,16 @@ def claims(out_dir=OUT):
                      f"{n} extrema in the contact window (ringing ≥ {RINGING})",
                      "—" if n is None else "agrees" if n < RINGING else "differs",
                      f"the operator model does not reach the box in the {res['duration_s']:g} s"
-                     " run" + (": the 4th-order haptics are very viscous (the valve's "
-                               "fictitious damping reflected through Ψ⁻ᵀΨ⁻¹, finding 1)"
-                               if label == "4th-order" else "") if n is None else
+                     " run" if n is None else
                      "" if n < RINGING else
                      "the locked-system force rings: the designed dynamics are not met at "
-                     "contact (check the sampled law's stability, finding 1)"))
+                     "contact (docs/teleoperation.md, finding 4)"))
     sw = _load("rho_sweep", out_dir)
     if sw:
         def verdicts(case):
             return sorted({str(r.get("verdict")) for r in case["rows"]})
 
-        proved = {k: c for k, c in sw["cases"].items() if not c["sampled"]}
+        proved = {k: c for k, c in sw["cases"].items() if c["law"] == "continuous"}
         ok = all(set(verdicts(c)) <= {"passive"} for c in proved.values())
         desc = "; ".join(f"{k} ({len(c['rows'])} ρ in {min(c['rho']):.3g} … {max(c['rho']):.3g}, "
                          f"{c['duration_s']:g} s): {', '.join(verdicts(c))}"
@@ -162,15 +169,34 @@ def claims(out_dir=OUT):
                      "agrees" if ok else "differs",
                      "verdicts of `hydrojax.passivity` (base and step/2 runs)" if ok else
                      "see docs/passivity.md"))
-        impl = {k: c for k, c in sw["cases"].items() if c["sampled"]}
+        impl = {k: c for k, c in sw["cases"].items() if c["law"] == "sampled"}
         if impl:
             desc = "; ".join(f"{k}: {', '.join(verdicts(c))}" for k, c in impl.items())
             bad = any(set(verdicts(c)) - {"passive"} for c in impl.values())
             rows.append(("the 1 kHz sampled-data 2nd-order law, same test", "§7.3.2 (as run)",
                          "(not claimed)", desc, "—",
                          "holding the valve law over 1 ms leaves the z-rows of (5.32) "
-                         "unenforced between samples: the deficit grows with ρ while the loop "
-                         "still coordinates (docs/passivity.md)" if bad else ""))
+                         "unenforced between samples (docs/passivity.md)" if bad else ""))
+    sp = _load("sampled_passivity", out_dir)
+    if sp:
+        H = max(sp["horizons_s"])
+        rhos = ", ".join(f"{r:g}" for r in sp["rho"])
+        parts, notes = [], []
+        for kind, c in sp["controllers"].items():
+            vs = sorted({v["verdict"] for v in c["verdicts"][f"{H:g}"]})
+            parts.append(f"{kind}: {', '.join(vs)}")
+            d = c["deficit_J"]
+            restored = [r for r in sp["rates_hz"]
+                        if all(x is not None and x <= 1e-6 for x in d[f"{r:g}"])]
+            worst = {r: max(x for x in d[f"{r:g}"] if x is not None) for r in sp["rates_hz"]
+                     if any(x is not None for x in d[f"{r:g}"])}
+            at = ", ".join(f"{_g(v)} J at {r / 1000:g} kHz" for r, v in worst.items())
+            notes.append(f"{kind} deficit {at}"
+                         + (f" (passive from {min(restored) / 1000:g} kHz)" if restored else ""))
+        rows.append((f"the three 1 kHz sampled laws, {H:g} s digging, ρ ∈ {{{rhos}}}",
+                     "ch. 7 (as run)", "(theorems are continuous-time)", "; ".join(parts), "—",
+                     "largest energy created beyond the supply over one cycle: "
+                     + "; ".join(notes) + " (docs/passivity.md)"))
     return rows
 
 

@@ -1,5 +1,5 @@
-"""Figs. 7.5-7.6: 4th-order locked system (5.51)-(5.52), ρ = 12 and 18, run in continuous
-time (docs/teleoperation.md, finding 1).
+"""Figs. 7.5-7.6: 4th-order locked system (5.51)-(5.52), ρ = 12 and 18, the 1 kHz sampled
+law as the rig ran it.
 
 Digging task, perfect model; writes experiments/out/fig7_5_locked4.json, fig7_5.png and
 fig7_6.png.
@@ -11,7 +11,7 @@ import sys
 from experiments import _digging
 from experiments._common import OUT, log, write_json
 
-DURATION = 3.0  # the continuous-time law costs ~30 s per simulated second here
+DURATION = 12.0  # two digging cycles
 
 
 def main(duration=DURATION, out_dir=OUT):

@@ -24,7 +24,7 @@ RHO = np.linspace(1.0, 24.0, 12)
 CASES = (  # name, kind, model, sampled, duration (s), points
     ("locked2_sampled_perfect", "locked2", "perfect", True, 3.0, RHO),
     ("locked2_sampled_imperfect", "locked2", "imperfect", True, 3.0, RHO),
-    ("kinematic", "kinematic", "perfect", False, 3.0, RHO),
+    ("kinematic_continuous", "kinematic", "perfect", False, 3.0, RHO),
     ("locked2_continuous", "locked2", "perfect", False, 0.2, RHO[::2]),
 )
 
@@ -38,7 +38,7 @@ def main(out_dir=OUT, cases=CASES):
         ctrl = teleop.Controller(kind=kind, model=model, sampled=sampled)
         table = sweep.run(ctrl, design, duration, progress=True)
         result["cases"][name] = {"controller": kind, "model": model,
-                                 "sampled": not ctrl.continuous, "duration_s": duration,
+                                 "law": ctrl.law, "duration_s": duration,
                                  "rho": design.values[:, 0].tolist(), "rows": table.rows}
         result["figures"] += [os.path.basename(p) for p in plots.sweep_figures(
             table, design, out_dir, prefix=f"rho_sweep_{name}_sweep")]

@@ -38,13 +38,14 @@ def cmd_info(args):
     from hydrojax.params import default_params
     from hydrojax.plant_report import report
 
-    rep = report(default_params())
+    rep = {"reading": args.reading, **report(default_params(args.reading))}
     lines = [f"{k}: {v}" for k, v in rep.items()]
     _emit(args, rep, "\n".join(lines))
     return 0
 
 
-def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact"):
+def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampled=True,
+                reading=None, rig=None):
     """Simulate the digging task for each rho in one vmapped, jitted call."""
     import dataclasses
 
@@ -52,13 +53,11 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact"):
     import jax.numpy as jnp
 
     from hydrojax import teleop
-    from hydrojax.params import INCH
+    from hydrojax.params import DEFAULT_READING, INCH, default_params
 
-    # the 4th-order locked system's coupling mode (~1.7 kHz with these parameters) is beyond
-    # a 1 kHz (or 10 kHz) sampled loop: it runs in continuous time (docs/teleoperation.md)
-    ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative,
-                             sampled=(kind != "locked4"))
-    base = teleop.make_setup(ctrl, alpha=alpha_in * INCH)
+    ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative, sampled=sampled)
+    base = teleop.make_setup(ctrl, params=default_params(reading or DEFAULT_READING),
+                             alpha=alpha_in * INCH, rig=rig)
 
     def one(rho):
         s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
@@ -79,11 +78,16 @@ def cmd_simulate(args):
     from hydrojax import teleop
 
     t0 = time.perf_counter()
-    _log(args, f"simulating {args.controller} ({args.model} model), rho = {args.rho}, "
-               f"{args.duration} s of the {args.scenario} task ...")
-    _, runs = _run_teleop(args.controller, args.model, [args.rho], args.alpha, args.duration)
+    law = "continuous" if args.continuous else "sampled"
+    _log(args, f"simulating {args.controller} ({args.model} model, {law} law), rho = "
+               f"{args.rho}, {args.duration} s of the {args.scenario} task ...")
+    ctrl, runs = _run_teleop(args.controller, args.model, [args.rho], args.alpha,
+                             args.duration, sampled=not args.continuous,
+                             reading=args.reading, rig=_rig(args))
     rho, traj, setup = runs[0]
     summary = {"controller": args.controller, "model": args.model, "rho": rho,
+               "law": ctrl.law, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
+               "reading": args.reading, "rig": args.rig,
                **teleop.summary(traj, setup), "wall_s": time.perf_counter() - t0}
     if args.out:
         sig = teleop.signals(traj, setup)
@@ -147,7 +151,7 @@ def _verify_controller(args):
     from hydrojax import plots, teleop
     from hydrojax.passivity import ledger, verify
 
-    sampled = args.sampled if args.controller != "locked4" else False
+    sampled = not args.continuous
     ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
     setup = teleop.make_setup(ctrl, alpha=args.alpha * 0.0254)
     if args.valve_feedback != 1.0:
@@ -162,7 +166,8 @@ def _verify_controller(args):
     runs = [dict(r, **v.to_json()) for r, v in zip(rows, verdicts)]
     order = {"passive": 0, "numerical-leak": 1, "nearly-passive": 2, "violation": 3}
     worst = max(runs, key=lambda r: (order[r["verdict"]], -r["margin"]))
-    out = {"target": args.controller, "model": args.model, "sampled": sampled,
+    out = {"target": args.controller, "model": args.model, "law": ctrl.law,
+           "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT, "horizon_s": args.duration,
            "supply": args.supply, "verdict": worst["verdict"], "margin": worst["margin"],
            "margin_unit": "J", "ledger_residual": max(r["ledger_residual"] for r in runs),
            "witness": worst["witness"], "runs": runs}
@@ -200,7 +205,7 @@ def cmd_sweep(args):
     from hydrojax.params import INCH
 
     t0 = time.perf_counter()
-    sampled = args.controller != "locked4" and not args.continuous
+    sampled = not args.continuous
     ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
     setup = teleop.make_setup(ctrl, alpha=args.alpha * INCH)
     axes = dict([sweep.parse_axis("rho=" + args.rho)] + [sweep.parse_axis(g)
@@ -218,7 +223,7 @@ def cmd_sweep(args):
     table = sweep.run(ctrl, design, args.duration, setup=setup, chunk=args.chunk,
                       out=args.out, passivity=not args.no_passivity, devices=devices,
                       progress=not args.quiet, layout=args.layout)
-    out = {"controller": args.controller, "model": args.model, "sampled": sampled,
+    out = {"controller": args.controller, "model": args.model, "law": ctrl.law,
            "axes": list(design.names), "points": len(design), "batch": args.chunk,
            "layout": args.layout,
            "devices": nd, "processes": jax.process_count(), "rows": table.rows}
@@ -329,7 +334,17 @@ def cmd_fit(args):
     return 0
 
 
+def _rig(args):
+    if getattr(args, "rig", "ideal") == "ideal":
+        return None
+    from hydrojax import rig
+
+    return rig.thesis_rig()
+
+
 def build_parser():
+    from hydrojax.params import DEFAULT_READING, READINGS
+
     ap = argparse.ArgumentParser(prog="hydrojax", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     common = argparse.ArgumentParser(add_help=False)
@@ -349,6 +364,14 @@ def build_parser():
     s.add_argument("--scenario", default="digging", choices=["digging"])
     s.add_argument("--duration", type=float, default=12.0, help="simulated seconds")
     s.add_argument("--out", default=None, help="write the trajectory to this .npz")
+    s.add_argument("--continuous", action="store_true",
+                   help="the continuous-time law of the theorems (default: the 1 kHz sampled "
+                        "law, as the rig ran it)")
+    s.add_argument("--reading", default=DEFAULT_READING, choices=list(READINGS),
+                   help="reading of Table 3.2 (default: %(default)s; docs/modelling.md)")
+    s.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
+                   help="sensors and valve: ideal, or the rig's noise, quantisation and "
+                        "valve deadband (hydrojax.rig; default: %(default)s)")
     s.set_defaults(func=cmd_simulate)
 
     v = sub.add_parser("verify", parents=[common],
@@ -362,12 +385,14 @@ def build_parser():
     v.add_argument("--rho", type=float, nargs="+", default=[12.0],
                    help="power scaling(s) (W/W), verified in one vmapped batch")
     v.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
-    v.add_argument("--duration", type=float, default=1.0, help="simulated seconds")
+    v.add_argument("--duration", type=float, default=6.0,
+                   help="the verdict's horizon (s); default one digging cycle, after which "
+                        "the verdicts stop changing (docs/passivity.md)")
     v.add_argument("--supply", default="default", choices=["default", "2port"],
                    help="(3.25)/(5.10) (default) or the 2-port (5.26)")
-    v.add_argument("--sampled", action="store_true",
-                   help="verify the 1 kHz sampled-data implementation of a locked-system "
-                        "controller instead of the continuous-time design")
+    v.add_argument("--continuous", action="store_true",
+                   help="the continuous-time law of the theorems (default: the 1 kHz sampled "
+                        "law, as the rig ran it)")
     v.add_argument("--valve-feedback", type=float, default=1.0,
                    help="fraction of the valve's passifying feedback Gamma FL (1 = (3.17), "
                         "0 = unpassified (3.16): a deliberately broken controller)")
@@ -392,7 +417,8 @@ def build_parser():
     w.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
     w.add_argument("--duration", type=float, default=3.0, help="simulated seconds per point")
     w.add_argument("--continuous", action="store_true",
-                   help="locked-system laws in continuous time (default: sampled at 1 kHz)")
+                   help="the continuous-time law of the theorems (default: the 1 kHz sampled "
+                        "law, as the rig ran it)")
     w.add_argument("--chunk", type=int, default=256, help="points per batched call")
     w.add_argument("--layout", default="soa", choices=["soa", "array"],
                    help="batch layout: soa vectorises across points (faster for large "
@@ -436,6 +462,8 @@ def build_parser():
 
     i = sub.add_parser("info", parents=[common],
                        help="default parameters' physics: holding loads, valve bandwidth, modes")
+    i.add_argument("--reading", default=DEFAULT_READING, choices=list(READINGS),
+                   help="reading of Table 3.2 (default: %(default)s; docs/modelling.md)")
     i.set_defaults(func=cmd_info)
     return ap
 

@@ -10,10 +10,13 @@ window over the box's horizontal extent. The force along the cylinders is
 ``Fe = J^T (grad U + C p')`` (``J = dp/dx``), so ``x'^T Fe = dU/dt + p'^T C p' >= dU/dt``:
 the environment is passive (it stores U and dissipates), which the tests check.
 
-Operator. An impedance tracking a digging-cycle reference in joystick angles,
-``Tq = K_h (q_ref(t) - q) + B_h (q_ref'(t) - q')``: the human is the energy source of the
-task, not a prescribed torque, so Tq reacts to what the operator feels. ``q_ref`` is
-smooth (a sum of sinusoids), so every derivative the controllers need exists.
+Operator. An impedance tracking a digging-cycle reference in joystick angles, with the
+integral action of a human who learns to hold the load he feels,
+``Tq = K_h (q_ref(t) - q) + B_h (q_ref'(t) - q') + K_i int (q_ref - q) dt``: the human is the
+energy source of the task, not a prescribed torque, so Tq reacts to what the operator
+feels, and the integral (``TeleopState.op``) lets him reach the soil and the box whatever
+the controller reflects of the arm's weight. ``q_ref`` is smooth (a sum of sinusoids), so
+every derivative the controllers need exists.
 """
 
 import dataclasses
@@ -32,7 +35,17 @@ class Soil:
     """Ground line ``y_ground`` (m), soil stiffness ``k`` (N/m) and depth-scaled damping
     ``c`` (N s/m^2); the buried box: top ``y_box`` (m), horizontal extent
     ``[box_x0, box_x1]`` (m), stiffness ``k_box`` (N/m), damping ``c_box`` (N s/m^2),
-    and the smoothing ``width`` (m) of penetrations and window edges."""
+    and the smoothing ``width`` (m) of penetrations and window edges.
+
+    The box is the thesis's wooden box in sand (ch. 7): a plywood lid bedded on sand and
+    struck by the bucket's teeth. Its stiffness is the sand bedding's, a subgrade modulus
+    of 50-100 MN/m^3 for compacted sand over a ~0.015 m^2 loaded patch: ``k_box`` =
+    1e6 N/m. It is sharp on the scale of the sand grains and the wood's surface: the
+    contact builds up over ``width`` = 0.5 mm. Damping ``c_box``: about 10 % of critical
+    for the bucket's reflected mass at 1 mm of penetration. Its strength, the crushing
+    stress of plywood across the grain (5-10 MPa) under a tooth's ~4 cm^2, is 2-4 kN: the
+    model is elastic, so the experiments check that the contact force stays below that
+    (docs/teleoperation.md)."""
 
     y_ground: Any = -0.50
     k: Any = 3.0e3
@@ -40,9 +53,9 @@ class Soil:
     y_box: Any = -0.54
     box_x0: Any = 1.15
     box_x1: Any = 1.30
-    k_box: Any = 3.0e4
-    c_box: Any = 5.0e4
-    width: Any = 2e-3
+    k_box: Any = 1.0e6
+    c_box: Any = 2.0e6
+    width: Any = 5e-4
 
     def _validate(self):
         for n in ("k", "c", "k_box", "c_box"):
@@ -52,14 +65,16 @@ class Soil:
 
 @pytree_dataclass
 class Operator:
-    """Operator impedance ``K_h`` (N m/rad), ``B_h`` (N m s/rad) per joystick link and the
-    digging-cycle reference
+    """Operator impedance ``K_h`` (N m/rad), ``B_h`` (N m s/rad), integral gain ``K_i``
+    (N m/(rad s); ``K_h/K_i`` = 0.5 s, the time a human takes to settle onto a steady load)
+    per joystick link and the digging-cycle reference
     ``q_ref(t) = q_mean + a sin(2 pi t/T + phase1) + b sin(4 pi t/T + phase2)`` (rad, per
     link) with period ``T`` (s). The default cycle starts with the bucket in the air, digs
     about 6 cm into the soil, drags across the buried box and lifts out."""
 
     K_h: Any = (20.0, 20.0)
     B_h: Any = (0.5, 0.5)
+    K_i: Any = (40.0, 40.0)
     q_mean: Any = (5.0 / 5.0, 3.0 / 5.0)
     a: Any = (0.30, -0.35)
     b: Any = (0.05, 0.10)
@@ -68,7 +83,7 @@ class Operator:
     T: Any = 6.0
 
     def _validate(self):
-        for n in ("K_h", "B_h"):
+        for n in ("K_h", "B_h", "K_i"):
             check_field(self, n, low=0.0, strict=False, shape=(2,))
         check_field(self, "T", low=0.0, shape=())
 
@@ -186,10 +201,16 @@ def reference(t, op):
     return q, qd
 
 
-def operator_torque(q, qd, t, op):
-    """Tq (N m) of the operator impedance."""
+def operator_torque(q, qd, t, op, integral=0.0):
+    """Tq (N m) of the operator: impedance plus ``K_i`` times ``integral``, the integrated
+    tracking error ``int (q_ref - q) dt`` (rad s)."""
     qr, qrd = reference(t, op)
-    return op.K_h * (qr - q) + op.B_h * (qrd - qd)
+    return op.K_h * (qr - q) + op.B_h * (qrd - qd) + jnp.asarray(op.K_i) * integral
+
+
+def operator_rate(q, t, op):
+    """d/dt of the operator's integrated tracking error."""
+    return reference(t, op)[0] - q
 
 
 DEFAULT_ALPHA = 5.0 * INCH  # m/rad, chapter 7

@@ -422,14 +422,35 @@ TABLE_3_2 = {
     "lengths_in": (46.0, 28.0, 17.0),
 }
 
+#: Named readings of Table 3.2: the scale applied to every inertial, gravitational and
+#: frictional entry (psi, phi, delta) after the US-customary conversion. One factor for all
+#: three because they were identified together by one regression on one measured torque
+#: (Fig. 3.7), so the table's unknown unit is a single factor; ratios such as psi/phi
+#: (a length: 0.86 m for the boom) and friction/gravity do not depend on it.
+#: ``"literal"``: the printed numbers, a ~5 kg (stick) / ~1 kg (bucket) arm at the
+#: cylinders. ``"calibrated"`` (default): x100, chosen against the thesis's anchors
+#: (holding pressures a transducer resolves, the 4th-order law stable when sampled at
+#: 1 kHz, the kinematic controller's stick error near 0.5 in) and the link masses a 44-in
+#: steel arm has (docs/modelling.md, "Reading Table 3.2").
+READINGS = {"literal": 1.0, "calibrated": 100.0}
+DEFAULT_READING = "calibrated"
 
-def default_backhoe() -> BackhoeParams:
+
+def check_reading(reading, where="reading"):
+    if reading not in READINGS:
+        raise ValueError(f"{where}: expected one of {tuple(READINGS)}, got {reading!r}")
+    return READINGS[reading]
+
+
+def default_backhoe(reading: str = DEFAULT_READING) -> BackhoeParams:
+    """Table 3.2 in SI under the named ``reading`` (``READINGS``)."""
+    k = check_reading(reading, "default_backhoe: reading")
     d = TABLE_3_2["delta"]
     return BackhoeParams(
-        phi=np.asarray(TABLE_3_2["phi"]) * LBF,  # lbf s^2 -> kg m
-        psi=np.asarray(TABLE_3_2["psi"]) * LBF_IN,  # lbf in s^2 -> kg m^2
-        coulomb=-np.asarray(d[0::2]) * LBF_IN,  # lbf in -> N m, magnitude
-        viscous=np.asarray(d[1::2]) * LBF_IN,  # lbf in s -> N m s
+        phi=np.asarray(TABLE_3_2["phi"]) * LBF * k,  # lbf s^2 -> kg m
+        psi=np.asarray(TABLE_3_2["psi"]) * LBF_IN * k,  # lbf in s^2 -> kg m^2
+        coulomb=-np.asarray(d[0::2]) * LBF_IN * k,  # lbf in -> N m, magnitude
+        viscous=np.asarray(d[1::2]) * LBF_IN * k,  # lbf in s -> N m s
         lengths=in_to_m(TABLE_3_2["lengths_in"]),
         moment_arm=in_to_m([6.0, 5.0, 3.5]),
         theta0=np.array([0.0, -2.4, -2.0]),
@@ -438,13 +459,16 @@ def default_backhoe() -> BackhoeParams:
     )
 
 
-def default_params() -> Params:
-    """Tables 3.1-3.2 with the documented decisions, for the boom-locked 2-DOF slave."""
+def default_params(reading: str = DEFAULT_READING) -> Params:
+    """Tables 3.1-3.2 with the documented decisions, for the boom-locked 2-DOF slave.
+
+    ``reading`` names the reading of Table 3.2 (``READINGS``): ``"calibrated"`` (default,
+    the thesis's backhoe at its real scale) or ``"literal"`` (the printed numbers)."""
     return Params(
         joystick=JoystickParams(),
         valve=default_valve(),
         actuator=default_actuator(),
-        backhoe=default_backhoe(),
+        backhoe=default_backhoe(reading),
         smoothing=Smoothing(),
     )
 

@@ -9,19 +9,19 @@ true parameters in the controller; ``model="imperfect"`` uses ``estimate`` (its 
 pytree, so mismatch can be swept) and the robust terms. ``derivative="exact"`` takes the
 time derivatives of the controller's signals as Lie derivatives along the true closed loop
 (a perfect differentiator of the measured signals; the formulas use the estimates);
-``sampled=True`` runs the laws as a sampled-data controller at the 1 kHz sample
-rate, inputs held over the sample, as the xPC target did; ``sampled=False`` evaluates them
-at every integrator stage (the continuous-time design, for verification; ~24x the cost).
-The default (``sampled=None``) is True except for ``locked4``, whose sampled loop diverges
-within 0.3 s with this plant (docs/teleoperation.md, finding 1), so it runs continuous;
-with ``derivative="fd"`` (which needs a sample rate) it is True for every kind.
+``sampled=True`` (the default, chapter 7 as the rig ran it) runs every law as a
+sampled-data controller at the 1 kHz sample rate, its outputs (Fq, Fx and the kinematic
+controller's flywheel torque) held over the sample, as the xPC target did;
+``sampled=False`` evaluates them at every integrator stage (the continuous-time design of
+the theorems, for verification; ~24x the cost).
 ``load`` (kinematic controller only): ``"model"`` designs on the kinematic model's FL = Fe
 (4.8), ``"measured"`` feeds it the FL of the pressures.
 ``derivative="fd"`` replaces the exact Lie derivatives by first-order-filtered backward
 differences (time constant ``fd_tau``), as a real-time implementation would.
 
-State ``TeleopState(q, qd, slave, fly, ledger)``: ``fly`` is the kinematic controller's
-flywheel rate (unused otherwise); ``ledger`` integrates, in the same scan as the dynamics,
+State ``TeleopState(q, qd, slave, fly, ledger, op)``: ``fly`` is the kinematic controller's
+flywheel rate (unused otherwise); ``op`` the operator's integrated tracking error
+(``environment.Operator``); ``ledger`` integrates, in the same scan as the dynamics,
 the powers named in ``LEDGER``: every supply rate of the thesis (ports (3.25)/(5.26),
 locked (5.10), controller (3.27), joystick, valve (3.13), actuator (3.19), backhoe (3.24)),
 the dissipation of each lossy element, and the energy in through each port
@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from hydrojax import environment, integrate, linalg, smooth, soa
+from hydrojax import rig as rig_
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
 from hydrojax.params import Params, default_params, pytree_dataclass
@@ -65,6 +66,7 @@ class TeleopState(NamedTuple):
     slave: slave.SlaveState
     fly: jax.Array
     ledger: jax.Array
+    op: jax.Array  # the operator's integrated tracking error (environment.Operator.K_i)
 
 
 @pytree_dataclass
@@ -86,7 +88,7 @@ def ports_scenario(Tq=(0.0, 0.0), Fe=(0.0, 0.0)) -> Scenario:
     and Fe (N) entering as the forcing's biases (certificates, linearisation)."""
     f = dataclasses.replace(environment.Forcing.band_limited([]), Tq_bias=jnp.asarray(Tq),
                             Fe_bias=jnp.asarray(Fe))
-    return Scenario(environment.Operator(K_h=(0.0, 0.0), B_h=(0.0, 0.0)),
+    return Scenario(environment.Operator(K_h=(0.0, 0.0), B_h=(0.0, 0.0), K_i=(0.0, 0.0)),
                     environment.Soil(k=0.0, c=0.0, k_box=0.0, c_box=0.0), f)
 
 
@@ -97,14 +99,12 @@ class Controller:
     kind: str = "locked2"
     model: str = "perfect"
     derivative: str = "exact"
-    sampled: bool | None = None  # None: True, except locked4 (finding 1; module docstring)
+    sampled: bool = True  # the 1 kHz sampled-data law; False: the continuous-time design
     load: str = "model"
 
     def __post_init__(self):
-        if self.sampled is None:
-            object.__setattr__(self, "sampled", self.kind != "locked4" or self.derivative == "fd")
-        elif not isinstance(self.sampled, bool):
-            raise ValueError(f"Controller.sampled: expected True, False or None, got "
+        if not isinstance(self.sampled, bool):
+            raise ValueError(f"Controller.sampled: expected True or False, got "
                              f"{self.sampled!r}")
         if self.kind not in KINDS:
             raise ValueError(f"Controller.kind: expected one of {KINDS}, got {self.kind!r}")
@@ -126,9 +126,12 @@ class Controller:
 
     @property
     def continuous(self):
-        """Laws evaluated at every integrator stage (the kinematic controller's flywheel is
-        part of the continuous state, so it is always continuous)."""
-        return self.kind == "kinematic" or not self.sampled
+        """Laws evaluated at every integrator stage (the continuous-time design)."""
+        return not self.sampled
+
+    @property
+    def law(self):
+        return "continuous" if self.continuous else "sampled"
 
     @property
     def order(self):
@@ -136,12 +139,14 @@ class Controller:
 
 
 class Setup(NamedTuple):
-    """Everything traced: true plant, controller estimates, gains, scenario."""
+    """Everything traced: true plant, controller estimates, gains, scenario, and the rig's
+    sensors and valve deadband (``hydrojax.rig.Rig``; None: ideal sensors)."""
 
     params: Params
     estimate: Params
     gains: Any
     scenario: Scenario
+    rig: Any = None
 
 
 # --- plant ------------------------------------------------------------------------------
@@ -149,18 +154,20 @@ class Setup(NamedTuple):
 
 def exogenous(X, t, p, scen):
     """Operator torque Tq and environment force Fe (true models, plus the forcing)."""
-    Tq = environment.operator_torque(X.q, X.qd, t, scen.operator) + scen.forcing.torque(t)
+    Tq = (environment.operator_torque(X.q, X.qd, t, scen.operator, X.op)
+          + scen.forcing.torque(t))
     Fe = (environment.force(X.slave.x, X.slave.xd, scen.soil, p.backhoe)
           + scen.forcing.force(t))
     return Tq, Fe
 
 
-def plant_rate(X, Fq, Fx, Tq, Fe, p):
-    """d/dt of the joystick and slave parts of X (fly and ledger rates left 0)."""
+def plant_rate(X, t, Fq, Fx, Tq, Fe, p, scen):
+    """d/dt of the joystick, slave and operator parts of X (fly and ledger rates left 0)."""
     qdd = joystick.acceleration(X.q, X.qd, Fq, Tq, p.joystick)
     srate = slave.vector_field(X.slave, Fx, Fe, p)
     z = jnp.zeros_like(X.fly)
-    return TeleopState(X.qd, qdd, srate, z, jnp.zeros_like(X.ledger))
+    return TeleopState(X.qd, qdd, srate, z, jnp.zeros_like(X.ledger),
+                       environment.operator_rate(X.q, t, scen.operator))
 
 
 # --- controllers --------------------------------------------------------------------------
@@ -184,7 +191,7 @@ def _rate0(X, t, setup, Fq):
     perfect differentiator; the ``fd`` implementation approximates it), while the formulas
     use the estimates."""
     Tq, Fe = exogenous(X, t, setup.params, setup.scenario)
-    return plant_rate(X, Fq, jnp.zeros(2), Tq, Fe, setup.params)
+    return plant_rate(X, t, Fq, jnp.zeros(2), Tq, Fe, setup.params, setup.scenario)
 
 
 def _with_lie(fn, X, t, setup):
@@ -278,20 +285,29 @@ def _powers(X, t, Fq, Fx, Tq, Fe, setup):
     ])
 
 
+def control(X, t, controller, setup):
+    """The controller's outputs at (X, t): ``(Fq, Fx, fly_acc)``, the joystick torque, the
+    valve command and the kinematic controller's flywheel acceleration ``Ff/Mf`` (4.2)
+    (zero for the locked-system controllers), with exact Lie derivatives."""
+    if controller.kind == "kinematic":
+        Fq, Fx, info = kinematic_law(X, t, setup, controller.load)
+        return Fq, Fx, info["Ff"] / jnp.asarray(setup.gains.Mf)
+    Fq, Fx, _ = bondgraph_exact(X, t, setup, controller.order)
+    return Fq, Fx, jnp.zeros_like(X.fly)
+
+
 def field(t, X, u, ctx):
-    """The closed-loop vector field; u = held (Fq, Fx) for the sampled-data controller."""
+    """The closed-loop vector field; ``u`` = the sampled-data controller's outputs
+    ``(Fq, Fx, fly_acc)`` held over the sample (None: the continuous-time law)."""
     controller, setup = ctx
     p = setup.params
     Tq, Fe = exogenous(X, t, p, setup.scenario)
-    ffly = jnp.zeros_like(X.fly)
-    if u is not None:
-        Fq, Fx = u
-    elif controller.kind == "kinematic":
-        Fq, Fx, info = kinematic_law(X, t, setup, controller.load)
-        ffly = info["Ff"] / jnp.asarray(setup.gains.Mf)
-    else:
-        Fq, Fx, _ = bondgraph_exact(X, t, setup, controller.order)
-    r = plant_rate(X, Fq, Fx, Tq, Fe, p)
+    Fq, Fx, ffly = control(X, t, controller, setup) if u is None else u
+    if setup.rig is not None:  # the deadband acts on the valve command U = (Fx - Gamma FL)/Omega12
+        v = p.valve
+        fb = v.feedback * v.Gamma * slave.load_force(X.slave, p)
+        Fx = fb + v.Omega12 * rig_.deadband((Fx - fb) / v.Omega12, setup.rig)
+    r = plant_rate(X, t, Fq, Fx, Tq, Fe, p, setup.scenario)
     return r._replace(fly=ffly, ledger=_powers(X, t, Fq, Fx, Tq, Fe, setup))
 
 
@@ -328,7 +344,7 @@ def fd_control(X, t, c, setup, order, dt, tau):
     v = est.valve
     Fx = (-v.Gamma * (z1 - parts["FL"]) - v.Omega1 * w - dw
           - v.Gamma / v.KQ * g.gx * smooth.sign(z, g.width))
-    return (parts["Fq"], Fx), FDState(gD, dgD, w, dw, jnp.ones((), bool))
+    return (parts["Fq"], Fx, jnp.zeros(2)), FDState(gD, dgD, w, dw, jnp.ones((), bool))
 
 
 # --- set-up and simulation ---------------------------------------------------------------------
@@ -346,7 +362,7 @@ def initial_state(setup, E0=(0.0, 0.0), t0=0.0):
     z = jnp.zeros(2)
     s0 = slave.SlaveState(x0, z, P1, P2, z)
     fly = kinematic.initial_flywheel_rate(g) if isinstance(g, kinematic.KinematicGains) else z
-    return TeleopState(q0, z, s0, fly, jnp.zeros(len(LEDGER)))
+    return TeleopState(q0, z, s0, fly, jnp.zeros(len(LEDGER)), z)
 
 
 def default_gains(kind):
@@ -354,10 +370,12 @@ def default_gains(kind):
 
 
 def make_setup(controller=None, params=None, estimate=None, gains=None, scenario=None,
-               rho=None, alpha=None):
+               rho=None, alpha=None, rig=None):
     """A ``Setup`` with defaults: Tables 3.1-3.2 plant, the controller kind's default gains,
-    the digging task; the estimate is the plant itself for ``model="perfect"`` and
-    ``mismatched_estimate(params)`` for ``"imperfect"`` unless given."""
+    the digging task, ideal sensors; the estimate is the plant itself for
+    ``model="perfect"`` and ``mismatched_estimate(params)`` for ``"imperfect"`` unless given.
+    ``rig``: a ``hydrojax.rig.Rig`` (``rig.thesis_rig()``) for the sampled law's sensors and
+    the valve's deadband."""
     controller = controller or Controller()
     params = params or default_params()
     gains = gains or default_gains(controller.kind)
@@ -369,7 +387,7 @@ def make_setup(controller=None, params=None, estimate=None, gains=None, scenario
         estimate = params
     elif estimate is None:
         estimate = mismatched_estimate(params)
-    return Setup(params, estimate, gains, scenario or digging())
+    return Setup(params, estimate, gains, scenario or digging(), rig)
 
 
 def mismatched_estimate(params, inertia=0.9, volume=1.0, flow=1.0, friction=0.8):
@@ -402,12 +420,18 @@ def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
     def body(carry, k):
         X, c = carry
         t = t0 + k * dt
+        Xm, seen = X, setup
+        if setup.rig is not None and not controller.continuous:
+            Xm, dTq = rig_.measure(X, k, setup.rig, dt)
+            f = setup.scenario.forcing
+            seen = setup._replace(scenario=dataclasses.replace(
+                setup.scenario, forcing=dataclasses.replace(f, Tq_bias=f.Tq_bias + dTq)))
         if controller.continuous:
             u = None
         elif controller.derivative == "fd":
-            u, c = fd_control(X, t, c, setup, controller.order, dt, fd_tau)
+            u, c = fd_control(Xm, t, c, seen, controller.order, dt, fd_tau)
         else:  # exact Lie derivatives at the sample instant, held over the sample
-            u = bondgraph_exact(X, t, setup, controller.order)[:2]
+            u = control(Xm, t, controller, seen)
         X = integrate.advance(field, t, X, u, ctx, dt, substeps, checkpoint, stage_loop)
         return (X, c), X
 
@@ -496,11 +520,7 @@ def haptic_torque(traj, controller, setup):
     if controller.derivative == "fd" and controller.kind != "kinematic":
         raise ValueError("teleop.haptic_torque: controller.derivative='fd': the filtered "
                          "differences are not logged; use derivative='exact'")
-    if controller.kind == "kinematic":
-        fn = lambda X, t: kinematic_law(X, t, setup, controller.load)[0]  # noqa: E731
-    else:
-        fn = lambda X, t: bondgraph_exact(X, t, setup, controller.order)[0]  # noqa: E731
-    return jax.vmap(fn)(traj.y, traj.t)
+    return jax.vmap(lambda X, t: control(X, t, controller, setup)[0])(traj.y, traj.t)
 
 
 @jax.jit

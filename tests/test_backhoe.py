@@ -34,7 +34,8 @@ def test_mdot_minus_2c_is_skew_in_stroke_coordinates(params, rng, dof):
         return Md - 2 * backhoe.coriolis_matrix(x, xd, p)
 
     Nm = jax.vmap(n_matrix)(x, xd)
-    assert float(jnp.max(jnp.abs(Nm + jnp.swapaxes(Nm, 1, 2)))) < 1e-12
+    assert float(jnp.max(jnp.abs(Nm + jnp.swapaxes(Nm, 1, 2)))) < 1e-14 * float(
+        jnp.max(jnp.abs(Nm)))
     assert float(jnp.max(jnp.abs(Nm))) > 1e-3
 
 

@@ -28,17 +28,25 @@ def test_simulate_json_contract(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     for key in ("controller", "model", "rho", "duration_s", "steps", "finite",
                 "max_abs_coordination_error_in", "rms_coordination_error_in",
-                "supply_integral_min", "initial_storage", "wall_s"):
+                "supply_integral_min", "initial_storage", "wall_s", "law", "sample_hz",
+                "reading"):
         assert key in out, key
     assert out["steps"] == 500 and len(out["max_abs_coordination_error_in"]) == 2
+    assert out["law"] == "sampled" and out["sample_hz"] == 1000.0
+    assert out["reading"] == "calibrated" and out["rig"] == "ideal"
     data = np.load(npz, allow_pickle=False)
     assert data["x"].shape == (501, 2)
 
 
-def test_info_json(capsys):
+def test_info_json_for_each_reading(capsys):
     assert main(["info", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert {"modes_hz", "valve_bandwidth_hz", "gravity_fraction_of_stall"} <= set(rep)
+    # [plant]'s anchor: a 1 psi transducer resolves the stick's holding pressure
+    assert rep["reading"] == "calibrated" and rep["holding_pressure_psi"][0] >= 5.0
+    assert main(["info", "--json", "--reading", "literal"]) == 0
+    lit = json.loads(capsys.readouterr().out)
+    assert lit["reading"] == "literal" and lit["holding_pressure_psi"][0] < 1.0
 
 
 @pytest.mark.parametrize("argv,field", [

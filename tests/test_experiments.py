@@ -36,9 +36,10 @@ def test_ringing_tells_a_ringing_force_from_a_step_and_an_impact_spike():
 
 
 def test_haptic_torque_is_the_torque_that_drove_the_joystick():
-    """(3.1) along a logged kinematic run: q'' by central differences equals the joystick's
-    acceleration under the recomputed Fq (to 1 %, O(dt^2), after the first 50 ms of start-up
-    transient), and not without it."""
+    """(3.1) along a logged run of the 1 kHz sampled kinematic law: over each sample the
+    change of q' equals the joystick's acceleration under the recomputed Fq, held from the
+    sample instant (trapezoid over the sample, to 1 %, O(dt^2), after the first 50 ms of
+    start-up transient), and not without it."""
     ctrl = teleop.Controller(kind="kinematic")
     s = teleop.make_setup(ctrl)
     tr = jax.jit(lambda s: teleop.simulate(ctrl, s, 0.4))(s)
@@ -46,11 +47,13 @@ def test_haptic_torque_is_the_torque_that_drove_the_joystick():
     Tq = np.asarray(teleop.signals(tr, s)["Tq"])
     qd = np.asarray(tr.y.qd)
     dt = float(tr.t[1] - tr.t[0])
-    fd = (qd[2:] - qd[:-2]) / (2 * dt)
+    fd = (qd[1:] - qd[:-1]) / dt
+    a = jax.jit(jax.vmap(lambda q, v, f, T: joystick.acceleration(q, v, f, T,
+                                                                  s.params.joystick)))
 
-    def acc(F):
-        return np.asarray(jax.jit(jax.vmap(lambda q, v, f, T: joystick.acceleration(
-            q, v, f, T, s.params.joystick)))(tr.y.q[1:-1], tr.y.qd[1:-1], F[1:-1], Tq[1:-1]))
+    def acc(F):  # the sample's Fq at both ends of the sample
+        return 0.5 * (np.asarray(a(tr.y.q[:-1], tr.y.qd[:-1], F[:-1], Tq[:-1]))
+                      + np.asarray(a(tr.y.q[1:], tr.y.qd[1:], F[:-1], Tq[1:])))
 
     k = slice(50, None)
     scale = np.max(np.abs(fd[k]))
@@ -69,14 +72,17 @@ def test_digging_experiment_writes_its_json_and_figures(tmp_path):
     for r in res["runs"]:
         assert r["finite"] and len(r["series_100hz"]["t"]) == 31
         assert all(np.isfinite(r["max_abs_coordination_error_in"]))
-    # the box is raised so that every controller can strike it
-    sc = _digging.scenario()
-    assert float(sc.soil.y_ground - sc.soil.y_box) == pytest.approx(0.002)
+    # the default task: the box 40 mm under the ground, which every controller reaches
+    assert res["box_top_below_ground_m"] == pytest.approx(0.04)
+    assert all("box_spring_force_peak_N" in r for r in res["runs"])
 
 
 def _fake(out, **runs):
     os.makedirs(out, exist_ok=True)
+    errors = {}
     for name, (E, lf_scale, extrema, T) in runs.items():
+        kind = name.split("_")[1]
+        errors[{"3": "kinematic", "5": "locked4", "7": "locked2"}[kind[0]]] = E
         t = np.arange(0, T + 1e-9, 0.01)
         run = {"max_abs_coordination_error_in": [E, E / 2], "haptic_extrema": [extrema, 1],
                "locked_force_extrema": [extrema, 1],
@@ -84,6 +90,11 @@ def _fake(out, **runs):
                    [np.sin(t), np.cos(t)], 1)).tolist()}}
         with open(os.path.join(out, f"{name}.json"), "w") as f:
             json.dump({"duration_s": T, "runs": [run, run]}, f)
+    rig = {"thesis_in": {"kinematic": 0.5, "locked4": 0.1, "locked2": 0.01}, "controllers": {
+        k: {c: {"max_abs_coordination_error_in": [E, E / 2]} for c in ("ideal", "rig")}
+        for k, E in errors.items()}}
+    with open(os.path.join(out, "rig_errors.json"), "w") as f:
+        json.dump(rig, f)
 
 
 def test_claim_verdicts_follow_the_numbers(tmp_path):
@@ -186,3 +197,37 @@ def test_layout_benchmark_versions_compute_the_same_trajectory():
     sc = jnp.stack(jax.vmap(bl.run("scalars", 7))(p), axis=1).reshape(3, 2, 2)
     np.testing.assert_allclose(sc, arr, rtol=1e-12)
     assert not np.allclose(arr, 0.3)  # it moved
+
+
+@pytest.mark.slow
+def test_contact_rings_the_kinematic_haptics_only():
+    """Figs. 7.4, 7.6, 7.8 (docs/teleoperation.md, finding 4): when the bucket strikes the
+    wooden box, the 1 kHz sampled kinematic law's haptic torque rings (>= claims.RINGING
+    extrema in the contact window, near the 500 Hz Nyquist frequency), the same law in
+    continuous time does not, and the 2nd-order locked law's locked-system force does not."""
+    def count(kind, sampled, key, duration):
+        c = teleop.Controller(kind=kind, sampled=sampled)
+        s = teleop.make_setup(c, alpha=_digging.ALPHA, scenario=_digging.scenario())
+
+        def one(s):
+            tr = teleop.simulate(c, s, duration)
+            return tr, {**teleop.signals(tr, s), "Fq": teleop.haptic_torque(tr, c, s)}
+
+        tr, sig = jax.jit(one)(s)
+        on = _digging.contact_onsets(tr, s)
+        assert len(on) > 0, (kind, sampled)  # the operator reaches the box
+        f = np.asarray(sig[key])
+        t = np.asarray(tr.t)
+        n = max(_digging.ringing(t, f, on))
+        spec = 0.0
+        if sampled and kind == "kinematic":  # where the ringing sits in frequency
+            w = (t >= on[0]) & (t <= on[0] + 0.5)
+            x = f[w, 1] - f[w, 1].mean()
+            X = np.abs(np.fft.rfft(x * np.hanning(x.size)))
+            spec = np.fft.rfftfreq(x.size, float(t[1] - t[0]))[np.argmax(X[1:]) + 1]
+        return n, spec
+
+    n, hz = count("kinematic", True, "Fq", 3.9)
+    assert n >= claims.RINGING and hz > 400.0, (n, hz)
+    assert count("kinematic", False, "Fq", 3.9)[0] < claims.RINGING
+    assert count("locked2", True, "locked_force", 5.4)[0] < claims.RINGING

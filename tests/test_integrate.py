@@ -62,19 +62,26 @@ def test_stage_loop_is_the_same_rk4_step(params):
 
 
 def test_fourth_order_convergence_on_the_hydraulic_slave(params):
-    """Against a 256-substep reference: order 4 once |lambda| h < ~0.5 (8+ substeps for the
-    648 Hz mode). Measured relative errors (velocity/pressure fields dominate): 9e-4 at 8,
-    6e-5 at 16, 4e-6 at 32 substeps; strokes 1e-7 at 8."""
+    """Against a 512-substep reference: order 4 on the slave (relative errors over every
+    field, docs/modelling.md "Sub-steps"). The default 1 mV smoothing of sgn(xv) is crossed
+    in a few microseconds when the spool reverses, which makes the error irregular until the
+    step resolves it (16 -> 32 substeps gains only 1.4x); with a 50 mV band the order is 4.0
+    from 4 substeps on. At the default band and substeps the error is below 1e-6 anyway."""
     n = 200
-    ref = _run(params, n, 256)
+    wide = dataclasses.replace(params, smoothing=dataclasses.replace(params.smoothing, xv=0.05))
+    ref = _run(wide, n, 512)
     errs = []
-    subs = (8, 16, 32, 64)
+    subs = (4, 8, 16, 32)
     for sub in subs:
-        tr = _run(params, n, sub)
+        tr = _run(wide, n, sub)
         errs.append(max(float(jnp.max(jnp.abs(a - b) / (jnp.max(jnp.abs(b)) + 1e-30)))
                         for a, b in zip(tr.y, ref.y)))
     rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(rates > 3.7) and np.all(rates < 4.3), (errs, rates)
+    ref = _run(params, n, 512)
+    default = _run(params, n, integrate.SUBSTEPS)
+    assert max(float(jnp.max(jnp.abs(a - b) / (jnp.max(jnp.abs(b)) + 1e-30)))
+               for a, b in zip(default.y, ref.y)) < 1e-6
     strokes = float(jnp.max(jnp.abs(_run(params, n, integrate.SUBSTEPS).y.x - ref.y.x)))
     assert strokes < 1e-6 * float(jnp.max(jnp.abs(ref.y.x)))
 

@@ -53,14 +53,15 @@ def test_is_passive_on_textbook_systems():
 def test_kinematic_closed_loop_is_not_locally_passive(params):
     """Kinematic controller (ch. 4), g = 0, no friction: initial_state is an exact
     equilibrium; the flywheel decouples at linear order (its rows and columns of A are 0)
-    and the rest is not passive: a lightly unstable hydraulic mode, He G(jw) < 0. The
+    and the rest is stable (on the calibrated arm; the literal reading's light arm has a
+    lightly unstable hydraulic mode, +4.9 s^-1) but not passive: He G(jw) < 0. The
     nonlinear loop is passive only with the flywheel's energy in the storage."""
     c = teleop.Controller(kind="kinematic", sampled=False)
     lin = lti.linearize(c, teleop.make_setup(c, params=_no_gravity_no_friction(params)))
     assert max(lin.residual.values()) == 0.0
     fly = slice(lin.A.shape[0] - 2, None)
     assert np.abs(lin.A[fly]).max() < 1e-12 and np.abs(lin.A[:, fly]).max() < 1e-12
-    assert np.linalg.eigvals(lin.A).real.max() > 1.0  # s^-1
+    assert np.linalg.eigvals(lin.A).real.max() < 1e-6  # s^-1: marginal integrators only
     assert not lti.is_passive(lin.A, lin.B, lin.C, lin.D)
     assert lti.positive_real_margin(lin.A, lin.B, lin.C, lin.D)[0] < -1e-3
     r = lti.passivity_lmi(lin.A, lin.B, lin.C, lin.D)

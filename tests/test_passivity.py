@@ -90,7 +90,9 @@ def test_adversary_finds_the_unpassified_valve_and_not_the_passified_one():
 
 
 def test_energy_ledger_closes_and_ports_add_up():
-    c = teleop.Controller(kind="kinematic")
+    # the continuous-time law: its controller is lossless against the flywheel, so every
+    # block's closure is integration error (the sampled law's is not: sampled_passivity)
+    c = teleop.Controller(kind="kinematic", sampled=False)
     s = teleop.make_setup(c)
     tr = jax.jit(lambda s: teleop.simulate(c, s, 1.0))(s)
     L = ledger.energy_ledger(tr, c, s)
@@ -109,7 +111,7 @@ def test_energy_ledger_closes_and_ports_add_up():
 def test_broken_controller_shows_in_the_valve_closure():
     """Without the passifying feedback the valve's closure residual is the pump's power,
     not integration error: the ledger locates the slip in the valve."""
-    c = teleop.Controller(kind="kinematic")
+    c = teleop.Controller(kind="kinematic", sampled=False)
     s = adversary.broken(teleop.make_setup(c))
     tr = jax.jit(lambda s: teleop.simulate(c, s, 0.5))(s)
     L = ledger.energy_ledger(tr, c, s)
@@ -133,7 +135,9 @@ RHOS = [6.0, 12.0, 18.0]
 
 @pytest.mark.slow
 def test_passified_closed_loop_is_passive_for_every_rho():
-    c = teleop.Controller(kind="kinematic")
+    # the continuous-time design whose passivity theorem 1 proves (the 1 kHz sampled law's
+    # verdicts: experiments/sampled_passivity.py, docs/passivity.md)
+    c = teleop.Controller(kind="kinematic", sampled=False)
     vs, rows = verify.closed_loop(c, teleop.make_setup(c), RHOS, 1.0)
     assert [v.verdict for v in vs] == ["passive"] * len(RHOS), vs
     assert all(r["ledger_residual"] < 1e-10 for r in rows)
@@ -172,7 +176,7 @@ def test_imperfect_model_is_nearly_passive_with_delta_shrinking():
 def test_adversary_breaks_the_broken_controller_only():
     """Same budget for both: the controller without the valve's passifying feedback is
     driven into a dissipation-inequality violation; the passified loop is not."""
-    c = teleop.Controller(kind="kinematic")
+    c = teleop.Controller(kind="kinematic", sampled=False)
     s = teleop.make_setup(c)
     kw = dict(steps=1, restarts=6, duration=0.3, objective="dissipation", seed=0)
     bad = adversary.adversary((c, adversary.broken(s)), **kw)
@@ -187,7 +191,7 @@ def test_unpassified_valve_in_the_loop_is_a_violation_for_every_rho():
     steady 300 N environment force: the pump's power KQ xv FL is a real, growing deficit
     (not integration error), with a witness; the passified loop under the same forces is
     passive."""
-    c = teleop.Controller(kind="kinematic")
+    c = teleop.Controller(kind="kinematic", sampled=False)
     s = teleop.make_setup(c)
     s = s._replace(scenario=teleop.ports_scenario((0.5, 0.5), (300.0, 300.0)))
     bad, _ = verify.closed_loop(c, adversary.broken(s), RHOS, 0.3)

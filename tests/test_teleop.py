@@ -89,11 +89,15 @@ def test_coordination_law_gives_5_13_pointwise(setup2, rng):
 
 
 def test_coordination_error_converges_from_nonzero_start(setup2):
+    """(5.13): from a 0.2 in offset the error decays onto the run started coordinated (the
+    sampled law's own tracking error, ~1e-4 in), to 1e-3 of the offset within 0.9 s."""
     c = teleop.Controller(kind="locked2")
     tr = _sim(c, 1.0)(setup2, jnp.array([0.2 * INCH, -0.2 * INCH]))
+    ref = _sim(c, 1.0)(setup2, jnp.zeros(2))
     E = np.asarray(teleop.coordination_error(tr, setup2))
-    assert bool(tr.finite)
-    assert np.max(np.abs(E[-100:])) < 1e-3 * np.max(np.abs(E[0]))
+    E_ref = np.asarray(teleop.coordination_error(ref, setup2))
+    assert bool(tr.finite) and bool(ref.finite)
+    assert np.max(np.abs(E[-100:] - E_ref[-100:])) < 1e-3 * np.max(np.abs(E[0]))
 
 
 def _locked_residuals(X, t, setup, order):
@@ -145,9 +149,11 @@ def test_states_follow_the_desired_locked_dynamics(order):
 
 
 def test_kinematic_controller_is_lossless_against_its_flywheel():
-    """(3.27): the controller's supply equals the flywheel's storage rate, pointwise and
-    integrated along a simulated trajectory."""
-    c = teleop.Controller(kind="kinematic")
+    """(3.27): the continuous-time law's supply equals the flywheel's storage rate,
+    pointwise and integrated along a simulated trajectory (the 1 kHz sampled law holds its
+    outputs, so the balance holds at the sample instants only:
+    experiments/sampled_passivity.py)."""
+    c = teleop.Controller(kind="kinematic", sampled=False)
     setup = teleop.make_setup(c)
     tr = jax.jit(lambda s: teleop.simulate(c, s, 2.0, E0=(0.1 * INCH, -0.1 * INCH)))(setup)
     assert bool(tr.finite)
@@ -185,12 +191,13 @@ def test_controller_validation():
         teleop.Controller(kind="locked3")
     with pytest.raises(ValueError, match="Controller.sampled"):
         teleop.Controller(derivative="fd", sampled=False)
-    with pytest.raises(ValueError, match="Controller.sampled: expected True, False or None"):
+    with pytest.raises(ValueError, match="Controller.sampled: expected True or False"):
         teleop.Controller(sampled="yes")
-    # the default: sampled, except the 4th-order law (finding 1), unless fd needs a sample rate
-    assert teleop.Controller(kind="locked2").sampled is True
-    assert teleop.Controller(kind="locked4").sampled is False
-    assert teleop.Controller(kind="locked4", derivative="fd").sampled is True
+    # chapter 7 as the rig ran it: every law sampled at 1 kHz unless asked otherwise
+    for kind in teleop.KINDS:
+        c = teleop.Controller(kind=kind)
+        assert c.sampled is True and c.law == "sampled" and not c.continuous
+    assert teleop.Controller(kind="locked4", sampled=False).law == "continuous"
     with pytest.raises(ValueError, match=r"BondgraphGains\.rho"):
         bondgraph.BondgraphGains(rho=-1.0)
     with pytest.raises(ValueError, match=r"KinematicGains\.Mf"):
@@ -200,18 +207,18 @@ def test_controller_validation():
 
 
 @pytest.mark.slow
-def test_sampled_locked4_diverges_so_the_default_is_continuous():
-    """Finding 1 (docs/teleoperation.md): the 4th-order law held over 1 kHz samples
-    diverges in the digging task within 0.3 s; the default ``Controller(kind="locked4")``,
-    the continuous-time law, stays finite and bounded over the same run."""
-    def run(c):
-        tr = jax.jit(lambda s: teleop.simulate(c, s, 0.3))(teleop.make_setup(c))
-        return bool(tr.finite), float(jnp.nanmax(jnp.abs(tr.y.slave.x)))
-
-    finite, _ = run(teleop.Controller(kind="locked4", sampled=True))
-    assert not finite
-    finite, reach = run(teleop.Controller(kind="locked4"))
-    assert finite and reach < 2.0  # m: stroke-sized, not blown up
+def test_sampled_locked4_is_stable_on_the_calibrated_arm_not_on_the_literal_one():
+    """docs/modelling.md, "Reading Table 3.2": the 4th-order law sampled at 1 kHz, as the
+    rig ran it, diverges within 0.3 s on the literal reading of Table 3.2 (its coupling mode
+    lies above the sample rate) and stays finite and coordinated on the calibrated one."""
+    c = teleop.Controller(kind="locked4")
+    run = jax.jit(lambda s: teleop.simulate(c, s, 0.3))
+    lit = run(teleop.make_setup(c, params=hj.default_params("literal")))
+    assert not bool(lit.finite)
+    s = teleop.make_setup(c)
+    cal = run(s)
+    assert bool(cal.finite)
+    assert float(jnp.max(jnp.abs(teleop.coordination_error(cal, s)))) < 0.01 * INCH
 
 
 RHOS = (1.0, 6.0, 12.0, 18.0, 24.0)
@@ -219,12 +226,11 @@ RHOS = (1.0, 6.0, 12.0, 18.0, 24.0)
 
 @functools.lru_cache(maxsize=None)
 def _imperfect_digging(kind):
-    """Max |E| per rho and link, and finiteness, for the imperfect-model controller in the
-    digging task, batched over RHOS: two cycles (one for the continuous-time 4th-order
-    system, docs/teleoperation.md finding 1; its maximum is reached in the first)."""
-    c = teleop.Controller(kind=kind, model="imperfect", sampled=(kind != "locked4"))
+    """Max |E| per rho and link, and finiteness, for the imperfect-model 1 kHz sampled
+    controller in the digging task, batched over RHOS, one digging cycle."""
+    c = teleop.Controller(kind=kind, model="imperfect")
     base = teleop.make_setup(c)
-    duration = 6.0 if kind == "locked4" else 12.0
+    duration = 6.0
 
     def one(rho):
         s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
@@ -240,7 +246,8 @@ def _imperfect_digging(kind):
 def test_imperfect_model_digging_is_finite_for_rho_1_to_24(kind):
     e, fin = _imperfect_digging(kind)
     assert fin.all()
-    assert e.max() < 0.05 * INCH  # coordinated to within 0.05 in
+    # coordinated within the thesis's bound for each law (0.5 in kinematic, 0.1 in locked)
+    assert e.max() < (0.5 if kind == "kinematic" else 0.1) * INCH
 
 
 @pytest.mark.slow

@@ -66,12 +66,18 @@ class BondgraphGains:
     ``BE`` (N s/m) per link (diagonal), robust gains ``ge`` (N, on E') and ``gx`` (W/V, in
     units of KQ Gamma^-1 Fx, on z), extra locked-system dissipation ``Kz`` (m/(s N)) on
     z1 (0 = the thesis's locked systems; a design freedom of (5.15)/(5.27)), and the
-    smooth-sign ``width``."""
+    smooth-sign ``width``.
+
+    Default KE, BE: pole placement of the coordination dynamics (5.13)
+    ``ME E'' + BE E' + KE E = 0`` per link at the demo pose of the calibrated plant
+    (diag ME = 65 kg stick, 7.5 kg bucket, rho = 12): ``KE = ME w^2``, ``BE = 2 zeta ME w``
+    with w = 100 rad/s, zeta = 0.75, well below the 1 kHz sample rate and the ~60 Hz
+    hydraulic modes (tested: ``test_default_coordination_gains_place_the_poles``)."""
 
     alpha: Any = 5.0 * 0.0254
     rho: Any = 12.0
-    KE: Any = (4.0e4, 1.0e4)
-    BE: Any = (6.0e2, 1.5e2)
+    KE: Any = (6.5e5, 7.5e4)
+    BE: Any = (9.8e3, 1.1e3)
     ge: Any = (0.0, 0.0)
     gx: Any = (0.0, 0.0)
     Kz: Any = (0.0, 0.0)

@@ -137,7 +137,7 @@ def _closed_loop_fn(p, kind="kinematic"):
         st = st._replace(x=a * q + _u(ks[2], (2,), -0.5 * INCH, 0.5 * INCH))
         fly = _u(ks[3], (2,), 0.5, 30.0)
         X = teleop.TeleopState(q, _u(ks[4], (2,), -1.0, 1.0), st, fly,
-                               jnp.zeros(len(teleop.LEDGER)))
+                               jnp.zeros(len(teleop.LEDGER)), jnp.zeros(2))
         kk = jax.random.split(ks[5])
         return X, _u(kk[0], (2,), -3.0, 3.0), _u(kk[1], (2,), -2e3, 2e3)
 

@@ -110,7 +110,7 @@ def _closed_loop(controller, setup, X0):
     def full(z):
         p = unravel(z)
         fly = p[3] if controller.kind == "kinematic" else X0.fly
-        return teleop.TeleopState(p[0], p[1], p[2], fly, X0.ledger)
+        return teleop.TeleopState(p[0], p[1], p[2], fly, X0.ledger, X0.op)
 
     def f(z, u, t=0.0):
         st = _with_bias(setup, u[:2] / jnp.sqrt(rho), u[2:])

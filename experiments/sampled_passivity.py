@@ -1,0 +1,74 @@
+"""Passivity of the three 1 kHz sampled laws over the 30 s digging task (the thesis's
+theorems are continuous-time): the verdict of ``hydrojax.passivity`` for rho in
+{1, 6, 12, 18, 24}, and, where sampling breaks passivity, the deficit against rho and the
+sample rate.
+
+The deficit is the energy the loop creates beyond its supply,
+``max_t [W(t) - W(0) - int_0^t (rho q'^T Tq - x'^T Fe)]`` (J; <= 0 for a passive loop): it is
+measured over one digging cycle (6 s) at 1, 2, 4 and 10 kHz, so the rate that restores
+passivity can be read off. The verdicts are given at three horizons, one cycle (6 s, the
+default of ``hydrojax verify``), 15 s and 30 s (five cycles), so a reader sees whether the
+verdict has stopped changing by the default horizon.
+
+Writes experiments/out/sampled_passivity.json. Run: ``python -m experiments.sampled_passivity``.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments._common import OUT, log, write_json
+from hydrojax import teleop
+from hydrojax.passivity import verify
+
+RHOS = (1.0, 6.0, 12.0, 18.0, 24.0)
+KINDS = ("kinematic", "locked4", "locked2")
+HORIZONS_S = (6.0, 15.0, 30.0)
+RATES_HZ = (1000.0, 2000.0, 4000.0, 10000.0)
+CYCLE_S = 6.0
+
+
+def deficit(kind, rhos, rate_hz, duration=CYCLE_S):
+    """Max over t of the energy created beyond the supply (J), per rho, at ``rate_hz``."""
+    ctrl = teleop.Controller(kind=kind)
+    base = teleop.make_setup(ctrl)
+    dt = 1.0 / rate_hz
+    substeps = max(1, int(round(10 * 1000.0 / rate_hz)))  # the same RK4 step, 100 us
+
+    def one(rho):
+        s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
+        tr = teleop.simulate(ctrl, s, duration, dt=dt, substeps=substeps)
+        sig = teleop.signals(tr, s)
+        created = sig["W"] - sig["W"][0] - sig["supply_integral"]
+        return jnp.max(created), tr.finite
+
+    d, fin = jax.jit(jax.vmap(one))(jnp.asarray(rhos, dtype=float))
+    return [float(v) if f else None for v, f in zip(np.asarray(d), np.asarray(fin))]
+
+
+def verdicts(kind, rhos, horizon):
+    ctrl = teleop.Controller(kind=kind)
+    vs, rows = verify.closed_loop(ctrl, teleop.make_setup(ctrl), rhos, horizon)
+    return [dict(r, verdict=v.verdict, margin=v.margin) for v, r in zip(vs, rows)]
+
+
+def main(out_dir=OUT, kinds=KINDS, rhos=RHOS, horizons=HORIZONS_S, rates=RATES_HZ):
+    result = {"horizons_s": list(horizons), "rho": list(rhos), "rates_hz": list(rates),
+              "cycle_s": CYCLE_S, "controllers": {}}
+    for kind in kinds:
+        entry = {"verdicts": {}, "deficit_J": {}}
+        for h in horizons:
+            log(f"sampled_passivity: {kind}, verdicts over {h:g} s ...")
+            entry["verdicts"][f"{h:g}"] = verdicts(kind, rhos, h)
+        for r in rates:
+            log(f"sampled_passivity: {kind}, deficit at {r:g} Hz ...")
+            entry["deficit_J"][f"{r:g}"] = deficit(kind, rhos, r)
+        result["controllers"][kind] = entry
+    write_json("sampled_passivity", result, out_dir)
+    return result
+
+
+if __name__ == "__main__":
+    main()
