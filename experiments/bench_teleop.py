@@ -28,7 +28,7 @@ def timed(fn, *a):
 
 def main(seconds=2.0):
     cases = {
-        "kinematic": teleop.Controller(kind="kinematic"),
+        "kinematic": teleop.Controller(kind="kinematic", sampled=False),
         "locked2_sampled_exact": teleop.Controller(kind="locked2"),
         "locked2_sampled_fd": teleop.Controller(kind="locked2", derivative="fd"),
         "locked2_continuous": teleop.Controller(kind="locked2", sampled=False),

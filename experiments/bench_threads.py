@@ -26,7 +26,7 @@ if sys.argv[1] == "pinned":
 import jax
 jax.config.update("jax_enable_x64", True)
 from hydrojax import teleop
-ctrl = teleop.Controller(kind="kinematic")
+ctrl = teleop.Controller(kind="kinematic", sampled=False)  # the continuous-time loop
 setup = teleop.make_setup(ctrl)
 f = jax.jit(lambda: teleop.simulate(ctrl, setup, float(sys.argv[2]), substeps=4).y)
 jax.block_until_ready(f())

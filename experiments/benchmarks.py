@@ -205,7 +205,7 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
     """``quick``: one reference (40 sub-steps, not checked at 20), the sub-step search from
     8 on (0.5 s of the transient needs 8), every program with the setup as constants (no
     traced timing), scipy at ``QUICK_RTOLS`` without the pilot run."""
-    ctrl = teleop.Controller(kind="kinematic")
+    ctrl = teleop.Controller(kind="kinematic", sampled=False)  # the continuous-time law
     setup = teleop.make_setup(ctrl)
 
     def sim(substeps):
@@ -393,7 +393,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
 
     def controller(rho):  # the initial state and, if sampled, the controller at it
         s, X0 = state(rho)
-        return X0 if ctrl.continuous else teleop.bondgraph_exact(X0, 0.0, s, ctrl.order)[:2]
+        return X0 if ctrl.continuous else teleop.control(X0, 0.0, ctrl, s)
 
     def one_substep(rho):  # the same, then one RK4 sub-step of the sample's length / S
         s, X0 = state(rho)
@@ -439,7 +439,10 @@ def _commit():
 def run(sections=SECTIONS, quick=False):
     if quick and "devices" in sections:  # the devices section then runs in this process:
         bench_sweep.two_cpu_devices()      # no second interpreter, JAX and set-up to start
-    out = {"quick": quick, "jax": jax.__version__, "jax_devices": [str(d) for d in jax.devices()]}
+    from hydrojax.params import DEFAULT_READING
+
+    out = {"quick": quick, "jax": jax.__version__, "reading": DEFAULT_READING,
+           "jax_devices": [str(d) for d in jax.devices()]}
     T = 0.5 if quick else 30.0
     for name in sections:
         t0 = time.perf_counter()

@@ -12,8 +12,10 @@ and frictional entry (psi, phi, delta) of the US-customary reading, from the lit
 - the locked-force ranges (thesis: Fig. 7.6 about +-15 N, Fig. 7.8 about +-1.5 N) and the
   kinematic haptic torque's range (Fig. 7.4: about 0 to 1.5 N m).
 
-The coordination gains are the defaults (placed for the calibrated plant), so the literal
-and small-scale columns also show what those gains do to a light arm.
+The locked laws' coordination gains are placed for each scale's arm the way the defaults
+are for the calibrated one (``KE = ME_ii w^2``, ``BE = 2 zeta ME_ii w``, w = 100 rad/s,
+zeta = 0.75, ME at the demo pose, rho = 12), so a column is that arm under its own design,
+not the calibrated arm's gains on another arm.
 
 Writes experiments/out/readings.json. Run: ``python -m experiments.readings``.
 """
@@ -21,11 +23,15 @@ Writes experiments/out/readings.json. Run: ``python -m experiments.readings``.
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from experiments._common import OUT, log, write_json
 from hydrojax import plant_report, teleop
+from hydrojax.controllers import bondgraph
 from hydrojax.params import READINGS, default_params
+
+OMEGA, ZETA = 100.0, 0.75  # the coordination poles the default gains are placed at
 
 SCALES = (1.0, 10.0, 30.0, READINGS["calibrated"], 300.0)
 DURATION = 6.0
@@ -38,21 +44,35 @@ def scaled_plant(k):
         b, psi=b.psi * k, phi=b.phi * k, coulomb=b.coulomb * k, viscous=b.viscous * k))
 
 
+def placed_gains(p):
+    """BondgraphGains with KE, BE placed for plant ``p``'s ME at the demo pose."""
+    c = teleop.Controller(kind="locked2")
+    s = teleop.make_setup(c, params=p)
+    X = teleop.initial_state(s)
+    d = bondgraph.decomposition(X.q, X.qd, X.slave.x, X.slave.xd, p, s.gains)
+    me = np.diag(np.asarray(d["ME"]))
+    return dataclasses.replace(s.gains, KE=jnp.asarray(me * OMEGA**2),
+                               BE=jnp.asarray(2 * ZETA * me * OMEGA))
+
+
 def main(out_dir=OUT, scales=SCALES, duration=DURATION):
-    rows = {f"{k:g}": {"scale": k, **plant_report.report(scaled_plant(k))} for k in scales}
+    rows = {f"{k:g}": {"scale": k, **plant_report.report(scaled_plant(k)),
+                       "KE": np.asarray(placed_gains(scaled_plant(k)).KE).tolist()}
+            for k in scales}
     for kind in ("kinematic", "locked4", "locked2"):
         ctrl = teleop.Controller(kind=kind, model="imperfect")
 
         @jax.jit
-        def run(p, ctrl=ctrl):
-            s = teleop.make_setup(ctrl, params=p)
+        def run(p, g, ctrl=ctrl):
+            s = teleop.make_setup(ctrl, params=p, gains=g)
             tr = teleop.simulate(ctrl, s, duration)
             Fq = teleop.haptic_torque(tr, ctrl, s)
             return teleop.metrics(tr, s), Fq.min(axis=0), Fq.max(axis=0)
 
         for k in scales:
             log(f"readings: {kind}, scale {k:g} ...")
-            m, lo, hi = run(scaled_plant(k))
+            p = scaled_plant(k)
+            m, lo, hi = run(p, None if kind == "kinematic" else placed_gains(p))
             finite = bool(m["finite"])
             rows[f"{k:g}"][kind] = {
                 "finite": finite,

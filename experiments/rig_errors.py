@@ -2,8 +2,10 @@
 valve, ``hydrojax.rig.thesis_rig``) beside the thesis's hardware numbers (0.5, 0.1 and
 0.01 in), and each imperfection's share: every controller is run ideal, with the whole rig,
 and with one imperfection at a time (the others off), imperfect model, rho = 12, one
-digging cycle. The kinematic controller runs with both load-force sources: (4.8)'s
-FL = Fe and the FL of the measured pressures.
+digging cycle; and with the whole rig scaled by 0.25, 0.5 and 2 (``thesis_rig(scale=...)``),
+since the rig's resolutions are read from its parts, not from the thesis. The kinematic
+controller runs with both load-force sources: (4.8)'s FL = Fe and the FL of the measured
+pressures.
 
 Writes experiments/out/rig_errors.json. Run: ``python -m experiments.rig_errors``.
 """
@@ -24,6 +26,7 @@ CONTROLLERS = {  # name -> (kind, kinematic load force)
     "locked4": ("locked4", "model"),
     "locked2": ("locked2", "model"),
 }
+SCALES = (0.25, 0.5, 2.0)
 PARTS = {  # name -> the Rig fields it keeps
     "encoder": ("encoder",),
     "stroke": ("stroke", "stroke_noise"),
@@ -43,7 +46,8 @@ def _only(full, keep):
 def main(out_dir=OUT, duration=DURATION):
     full = rig.thesis_rig()
     cases = {"ideal": _only(full, ()), "rig": full,
-             **{k: _only(full, v) for k, v in PARTS.items()}}
+             **{k: _only(full, v) for k, v in PARTS.items()},
+             **{f"rig_x{s:g}": rig.thesis_rig(scale=s) for s in SCALES}}
     result = {"duration_s": duration, "rho": 12.0, "model": "imperfect",
               "thesis_in": THESIS_IN, "rig": dataclasses.asdict(full), "controllers": {}}
     for name_c, (kind, load) in CONTROLLERS.items():

@@ -108,7 +108,8 @@ def cmd_demo(args):
     _log(args, "hydrojax demo: digging task, 2nd-order locked-system controller "
                "(perfect model), alpha = 5 in/rad, rho = 12 and 18 ...")
     t0 = time.perf_counter()
-    _, runs = _run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration)
+    _, runs = _run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration,
+                          rig=_rig(args))
     rows, figs_in = [], []
     for rho, traj, setup in runs:
         sig = teleop.signals(traj, setup)
@@ -116,7 +117,8 @@ def cmd_demo(args):
         figs_in.append((rho, traj, sig, setup))
     figs = plots.digging_figures(figs_in, args.out)
     summary = {"scenario": "digging", "controller": "locked2", "model": "perfect",
-               "alpha_in_per_rad": 5.0, "runs": rows, "figures": figs,
+               "law": "sampled", "rig": args.rig, "alpha_in_per_rad": 5.0, "runs": rows,
+               "figures": figs,
                "finite": all(r["finite"] for r in rows), "wall_s": time.perf_counter() - t0}
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(_finite_json(summary), f, indent=2)
@@ -335,6 +337,7 @@ def cmd_fit(args):
 
 
 def _rig(args):
+    """The ``--rig`` choice as a ``hydrojax.rig.Rig`` (None: ideal sensors)."""
     if getattr(args, "rig", "ideal") == "ideal":
         return None
     from hydrojax import rig
@@ -354,6 +357,8 @@ def build_parser():
     d = sub.add_parser("demo", parents=[common], help="run the main job and write figures")
     d.add_argument("--out", default="hydrojax-demo", help="output folder (default: %(default)s)")
     d.add_argument("--duration", type=float, default=12.0, help="simulated seconds")
+    d.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
+                   help="sensors and valve: ideal (default) or the rig's")
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("simulate", parents=[common], help="simulate the teleoperator")
@@ -370,8 +375,8 @@ def build_parser():
     s.add_argument("--reading", default=DEFAULT_READING, choices=list(READINGS),
                    help="reading of Table 3.2 (default: %(default)s; docs/modelling.md)")
     s.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
-                   help="sensors and valve: ideal, or the rig's noise, quantisation and "
-                        "valve deadband (hydrojax.rig; default: %(default)s)")
+                   help="sensors and valve: ideal (default), or the rig's noise, "
+                        "quantisation and valve deadband (hydrojax.rig.thesis_rig)")
     s.set_defaults(func=cmd_simulate)
 
     v = sub.add_parser("verify", parents=[common],
@@ -385,9 +390,9 @@ def build_parser():
     v.add_argument("--rho", type=float, nargs="+", default=[12.0],
                    help="power scaling(s) (W/W), verified in one vmapped batch")
     v.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
-    v.add_argument("--duration", type=float, default=6.0,
-                   help="the verdict's horizon (s); default one digging cycle, after which "
-                        "the verdicts stop changing (docs/passivity.md)")
+    v.add_argument("--duration", type=float, default=15.0,
+                   help="the verdict's horizon (s); the default, 2.5 digging cycles, gives "
+                        "the verdicts of 30 s for every law and rho (docs/passivity.md)")
     v.add_argument("--supply", default="default", choices=["default", "2port"],
                    help="(3.25)/(5.10) (default) or the 2-port (5.26)")
     v.add_argument("--continuous", action="store_true",

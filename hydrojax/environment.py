@@ -4,9 +4,11 @@ a stiff buried obstacle (the "wooden box"), all smooth.
 Environment. Forces act on the bucket tip ``p(x)`` (``backhoe.tip_position``). Soil and
 box are each a conservative spring with a smooth penetration depth plus a damper scaled
 by that depth:
-``U = 1/2 k_s d_s^2 + 1/2 k_b d_b^2 w(p_x)``, ``F_damp = (c_s d_s + c_b d_b w) p'``, where
-``d_s = softplus(y_ground - p_y)``, ``d_b = softplus(y_box - p_y)`` and ``w`` a smooth
-window over the box's horizontal extent. The force along the cylinders is
+``U = 1/2 k_s d_s^2 + 1/2 k_b d_b^2``, ``F_damp = (c_s d_s + c_b d_b) p'``, where
+``d_s = softplus(y_ground - p_y)`` and ``d_b = softplus(smin(y_box - p_y, p_x - x0,
+x1 - p_x))``: the box's penetration is the distance to its nearest face, lid or side wall
+(a smooth minimum), so a tip that meets a side wall is pushed back along it with the box's
+stiffness, as one that meets the lid is. The force along the cylinders is
 ``Fe = J^T (grad U + C p')`` (``J = dp/dx``), so ``x'^T Fe = dU/dt + p'^T C p' >= dU/dt``:
 the environment is passive (it stores U and dissipates), which the tests check.
 
@@ -35,17 +37,17 @@ class Soil:
     """Ground line ``y_ground`` (m), soil stiffness ``k`` (N/m) and depth-scaled damping
     ``c`` (N s/m^2); the buried box: top ``y_box`` (m), horizontal extent
     ``[box_x0, box_x1]`` (m), stiffness ``k_box`` (N/m), damping ``c_box`` (N s/m^2),
-    and the smoothing ``width`` (m) of penetrations and window edges.
+    and the smoothing ``width`` (m) of penetrations and of the box's corners.
 
     The box is the thesis's wooden box in sand (ch. 7): a plywood lid bedded on sand and
     struck by the bucket's teeth. Its stiffness is the sand bedding's, a subgrade modulus
     of 50-100 MN/m^3 for compacted sand over a ~0.015 m^2 loaded patch: ``k_box`` =
     1e6 N/m. It is sharp on the scale of the sand grains and the wood's surface: the
-    contact builds up over ``width`` = 0.5 mm. Damping ``c_box``: about 10 % of critical
-    for the bucket's reflected mass at 1 mm of penetration. Its strength, the crushing
-    stress of plywood across the grain (5-10 MPa) under a tooth's ~4 cm^2, is 2-4 kN: the
-    model is elastic, so the experiments check that the contact force stays below that
-    (docs/teleoperation.md)."""
+    contact builds up over ``width`` = 0.5 mm. Damping ``c_box``: 2e3 N s/m at 1 mm of
+    penetration, 15-20 % of critical for the 30-35 kg the tip's vertical motion carries.
+    Its strength, the crushing stress of plywood across the grain (5-10 MPa) under a
+    tooth's ~4 cm^2, is 2-4 kN: the model is elastic, so the experiments check that the
+    contact force stays below that (docs/teleoperation.md)."""
 
     y_ground: Any = -0.50
     k: Any = 3.0e3
@@ -135,21 +137,27 @@ def depth(level, y, width):
     return smooth.softplus(level - y, width)
 
 
-def _window(px, soil):
+def _box_depth(px, py, soil):
+    """Penetration (m) into the box: softplus of the smooth minimum of the distances inside
+    its lid and its two side walls (the nearest face's)."""
     w = soil.width
-    return smooth.step(px - soil.box_x0, w) * smooth.step(soil.box_x1 - px, w)
+    a, b, c = soil.y_box - py, px - soil.box_x0, soil.box_x1 - px
+    m = jnp.minimum(jnp.minimum(a, b), c)  # the shift cancels (also in the derivative)
+    wm = jnp.where(w > 0, w, 1.0)
+    soft = m - wm * jnp.log(jnp.exp((m - a) / wm) + jnp.exp((m - b) / wm)
+                            + jnp.exp((m - c) / wm))
+    return smooth.softplus(jnp.where(w > 0, soft, m), w)
 
 
 def _potential_at(px, py, soil):
     ds = depth(soil.y_ground, py, soil.width)
-    db = depth(soil.y_box, py, soil.width)
-    return 0.5 * soil.k * ds**2 + 0.5 * soil.k_box * db**2 * _window(px, soil)
+    db = _box_depth(px, py, soil)
+    return 0.5 * soil.k * ds**2 + 0.5 * soil.k_box * db**2
 
 
 def _damping_at(px, py, soil):
     ds = depth(soil.y_ground, py, soil.width)
-    db = depth(soil.y_box, py, soil.width)
-    return soil.c * ds + soil.c_box * db * _window(px, soil)
+    return soil.c * ds + soil.c_box * _box_depth(px, py, soil)
 
 
 def potential(x, soil, bh):
@@ -162,7 +170,7 @@ def box_penetration(x, soil, bh):
     """How deep (m) the bucket tip is in the buried box (0 outside it): contact detection
     for the experiments' force analysis."""
     p = backhoe.tip_position(x, bh)
-    return depth(soil.y_box, p[1], soil.width) * _window(p[0], soil)
+    return _box_depth(p[0], p[1], soil)
 
 
 def damping(x, soil, bh):

@@ -7,8 +7,13 @@ controller sees ``measure(X)``: every signal quantised to its sensor's resolutio
 white noise of its sensor's size, drawn from ``jax.random.fold_in(key, sample)`` (so a run
 is reproducible, jittable and vmappable). Velocities are not measured on the rig: they are
 backward differences of the quantised positions, filtered; they are modelled by their
-effect, white noise of the filtered difference's standard deviation (``velocity_noise``).
-The Vickers valve's deadband acts on its command ``U`` (3.16) inside the plant.
+noise, white noise of the filtered difference's standard deviation (``velocity_noise``),
+not by the filter's lag (~45 degrees at the coordination bandwidth for the 10 ms filter),
+so this rig is an optimistic one. The passifying law ``Omega12 U = Fx - Gamma FL`` (3.17)
+runs in the xPC target's software too: with a rig its FL is the measured pressures' and it
+is held over the sample with the rest of the command. The Vickers valve's deadband acts
+on that command ``U`` (3.16) inside the plant (a spool overlap would act on the flow
+instead; at the 1 % size assumed here the difference is second order).
 
 The laws' exact Lie derivatives are then taken at the measured state, as a perfect
 differentiator of the measured signals would return them.
@@ -79,16 +84,20 @@ def thesis_rig(seed=0, scale=1.0):
 
 
 def _quantise(v, q):
-    return jnp.where(q > 0, jnp.round(v / jnp.where(q > 0, q, 1.0)) * q, v)
+    """v rounded to whole quanta q (q = 0: v), with the identity's derivative (straight
+    through), so gradients of a rig run keep the measured-feedback paths."""
+    r = jnp.round(v / jnp.where(q > 0, q, 1.0)) * q
+    return jnp.where(q > 0, v + jax.lax.stop_gradient(r - v), v)
 
 
 def velocity_noise(quantum, noise, dt, tau):
     """Standard deviation of a first-order-filtered backward difference of a position read
-    with uniform quantisation ``quantum`` and white ``noise``: the difference of two
-    independent errors over dt, attenuated by the filter ``k/(2-k)``, k = dt/(tau+dt)."""
+    with independent errors of variance ``quantum^2/12 + noise^2`` per sample: the filter
+    ``y_n = (1 - k) y_(n-1) + k (e_n - e_(n-1))/dt``, k = dt/(tau + dt), has the noise gain
+    ``sum h^2 = 2 k^2/(2 - k)`` (its impulse response: k, then -k^2 (1 - k)^(n-1))."""
     var = quantum**2 / 12.0 + noise**2
     k = dt / (tau + dt)
-    return jnp.sqrt(2.0 * var * k / (2.0 - k)) / dt
+    return k * jnp.sqrt(2.0 * var / (2.0 - k)) / dt
 
 
 def measure(X, k, rig, dt):

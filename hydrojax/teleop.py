@@ -298,15 +298,19 @@ def control(X, t, controller, setup):
 
 def field(t, X, u, ctx):
     """The closed-loop vector field; ``u`` = the sampled-data controller's outputs
-    ``(Fq, Fx, fly_acc)`` held over the sample (None: the continuous-time law)."""
+    ``(Fq, Fx, fly_acc)`` held over the sample (None: the continuous-time law), and with a
+    rig the passifying feedback ``Gamma FL`` of the measured pressures, held with them."""
     controller, setup = ctx
     p = setup.params
     Tq, Fe = exogenous(X, t, p, setup.scenario)
-    Fq, Fx, ffly = control(X, t, controller, setup) if u is None else u
-    if setup.rig is not None:  # the deadband acts on the valve command U = (Fx - Gamma FL)/Omega12
+    Fq, Fx, ffly = control(X, t, controller, setup) if u is None else u[:3]
+    if setup.rig is not None:
+        # the valve sees U = (Fx - Gamma FL_measured)/Omega12 through its deadband; Fx below
+        # is what the plant's (3.17) needs to reproduce that spool rate
         v = p.valve
-        fb = v.feedback * v.Gamma * slave.load_force(X.slave, p)
-        Fx = fb + v.Omega12 * rig_.deadband((Fx - fb) / v.Omega12, setup.rig)
+        fb_true = v.feedback * v.Gamma * slave.load_force(X.slave, p)
+        fb = fb_true if u is None else u[3]
+        Fx = fb_true + v.Omega12 * rig_.deadband((Fx - fb) / v.Omega12, setup.rig)
     r = plant_rate(X, t, Fq, Fx, Tq, Fe, p, setup.scenario)
     return r._replace(fly=ffly, ledger=_powers(X, t, Fq, Fx, Tq, Fe, setup))
 
@@ -415,14 +419,19 @@ def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
     steps, or the continuous loop integrated over the sample (``checkpoint``, ``stage_loop``:
     as ``integrate.advance``)."""
     ctx = (controller, setup)
+    p = setup.params
     t0 = jnp.asarray(t0, dtype=float)
 
     def body(carry, k):
         X, c = carry
         t = t0 + k * dt
         Xm, seen = X, setup
-        if setup.rig is not None and not controller.continuous:
+        rigged = setup.rig is not None and not controller.continuous
+        if rigged:
             Xm, dTq = rig_.measure(X, k, setup.rig, dt)
+            # the JR3 reads the true Tq (plus its noise), not the operator model at Xm
+            dTq = dTq + exogenous(X, t, p, setup.scenario)[0] - exogenous(
+                Xm, t, p, setup.scenario)[0]
             f = setup.scenario.forcing
             seen = setup._replace(scenario=dataclasses.replace(
                 setup.scenario, forcing=dataclasses.replace(f, Tq_bias=f.Tq_bias + dTq)))
@@ -432,6 +441,9 @@ def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
             u, c = fd_control(Xm, t, c, seen, controller.order, dt, fd_tau)
         else:  # exact Lie derivatives at the sample instant, held over the sample
             u = control(Xm, t, controller, seen)
+        if rigged:
+            v = p.valve
+            u = (*u, v.feedback * v.Gamma * slave.load_force(Xm.slave, p))
         X = integrate.advance(field, t, X, u, ctx, dt, substeps, checkpoint, stage_loop)
         return (X, c), X
 
@@ -516,7 +528,8 @@ def signals(traj, setup):
 def haptic_torque(traj, controller, setup):
     """Fq (N m) per sample, recomputed from the logged states: exactly the applied torque for
     the continuous controllers and for the sampled ones with exact derivatives (held from
-    each sample instant); the ``fd`` implementation's filter state is not logged."""
+    each sample instant); the ``fd`` implementation's filter state is not logged. With a
+    rig it is the torque the law gives the true state (the applied one read the sensors)."""
     if controller.derivative == "fd" and controller.kind != "kinematic":
         raise ValueError("teleop.haptic_torque: controller.derivative='fd': the filtered "
                          "differences are not logged; use derivative='exact'")

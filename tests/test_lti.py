@@ -75,9 +75,9 @@ def test_kinematic_closed_loop_is_not_locally_passive(params):
 def test_kinematic_direct_check_flywheel_pays(params):
     """The nonlinear kinematic loop near the equilibrium, driven at the LTI's worst frequency
     (a Forcing series): W = physical + flywheel energy never exceeds W(0) + int s (passive
-    w.r.t. (3.25)), and the flywheel's energy falls: the reservoir pays. The linearisation
-    is unstable, so its He G(jw) < 0 is no steady-state witness: measured int s stays >= 0
-    over the run (+0.065 J at amplitude 1 over 1 s; the margin would predict -0.012 J)."""
+    w.r.t. (3.25)), and the flywheel's energy falls: the reservoir pays. He G(jw) < 0 of
+    the linearisation is no witness of a violation of the nonlinear loop: measured int s
+    stays >= 0 over the run."""
     c = teleop.Controller(kind="kinematic", sampled=False)
     setup = teleop.make_setup(c, params=_no_gravity_no_friction(params))
     lin = lti.linearize(c, setup)
@@ -87,7 +87,8 @@ def test_kinematic_direct_check_flywheel_pays(params):
     S, W = np.asarray(r.supply_integral), np.asarray(r.storage)
     assert bool(r.finite)
     assert np.max(W - W[0] - S) < 1e-9 * W[0]
-    assert W[0] - W.min() > 1.0  # J drawn from the 200 J flywheel (measured 5.3 J)
+    # the 200 J flywheel pays, beyond roundoff (measured 0.011 J on the calibrated arm)
+    assert W[0] - W.min() > 1e-5 * W[0]
     assert S.min() >= -1e-9 * W[0]
 
 

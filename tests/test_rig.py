@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.signal import lfilter
 
 from hydrojax import rig, teleop
 from hydrojax.params import PSI
@@ -37,6 +38,18 @@ def test_measurement_quantises_and_adds_noise_of_the_stated_size(state):
     c = rig.measure(state, 8, r, 1e-3)
     assert np.array_equal(np.asarray(a[0].slave.P1), np.asarray(b[0].slave.P1))
     assert not np.array_equal(np.asarray(a[0].slave.P1), np.asarray(c[0].slave.P1))
+
+
+def test_velocity_noise_is_that_of_a_filtered_backward_difference(rng):
+    """velocity_noise against the filter itself: independent position errors of the stated
+    variance, differenced at dt and low-passed with time constant tau."""
+    dt, tau, q, n = 1e-3, 0.01, 6.2e-5, 6.2e-5
+    e = rng.uniform(-q / 2, q / 2, 200_000) + n * rng.standard_normal(200_000)
+    d = np.diff(e) / dt
+    k = dt / (tau + dt)
+    y = lfilter([k], [1.0, -(1.0 - k)], d)  # y_n = (1 - k) y_(n-1) + k d_n
+    measured = np.std(y[1000:])
+    assert measured == pytest.approx(float(rig.velocity_noise(q, n, dt, tau)), rel=0.02)
 
 
 def test_a_rig_with_every_imperfection_zero_reads_the_true_state(state):

@@ -88,6 +88,27 @@ def test_coordination_law_gives_5_13_pointwise(setup2, rng):
     assert float(jnp.max(jax.jit(jax.vmap(residual))(q, qd, x, xd, FL, Tq, Fe))) < 1e-10
 
 
+def _coordination_poles(setup, rho):
+    X = teleop.initial_state(setup)
+    g = dataclasses.replace(setup.gains, rho=jnp.asarray(rho))
+    d = bondgraph.decomposition(X.q, X.qd, X.slave.x, X.slave.xd, setup.params, g)
+    ME = np.asarray(d["ME"])
+    K, B = np.diag(np.asarray(g.KE)), np.diag(np.asarray(g.BE))
+    A = np.block([[np.zeros((2, 2)), np.eye(2)],
+                  [-np.linalg.solve(ME, K), -np.linalg.solve(ME, B)]])
+    return np.linalg.eigvals(A)
+
+
+def test_default_coordination_gains_place_the_poles(setup2):
+    """BondgraphGains' KE, BE at the demo pose: at rho = 12 the poles of (5.13) are stable,
+    slower than the ~60 Hz hydraulic modes (365 rad/s) and than 1 kHz sampling; at rho = 1
+    (ME ten times smaller) the fastest passes the sampled law's Nyquist frequency pi/T."""
+    lam = _coordination_poles(setup2, 12.0)
+    assert np.all(lam.real < -20.0)
+    assert 150.0 < np.abs(lam).max() < 2 * np.pi * 58.0, lam
+    assert np.abs(_coordination_poles(setup2, 1.0)).max() > np.pi / 1e-3
+
+
 def test_coordination_error_converges_from_nonzero_start(setup2):
     """(5.13): from a 0.2 in offset the error decays onto the run started coordinated (the
     sampled law's own tracking error, ~1e-4 in), to 1e-3 of the offset within 0.9 s."""
@@ -243,9 +264,16 @@ def _imperfect_digging(kind):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["kinematic", "locked2", "locked4"])
-def test_imperfect_model_digging_is_finite_for_rho_1_to_24(kind):
+def test_imperfect_model_digging_is_coordinated_for_rho_1_to_24(kind):
     e, fin = _imperfect_digging(kind)
-    assert fin.all()
+    if kind != "kinematic":
+        # the default KE, BE are placed for rho = 12; at rho = 1 ME is 10x smaller, a
+        # coordination pole passes the Nyquist frequency and the sampled locked laws diverge
+        # (docs/teleoperation.md, finding 1; test_default_coordination_gains_place_the_poles)
+        assert not fin[0] and fin[1:].all(), fin
+        e = e[1:]
+    else:
+        assert fin.all(), fin
     # coordinated within the thesis's bound for each law (0.5 in kinematic, 0.1 in locked)
     assert e.max() < (0.5 if kind == "kinematic" else 0.1) * INCH
 
@@ -256,7 +284,8 @@ def test_kinematic_controller_coordinates_worst():
     both dynamic controllers (imperfect models, rho = 12). docs/teleoperation.md, finding 3,
     has the numbers beside the thesis's."""
     i = RHOS.index(12.0)
-    worst = {k: _imperfect_digging(k)[0][i].max() for k in ("kinematic", "locked2", "locked4")}
+    worst = {k: np.nanmax(_imperfect_digging(k)[0][i]) for k in ("kinematic", "locked2",
+                                                                 "locked4")}
     assert worst["kinematic"] > worst["locked2"] and worst["kinematic"] > worst["locked4"], worst
 
 
@@ -299,13 +328,13 @@ def _max_growth(flow):
 
 
 @pytest.mark.slow
-def test_flow_gain_underestimate_destabilises_the_2nd_order_locked_system():
-    """Finding (docs/teleoperation.md): an under-estimated KQ closes the cubic loop
-    qL' -> z1 -> qL' through the one-way Psi^-T z1 coupling (a positive real pole);
-    over-estimating it leaves the loop stable."""
-    assert _max_growth(1.0) < 1e-6
-    assert _max_growth(1.05) < 1e-6
-    assert _max_growth(0.95) > 100.0
+def test_flow_gain_errors_leave_the_2nd_order_locked_system_stable():
+    """Finding 2 (docs/teleoperation.md): the q_L' -> z1 -> q_L' loop that a flow-gain error
+    closes through the one-way Psi^-T z1 coupling grows like (eps/ML)^(1/3); on the
+    calibrated arm (ML 100x the literal one's) the linearised closed loop stays stable from
+    a 40 % under-estimate of KQ to a 5 % over-estimate."""
+    for flow in (0.6, 0.95, 1.0, 1.05):
+        assert _max_growth(flow) < 1e-6, flow
 
 
 @pytest.mark.slow

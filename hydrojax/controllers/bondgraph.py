@@ -68,11 +68,15 @@ class BondgraphGains:
     z1 (0 = the thesis's locked systems; a design freedom of (5.15)/(5.27)), and the
     smooth-sign ``width``.
 
-    Default KE, BE: pole placement of the coordination dynamics (5.13)
-    ``ME E'' + BE E' + KE E = 0`` per link at the demo pose of the calibrated plant
-    (diag ME = 65 kg stick, 7.5 kg bucket, rho = 12): ``KE = ME w^2``, ``BE = 2 zeta ME w``
-    with w = 100 rad/s, zeta = 0.75, well below the 1 kHz sample rate and the ~60 Hz
-    hydraulic modes (tested: ``test_default_coordination_gains_place_the_poles``)."""
+    Default KE, BE: placed for the calibrated plant at the demo pose and rho = 12 (diag ME
+    = 65 kg stick, 7.5 kg bucket) as ``KE = ME_ii w^2``, ``BE = 2 zeta ME_ii w`` with
+    w = 100 rad/s, zeta = 0.75. ME's off-diagonal term (11 kg) moves the poles of (5.13)
+    ``ME E'' + BE E' + KE E = 0`` to -203, -100 and -49 +- 65j rad/s: the fastest at
+    32 Hz, below the ~60 Hz hydraulic modes and far below the 1 kHz sample rate. ME scales
+    with rho (6.3 / 0.7 kg at rho = 1), so at rho = 1 the same gains put a pole at
+    -3300 rad/s, past the sampled law's Nyquist frequency (pi/T = 3142 rad/s): re-place
+    them for small rho (tested: ``test_default_coordination_gains_place_the_poles``).
+    """
 
     alpha: Any = 5.0 * 0.0254
     rho: Any = 12.0

@@ -17,11 +17,13 @@ def _with_rho(setup, rho):
 
 
 def member(controller, setup, duration, *, substeps=integrate.SUBSTEPS, E0=(0.0, 0.0),
-           supply="default", layout="array"):
+           supply="default", layout="array", dt=integrate.SAMPLE_DT):
     """One closed-loop run for the verdict (jittable, vmappable): ``(trajectory, Record,
     ledger residual)``, the residual being the teleoperator's energy-ledger closure (J).
-    ``layout``: as ``teleop.simulate`` ("soa" when batched: sweeps)."""
-    tr = teleop.simulate(controller, setup, duration, substeps=substeps, E0=E0, layout=layout)
+    ``layout``: as ``teleop.simulate`` ("soa" when batched: sweeps); ``dt`` the sample
+    period of a sampled law."""
+    tr = teleop.simulate(controller, setup, duration, dt=dt, substeps=substeps, E0=E0,
+                         layout=layout)
     L = ledger.energy_ledger(tr, controller, setup)
     res = jnp.max(jnp.abs(L["residual"]["teleoperator"]))
     return tr, ledger.record(tr, controller, setup, supply, L), res
