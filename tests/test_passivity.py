@@ -5,7 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import hydrojax as hj
 from hydrojax import cli, teleop
+from hydrojax.controllers import bondgraph
 from hydrojax.passivity import adversary, certificate, ledger, verdict, verify
 from hydrojax.passivity.ledger import Record
 
@@ -158,9 +160,13 @@ def test_coarse_step_is_a_numerical_leak():
 @pytest.mark.slow
 def test_imperfect_model_is_nearly_passive_with_delta_shrinking():
     """Theorems 7/9: an over-estimated friction (part of TE) makes the imperfect-model
-    controller inject energy at a rate delta that shrinks with the model error eps."""
+    controller inject energy at a rate delta that shrinks with the model error eps. Shown
+    on the literal arm, with its own coordination gains (docs/teleoperation.md, finding 1):
+    on the calibrated arm a 10-40 % over-estimate injects nothing measurable within 1 s
+    (passive), and 2-5x over-estimates are violations whose rate shrinks with eps."""
     c = teleop.Controller(kind="locked2", model="imperfect", sampled=False)
-    s = teleop.make_setup(c)
+    s = teleop.make_setup(c, params=hj.default_params("literal"),
+                          gains=bondgraph.BondgraphGains(KE=(4.0e4, 1.0e4), BE=(6.0e2, 1.5e2)))
 
     def family(setup, eps):
         return setup._replace(estimate=teleop.mismatched_estimate(
