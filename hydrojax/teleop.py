@@ -307,10 +307,9 @@ def field(t, X, u, ctx):
     if setup.rig is not None:
         # the valve sees U = (Fx - Gamma FL_measured)/Omega12 through its deadband; Fx below
         # is what the plant's (3.17) needs to reproduce that spool rate
-        v = p.valve
-        fb_true = v.feedback * v.Gamma * slave.load_force(X.slave, p)
+        fb_true = valve.pressure_feedback(slave.load_force(X.slave, p), p.valve)
         fb = fb_true if u is None else u[3]
-        Fx = fb_true + v.Omega12 * rig_.deadband((Fx - fb) / v.Omega12, setup.rig)
+        Fx = fb_true + p.valve.Omega12 * rig_.deadband((Fx - fb) / p.valve.Omega12, setup.rig)
     r = plant_rate(X, t, Fq, Fx, Tq, Fe, p, setup.scenario)
     return r._replace(fly=ffly, ledger=_powers(X, t, Fq, Fx, Tq, Fe, setup))
 
@@ -430,8 +429,9 @@ def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
         if rigged:
             Xm, dTq = rig_.measure(X, k, setup.rig, dt)
             # the JR3 reads the true Tq (plus its noise), not the operator model at Xm
-            dTq = dTq + exogenous(X, t, p, setup.scenario)[0] - exogenous(
-                Xm, t, p, setup.scenario)[0]
+            op = setup.scenario.operator
+            dTq = (dTq + environment.operator_torque(X.q, X.qd, t, op, X.op)
+                   - environment.operator_torque(Xm.q, Xm.qd, t, op, Xm.op))
             f = setup.scenario.forcing
             seen = setup._replace(scenario=dataclasses.replace(
                 setup.scenario, forcing=dataclasses.replace(f, Tq_bias=f.Tq_bias + dTq)))
@@ -442,8 +442,7 @@ def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
         else:  # exact Lie derivatives at the sample instant, held over the sample
             u = control(Xm, t, controller, seen)
         if rigged:
-            v = p.valve
-            u = (*u, v.feedback * v.Gamma * slave.load_force(Xm.slave, p))
+            u = (*u, valve.pressure_feedback(slave.load_force(Xm.slave, p), p.valve))
         X = integrate.advance(field, t, X, u, ctx, dt, substeps, checkpoint, stage_loop)
         return (X, c), X
 

@@ -45,11 +45,16 @@ def flows(xv, FL, valve, act, sm):
     return act.A1 * v, -act.A2 * v
 
 
+def pressure_feedback(FL, valve):
+    """The passifying feedback of (3.17), ``feedback * Gamma FL`` (V/s)."""
+    return valve.feedback * valve.Gamma * FL
+
+
 def spool_rate(xv, Fx, FL, valve):
     """Passified Vickers valve (3.17): ``xv' = -Omega1 xv + Fx - Gamma FL`` (V/s); with
     ``valve.feedback`` < 1 only that fraction of ``Gamma FL`` is fed back (0: (3.16) with
     ``Omega12 U = Fx``, unpassified)."""
-    return -valve.Omega1 * xv + Fx - valve.feedback * valve.Gamma * FL
+    return -valve.Omega1 * xv + Fx - pressure_feedback(FL, valve)
 
 
 def spool_rate_unpassified(xv, U, valve):
