@@ -25,7 +25,7 @@ import argparse
 import jax
 import numpy as np
 
-import hydrojax  # noqa: F401  (enables float64)
+import hydrojax
 from hydrojax.controllers import cascade
 
 
@@ -62,6 +62,7 @@ def efforts():
 
 
 def main(argv=None):
+    hydrojax.configure()  # float64
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--design", default="m-order", choices=["m-order", "2nd-order"])
     ap.add_argument("--duration", type=float, default=6.0)

@@ -1,13 +1,12 @@
 """hydrojax: a differentiable JAX simulator of Krishnaswamy's (2004) passive hydraulic
-teleoperator. Simulation runs in float64 (``jax_enable_x64`` is switched on at import), and
-XLA CPU's classic emitters are chosen before the backend starts (``hydrojax.compiler``)."""
+teleoperator.
 
-import jax
+Importing it changes no global state. Simulation runs in float64: call
+``hydrojax.configure()`` (or ``jax.config.update("jax_enable_x64", True)``) once at the
+start of a program (``hydrojax.runtime``)."""
 
-jax.config.update("jax_enable_x64", True)
-
-from hydrojax import compiler  # noqa: E402, I001  (before anything starts the backend)
-from hydrojax import (  # noqa: E402
+from hydrojax import (
+    compiler,
     controllers,
     environment,
     integrate,
@@ -19,9 +18,9 @@ from hydrojax import (  # noqa: E402
     teleop,
     trig,
 )
-from hydrojax.integrate import SimulationError, Trajectory, check_finite, simulate  # noqa: E402
-from hydrojax.models.slave import SlaveState  # noqa: E402
-from hydrojax.params import (  # noqa: E402
+from hydrojax.integrate import SimulationError, Trajectory, check_finite, simulate
+from hydrojax.models.slave import SlaveState
+from hydrojax.params import (
     ActuatorParams,
     BackhoeParams,
     JoystickParams,
@@ -33,13 +32,14 @@ from hydrojax.params import (  # noqa: E402
     default_spool,
     sharp,
 )
+from hydrojax.runtime import configure
 
 __version__ = "0.1.0"
 
 __all__ = [
     "ActuatorParams", "BackhoeParams", "JoystickParams", "Params", "SimulationError",
     "SlaveState", "Smoothing", "SpoolParams", "Trajectory", "ValveParams", "check_finite",
-    "compiler", "controllers", "default_params", "default_spool", "environment", "integrate",
-    "models", "passivity",
+    "compiler", "configure", "controllers", "default_params", "default_spool", "environment",
+    "integrate", "models", "passivity",
     "sharp", "simulate", "smooth", "soa", "sweep", "teleop", "trig",
 ]

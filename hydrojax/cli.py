@@ -52,7 +52,7 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampl
     import jax
     import jax.numpy as jnp
 
-    from hydrojax import teleop
+    from hydrojax import compiler, teleop
     from hydrojax.params import DEFAULT_READING, INCH, default_params
 
     ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative, sampled=sampled)
@@ -63,7 +63,7 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampl
         s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
         return teleop.simulate(ctrl, s, duration)
 
-    trajs = jax.jit(jax.vmap(one))(jnp.asarray(rhos, dtype=float))
+    trajs = compiler.jit(jax.vmap(one))(jnp.asarray(rhos, dtype=float))
     out = []
     for i, rho in enumerate(rhos):
         tr = jax.tree_util.tree_map(lambda a, i=i: a[i], trajs)
@@ -150,7 +150,7 @@ def _verify_subsystem(args):
 def _verify_controller(args):
     import dataclasses
 
-    from hydrojax import plots, teleop
+    from hydrojax import compiler, plots, teleop
     from hydrojax.passivity import ledger, verify
 
     sampled = not args.continuous
@@ -174,11 +174,10 @@ def _verify_controller(args):
            "margin_unit": "J", "ledger_residual": max(r["ledger_residual"] for r in runs),
            "witness": worst["witness"], "runs": runs}
     if args.plot:
-        import jax
 
         os.makedirs(args.plot, exist_ok=True)
         s = setup._replace(gains=dataclasses.replace(setup.gains, rho=float(args.rho[0])))
-        tr = jax.jit(lambda s: teleop.simulate(ctrl, s, args.duration))(s)
+        tr = compiler.jit(lambda s: teleop.simulate(ctrl, s, args.duration))(s)
         led = ledger.energy_ledger(tr, ctrl, s)
         out["figures"] = [
             plots.ledger_figure(led, os.path.join(args.plot, "ledger.png")),
@@ -509,7 +508,9 @@ def main(argv=None):
         if min(val) <= 0 if isinstance(val, list) else val <= 0:
             print(f"hydrojax: --{name}: expected a positive number", file=sys.stderr)
             return 2
-    import hydrojax  # noqa: F401  (enables float64 before any array is made)
+    import hydrojax
+
+    hydrojax.configure()  # float64, before any array is made
     try:
         return args.func(args)
     except ValueError as e:  # bad input: our messages name the field; no traceback

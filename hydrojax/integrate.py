@@ -39,6 +39,8 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from hydrojax import runtime
+
 SAMPLE_DT = 1e-3  # s, the thesis's 1 kHz loop
 SUBSTEPS = 10
 
@@ -167,6 +169,7 @@ def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_
              checkpoint: bool | str = True) -> Trajectory:
     """Integrate ``field(t, y, u, args)`` from y0 over len(inputs) samples of length dt
     (``checkpoint``: True, "substep", False or "adjoint", the module docstring)."""
+    runtime.require_x64("hydrojax.integrate.simulate")
     check_step(dt, substeps)
     ck_sub, ck_sample = check_checkpoint(checkpoint, adjoint=True)
     n = _n_samples(inputs, n_steps)

@@ -28,6 +28,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from hydrojax import runtime
+
 # --- unit conversion (exact definitions) -------------------------------------------
 INCH = 0.0254  # m
 LBF = 4.4482216152605  # N
@@ -464,6 +466,7 @@ def default_params(reading: str = DEFAULT_READING) -> Params:
 
     ``reading`` names the reading of Table 3.2 (``READINGS``): ``"calibrated"`` (default,
     the thesis's backhoe at its real scale) or ``"literal"`` (the printed numbers)."""
+    runtime.require_x64("hydrojax.default_params")
     return Params(
         joystick=JoystickParams(),
         valve=default_valve(),

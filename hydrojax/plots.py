@@ -1,12 +1,15 @@
-"""Figures (matplotlib, Agg backend: files only, no display needed)."""
+"""Figures, written to files. They are built on ``matplotlib.figure.Figure`` directly, not
+through pyplot, so they need no display and leave the caller's backend alone."""
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from hydrojax.params import INCH
 
-from hydrojax.params import INCH  # noqa: E402
+
+def _subplots(*args, figsize, **kw):
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kw)
 
 LINKS = ("stick", "bucket")
 
@@ -21,7 +24,7 @@ def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png
     import os
 
     paths = []
-    fig, ax = plt.subplots(2 * len(runs), 1, figsize=(7, 2.2 * 2 * len(runs)), sharex=True)
+    fig, ax = _subplots(2 * len(runs), 1, figsize=(7, 2.2 * 2 * len(runs)), sharex=True)
     for r, (rho, traj, _, setup) in enumerate(runs):
         t = np.asarray(traj.t)
         aq = float(setup.gains.alpha) * np.asarray(traj.y.q) / INCH
@@ -38,12 +41,11 @@ def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png
     fig.tight_layout()
     p = os.path.join(out_dir, names[0])
     fig.savefig(p, dpi=110)
-    plt.close(fig)
     paths.append(p)
 
     label = {"locked_force": "ρTq − αFe (N m)", "Fq": "haptic Fq (N m)"}.get(force, force)
     title = {"locked_force": "Locked-system force", "Fq": "Haptic torque"}.get(force, force)
-    fig, ax = plt.subplots(len(runs), 1, figsize=(7, 2.6 * len(runs)), sharex=True,
+    fig, ax = _subplots(len(runs), 1, figsize=(7, 2.6 * len(runs)), sharex=True,
                            squeeze=False)
     for r, (rho, traj, sig, _) in enumerate(runs):
         t = np.asarray(traj.t)
@@ -58,7 +60,6 @@ def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png
     fig.tight_layout()
     p = os.path.join(out_dir, names[1])
     fig.savefig(p, dpi=110)
-    plt.close(fig)
     paths.append(p)
     return paths
 
@@ -70,7 +71,7 @@ def ledger_figure(led, path):
     stored = {k: np.asarray(v) - np.asarray(v)[0] for k, v in led["stored"].items()
               if k not in ("locked", "coordination")}
     dis = {f"dissipated: {k}": np.asarray(v) for k, v in led["dissipated"].items()}
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig, ax = _subplots(figsize=(7, 3.6))
     layers = {**{f"stored: {k}": v for k, v in stored.items()}, **dis}
     ax.stackplot(t, *layers.values(), labels=list(layers.keys()), alpha=0.8)
     net = (np.asarray(led["ports"]["operator"]["net"]) + np.asarray(
@@ -82,7 +83,6 @@ def ledger_figure(led, path):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
@@ -91,7 +91,7 @@ def supply_figure(rec, path, label="∫ s dτ"):
     dissipation inequality's ΔW (J)."""
     t = np.asarray(rec.t)
     S, W = np.asarray(rec.supply), np.asarray(rec.storage)
-    fig, ax = plt.subplots(figsize=(7, 3.0))
+    fig, ax = _subplots(figsize=(7, 3.0))
     ax.plot(t, S, label=label)
     ax.plot(t, W - W[0], "--", label="W(t) − W(0)")
     ax.axhline(-W[0], color="r", lw=1, label="−c² = −W(0)")
@@ -101,7 +101,6 @@ def supply_figure(rec, path, label="∫ s dτ"):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
@@ -109,7 +108,7 @@ def bode_figure(omega, H_data, fits, path, title="valve: U -> xv"):
     """Fig. 3.5 analogue: magnitude and phase of the measured transfer function against
     the fitted models (``fits``: label -> H(jω))."""
     f = np.asarray(omega) / (2 * np.pi)
-    fig, ax = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    fig, ax = _subplots(2, 1, figsize=(6, 5), sharex=True)
     ax[0].semilogx(f, 20 * np.log10(np.abs(H_data)), ".", ms=3, label="data")
     ax[1].semilogx(f, np.degrees(np.angle(H_data)), ".", ms=3)
     for label, H in fits.items():
@@ -124,14 +123,13 @@ def bode_figure(omega, H_data, fits, path, title="valve: U -> xv"):
         a.grid(alpha=0.3, which="both")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
 def forces_figure(t, measured, modelled, path):
     """Fig. 3.7 analogue: modelled vs measured load force per link (N)."""
     t = np.asarray(t)
-    fig, ax = plt.subplots(measured.shape[1], 1, figsize=(7, 4), sharex=True)
+    fig, ax = _subplots(measured.shape[1], 1, figsize=(7, 4), sharex=True)
     for i, a in enumerate(np.atleast_1d(ax)):
         a.plot(t, measured[:, i], lw=0.6, label="measured FL")
         a.plot(t, modelled[:, i], lw=1.0, label="model FL")
@@ -141,7 +139,6 @@ def forces_figure(t, measured, modelled, path):
     np.atleast_1d(ax)[-1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
@@ -164,7 +161,7 @@ def sweep_figures(table, design, out_dir, prefix="sweep"):
     scatter = second is not None and len(second) > 6
     groups = ([(None, np.ones(len(design), bool))] if second is None or scatter else
               [(v, design.values[:, 1] == v) for v in second])
-    fig, ax = plt.subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True,
+    fig, ax = _subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True,
                            squeeze=False)
     for a, (key, label, per_link) in zip(ax[:, 0], metrics):
         col = np.array([np.nan if r[key] is None else r[key] for r in table.rows], float)
@@ -188,7 +185,6 @@ def sweep_figures(table, design, out_dir, prefix="sweep"):
     fig.tight_layout()
     paths = [os.path.join(out_dir, f"{prefix}_metrics.png")]
     fig.savefig(paths[0], dpi=110)
-    plt.close(fig)
     if len(names) == 2:
         u0, u1 = np.unique(design.values[:, 0]), second
         if len(u0) * len(u1) == len(design) and len(u0) > 1 < len(u1):
@@ -196,7 +192,7 @@ def sweep_figures(table, design, out_dir, prefix="sweep"):
             E = [max(r["max_abs_coordination_error_in"]) for r in table.rows]
             Z[np.searchsorted(u0, design.values[:, 0]),
               np.searchsorted(u1, design.values[:, 1])] = E
-            fig, a = plt.subplots(figsize=(6, 4.5))
+            fig, a = _subplots(figsize=(6, 4.5))
             m = a.pcolormesh(u1, u0, Z, shading="nearest")
             fig.colorbar(m, ax=a, label="max |E| over links (in)")
             a.set_xlabel(names[1])
@@ -204,5 +200,4 @@ def sweep_figures(table, design, out_dir, prefix="sweep"):
             fig.tight_layout()
             paths.append(os.path.join(out_dir, f"{prefix}_heatmap.png"))
             fig.savefig(paths[-1], dpi=110)
-            plt.close(fig)
     return paths

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hydrojax import compiler
 from hydrojax.integrate import simulate
 from hydrojax.models import slave
 from hydrojax.params import INCH
@@ -27,7 +28,8 @@ def run(params, duration=1.0, dt=1e-3, substeps=10, **kw):
     """Simulate and return (trajectory, energy dict of numpy arrays)."""
     n = int(round(duration / dt))
     s0, inputs = step_inputs(params, n, dt=dt, **kw)
-    traj = jax.jit(lambda p, u: simulate(field, s0, p, u, dt=dt, substeps=substeps))(params, inputs)
+    traj = compiler.jit(lambda p, u: simulate(field, s0, p, u, dt=dt,
+                                              substeps=substeps))(params, inputs)
     W = jax.vmap(lambda s: slave.storage(s, params))(traj.y)
     Fx = jnp.concatenate([inputs[0], inputs[0][-1:]])
     Fe = jnp.concatenate([inputs[1], inputs[1][-1:]])

@@ -250,7 +250,7 @@ def sharded(fn, devices):
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
     shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
     jitted = jax.jit(jax.vmap(fn), in_shardings=shard, out_shardings=shard,
-                     compiler_options=compiler.BATCHED)
+                     compiler_options=compiler.options(batched=True))
 
     def call(values):
         g = jax.make_array_from_callback(values.shape, shard, lambda idx: values[idx])

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate, logs, teleop
+from hydrojax import compiler, integrate, logs, teleop
 from hydrojax.models import backhoe, slave
 from hydrojax.params import INCH, PSI, default_params
 
@@ -126,7 +126,7 @@ def make(scenario, *, params=None, duration=None, seed=0, noise=0.0, bits=0, rat
     gen = {"valve-prbs": _valve_prbs, "poses": _poses, "digging": _digging}[scenario]
     arg = teleop.make_setup(teleop.Controller(), params=params) if scenario == "digging" \
         else params  # built outside jit: its defaults become arrays as pytree leaves
-    t, cols, meta = jax.jit(gen, static_argnums=(1,))(arg, duration, key_sim)
+    t, cols, meta = compiler.jit(gen, static_argnums=(1,))(arg, duration, key_sim)
     rng = np.random.default_rng(int(jax.random.randint(key_noise, (), 0, 2**31 - 1)))
     step = int(round(step))
     signals = {}

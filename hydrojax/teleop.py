@@ -35,7 +35,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hydrojax import environment, integrate, linalg, smooth, soa
+from hydrojax import environment, integrate, linalg, runtime, smooth, soa
 from hydrojax import rig as rig_
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
@@ -466,6 +466,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     array layout runs each RK4 step's stages as a loop (``integrate.rk4_step(stage_loop=
     True)``, the same arithmetic: ~1.5x faster alone); the SoA layout inlines them (faster
     batched)."""
+    runtime.require_x64("hydrojax.teleop.simulate")
     check_layout(layout)
     integrate.check_step(dt, substeps, "teleop.simulate")
     ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate")

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from hydrojax import runtime
 from identification.parameters import get
 
 METHODS = ("lm", "gauss-newton", "adam", "lbfgs")
@@ -78,6 +79,7 @@ def fit(residual, space, *, base=None, z0=None, method="lm", steps=100, lr=1e-2,
     standard errors of the parameters then account for them. ``raw=True``: ``residual``
     takes the whole vector z = [z_params, extra] instead; ``jacobian(z)``: a structured
     Jacobian to use instead of ``jax.jacfwd`` (multiple shooting's block structure)."""
+    runtime.require_x64("identification.core.fit")
     if method not in METHODS:
         raise ValueError(f"fit: method: expected one of {METHODS}, got {method!r}")
     if not (isinstance(steps, int) and steps >= 0):

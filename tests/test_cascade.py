@@ -17,7 +17,6 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import hydrojax  # noqa: F401  (x64)
 from hydrojax.controllers import bondgraph
 from hydrojax.controllers import cascade as cc
 from hydrojax.passivity.ledger import Record

@@ -1,7 +1,7 @@
-"""hydrojax.compiler: the XLA CPU emitter choice made at import, and that it changes only
-rounding."""
+"""Importing hydrojax changes no global state; hydrojax's compiler choices are per program
+(hydrojax.compiler) and change only rounding; float64 is asked for, not assumed."""
 
-import ast
+import json
 import os
 import subprocess
 import sys
@@ -12,44 +12,54 @@ import pytest
 
 from hydrojax import compiler, teleop
 
-_PROBE = ("import os, hydrojax; print(hydrojax.compiler.APPLIED, "
-          "repr(os.environ.get('XLA_FLAGS', '')))")
+_PROBE = """
+import json, os, sys
+import matplotlib
+before = dict(flags=os.environ.get("XLA_FLAGS"), backend=matplotlib.rcParams["backend"])
+import jax
+cfg = {k: getattr(jax.config, k) for k in ("jax_enable_x64", "jax_compilation_cache_dir",
+                                          "jax_default_matmul_precision")}
+import hydrojax, hydrojax.plots, hydrojax.cli, identification
+from jax._src import xla_bridge
+after = dict(flags=os.environ.get("XLA_FLAGS"), backend=matplotlib.rcParams["backend"])
+try:
+    hydrojax.default_params()
+    err = None
+except RuntimeError as e:
+    err = str(e)
+print(json.dumps(dict(before=before, after=after, cfg_same=cfg == {
+    k: getattr(jax.config, k) for k in cfg}, x64=jax.config.jax_enable_x64,
+    started=xla_bridge.backends_are_initialized(), err=err,
+    env=sorted(k for k in os.environ if k.startswith("HYDROJAX")))))
+"""
 
 
-def _probe(**env):
-    e = {k: v for k, v in os.environ.items()
-         if k not in ("XLA_FLAGS", "HYDROJAX_XLA_DEFAULTS", compiler.MARK)}
-    p = subprocess.run([sys.executable, "-c", _PROBE], env=dict(e, **env), capture_output=True,
+def _probe():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    p = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
                        text=True, check=True)
-    applied, flags = p.stdout.split(" ", 1)
-    return applied == "True", ast.literal_eval(flags)
+    return json.loads(p.stdout)
 
 
-def test_classic_emitters_are_chosen_before_the_backend_starts():
-    v = compiler._version()
-    tested = v is not None and compiler.TESTED[0] <= v < compiler.TESTED[1]
-    applied, flags = _probe()
-    assert applied == tested
-    assert (f"--{compiler.FLAG}=false" in flags) == tested
-    # an explicit choice wins, the opt-out is honoured, other flags are kept
-    assert _probe(XLA_FLAGS=f"--{compiler.FLAG}=true") == (False, f"--{compiler.FLAG}=true")
-    assert _probe(HYDROJAX_XLA_DEFAULTS="0") == (False, "")
-    applied, flags = _probe(XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    assert flags.startswith("--xla_force_host_platform_device_count=2")
-    if tested:  # a child of a hydrojax process inherits hydrojax's setting, not the user's
-        ours = f"--{compiler.FLAG}=false"
-        assert _probe(XLA_FLAGS=ours, **{compiler.MARK: ours}) == (True, ours)
-        assert _probe(XLA_FLAGS=ours) == (False, ours)
-    # too late once the backend runs: then nothing is touched
-    p = subprocess.run([sys.executable, "-c", "import jax; jax.numpy.zeros(1); " + _PROBE],
-                       env={k: v for k, v in os.environ.items()
-                            if k not in ("XLA_FLAGS", compiler.MARK)},
-                       capture_output=True, text=True, check=True)
-    assert p.stdout.startswith("False")
+def test_import_changes_no_global_state():
+    r = _probe()
+    assert r["before"] == r["after"] and r["after"]["flags"] is None
+    assert r["cfg_same"] and r["x64"] is False
+    assert r["started"] is False  # no backend started: the user may still set XLA_FLAGS
+    # the first entry point says what is wrong and how to fix it
+    assert "hydrojax.default_params" in r["err"] and "hydrojax.configure()" in r["err"]
 
 
-@pytest.mark.skipif(compiler.FLAG not in compiler.BATCHED,
-                    reason="the emitter flag is not known to this jaxlib")
+def test_options_are_per_program_and_only_where_tested():
+    single, batched = compiler.options(), compiler.options(batched=True)
+    if compiler.tested() and jax.default_backend() == "cpu":
+        assert single == {compiler.FLAG: False}
+        assert compiler.FLAG not in batched and set(batched) <= {compiler.WIDTH}
+    else:
+        assert single == batched == {}
+
+
+@pytest.mark.skipif(compiler.options() == {}, reason="the emitter option is not known here")
 def test_both_emitters_give_the_closed_loop_to_rounding():
     c = teleop.Controller(kind="kinematic")
     s = teleop.make_setup(c)

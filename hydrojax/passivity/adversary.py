@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from hydrojax import environment, integrate, teleop
+from hydrojax import compiler, environment, integrate, teleop
 from hydrojax.models import actuator
 from hydrojax.models import valve as vm
 from hydrojax.params import INCH, default_params
@@ -159,11 +159,11 @@ def adversary(target, *, seed=0, steps=40, restarts=8, lr=0.2, n_freq=6, f_max=2
         t, S, W, _ = run(th, substeps)
         return _objective(t, S, W, objective)
 
-    starts = np.asarray(jax.jit(jax.vmap(J))(thetas))
+    starts = np.asarray(compiler.jit(jax.vmap(J))(thetas))
     i0 = int(np.nanargmin(np.where(np.isfinite(starts), starts, np.inf)))
     theta = jax.tree_util.tree_map(lambda a: a[i0], thetas)
 
-    vg = jax.jit(jax.value_and_grad(J))
+    vg = compiler.jit(jax.value_and_grad(J))
     opt = optax.adam(lr)
     state = opt.init(theta)
     best, best_theta, history = np.inf, theta, []
@@ -190,7 +190,7 @@ def _confirm(run, theta, cfg):
     sub = cfg["substeps"]
     out = []
     for s in (sub, 2 * sub):
-        t, S, W, n = jax.jit(lambda th, s=s: run(th, s))(theta)
+        t, S, W, n = compiler.jit(lambda th, s=s: run(th, s))(theta)
         out.append((float(_objective(t, S, W, cfg["objective"])),
                     float(jnp.max(jnp.abs(S)) + jnp.max(jnp.abs(W))), n))
     (j0, sc, n), (j1, _, _) = out
@@ -210,7 +210,7 @@ def replay(witness, target=None):
     run = _runner(target if cfg["target"] == "closed-loop" else cfg["target"], cfg)
     theta = jax.tree_util.tree_map(jnp.asarray, witness["theta"],
                                    is_leaf=lambda x: isinstance(x, list))
-    t, S, W, _ = jax.jit(lambda th: run(th, cfg["substeps"]))(theta)
+    t, S, W, _ = compiler.jit(lambda th: run(th, cfg["substeps"]))(theta)
     return float(_objective(t, S, W, cfg["objective"]))
 
 

@@ -64,7 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from hydrojax import environment, integrate, teleop
+from hydrojax import compiler, environment, integrate, teleop
 from hydrojax.models import slave, valve
 from hydrojax.params import INCH
 
@@ -137,7 +137,7 @@ def linearize(controller, setup, X0=None) -> Linearization:
     f, h, unravel, _ = _closed_loop(controller, setup, X0)
     z0, _ = ravel_pytree(_parts(controller, X0))
     u0 = jnp.zeros(4)
-    A, B = jax.jit(jax.jacfwd(f, (0, 1)))(z0, u0)
+    A, B = compiler.jit(jax.jacfwd(f, (0, 1)))(z0, u0)
     C = jax.jacfwd(h)(z0)
     r = unravel(f(z0, u0))
     names = ("q", "qd", "slave", "fly")
@@ -168,7 +168,7 @@ def linearize_slave(params, x=(5.0 * INCH, 3.0 * INCH), passified=True) -> Linea
         return jnp.concatenate([k * s.xv, -s.xd])
 
     y0, u0 = slave.flatten(s0), jnp.zeros(4)
-    A, B = jax.jit(jax.jacfwd(f, (0, 1)))(y0, u0)
+    A, B = compiler.jit(jax.jacfwd(f, (0, 1)))(y0, u0)
     C = jax.jacfwd(h)(y0)
     res = {n: float(jnp.max(jnp.abs(r))) for n, r in zip(s0._fields, slave.unflatten(f(y0, u0)))}
     return Linearization(np.asarray(A), np.asarray(B), np.asarray(C), np.zeros((4, 4)),
@@ -292,8 +292,8 @@ def _drift(controller, st, X0, inputs, seen, substeps):
         Fe = s.scenario.forcing.force(t)
         return r, rho * X.qd @ Tq - X.slave.xd @ Fe
 
-    run = jax.jit(lambda X0, u: integrate.simulate(fld, (X0, jnp.zeros(())), None, u,
+    run = compiler.jit(lambda X0, u: integrate.simulate(fld, (X0, jnp.zeros(())), None, u,
                                                    substeps=substeps, checkpoint=False))
     traj = run(X0, inputs)
-    W = jax.jit(jax.vmap(lambda X: teleop.storage(X, st)))(traj.y[0])
+    W = compiler.jit(jax.vmap(lambda X: teleop.storage(X, st)))(traj.y[0])
     return Drift(traj.t, traj.y[1], W, traj.finite)

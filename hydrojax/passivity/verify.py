@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate, teleop
+from hydrojax import compiler, integrate, teleop
 from hydrojax.passivity import ledger, verdict
 
 
@@ -60,7 +60,7 @@ def closed_loop(controller, setup, rhos, duration, *, substeps=integrate.SUBSTEP
                                       supply=supply)
                 return rec, res, tr.finite
 
-            cache[key] = jax.jit(jax.vmap(one))(rhos)
+            cache[key] = compiler.jit(jax.vmap(one))(rhos)
         return cache[key]
 
     steps = int(round(duration / integrate.SAMPLE_DT)) * substeps
@@ -109,7 +109,7 @@ def joystick(rhos, duration, *, dt=integrate.SAMPLE_DT, substeps=integrate.SUBST
 
     def batch(level):
         if level not in cache:
-            tr = jax.jit(lambda: integrate.simulate(field, y0, None, None, dt=dt,
+            tr = compiler.jit(lambda: integrate.simulate(field, y0, None, None, dt=dt,
                                                     substeps=substeps * refine**level,
                                                     n_steps=n))()
             W1 = jax.vmap(lambda y: js.storage(y[:2], y[2:4], p))(tr.y)
