@@ -17,6 +17,7 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import hydrojax
 from hydrojax.controllers import bondgraph
 from hydrojax.controllers import cascade as cc
 from hydrojax.passivity.ledger import Record
