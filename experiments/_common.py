@@ -1,11 +1,12 @@
-"""What every experiment script shares: the output folder, JSON writing, and parameter sets
-scaled off the nominal (the fits' starting points)."""
+"""What every experiment script shares: the output folder, JSON writing, timing, and
+parameter sets scaled off the nominal (the fits' starting points)."""
 
 import dataclasses
 import json
 import math
 import os
 import sys
+import time
 
 OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "out")
 
@@ -45,3 +46,25 @@ def scaled(p, **groups):
         sub = dataclasses.replace(sub, **{f: getattr(sub, f) * k for f, k in fields.items()})
         out = dataclasses.replace(out, **{group: sub})
     return out
+
+
+def alternating(progs, *args, rounds=3):
+    """Each program run once per round, in turn (after a warm-up call each): every run's
+    seconds. This machine's speed drifts within seconds; alternating puts the programs
+    whose ratio is quoted under the same conditions."""
+    import jax
+
+    for f in progs.values():
+        jax.block_until_ready(f(*args))
+    times = {k: [] for k in progs}
+    for _ in range(rounds):
+        for k, f in progs.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            times[k].append(time.perf_counter() - t0)
+    return times
+
+
+def best_of(fn, *args, repeat=3):
+    """The fastest of ``repeat`` runs after a warm-up (compile) call (s)."""
+    return min(alternating({"fn": fn}, *args, rounds=repeat)["fn"])

@@ -26,8 +26,8 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from experiments._common import best_of
 from hydrojax import compiler, sweep, teleop
 
 KIND = "locked2"
@@ -54,17 +54,7 @@ def _batched(seconds, devices=None, layout="soa", kind=KIND):
     one = _one(seconds, layout, kind)
     if devices is not None:
         return sweep.sharded(one, devices)
-    return jax.jit(jax.vmap(one), compiler_options=compiler.BATCHED if layout == "soa" else {})
-
-
-def _time(fn, arg, repeat=3):
-    jax.block_until_ready(fn(arg))  # compile
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(arg))
-        best = min(best, time.perf_counter() - t0)
-    return best
+    return jax.jit(jax.vmap(one), compiler_options=compiler.options(batched=layout == "soa"))
 
 
 def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False,
@@ -78,17 +68,17 @@ def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False,
     def single(layout):  # a batch of one (not re-jitted: the batched program is top-level)
         return lambda r: _batched(seconds, layout=layout, kind=kind)(jnp.reshape(r, (1, 1)))
 
-    singles = {lay: _time(single(lay), jnp.asarray(12.0))
+    singles = {lay: best_of(single(lay), jnp.asarray(12.0))
                for lay in (("array",) if quick else ("array", "soa"))}
     t1 = min(singles.values())
     rows = []
     for b in sizes:
         vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
-        tb = _time(_batched(seconds, layout=layout, kind=kind), vals)
+        tb = best_of(_batched(seconds, layout=layout, kind=kind), vals)
         rows.append({"batch": b, "s_per_trajectory": tb / b, "speedup": t1 / (tb / b)})
     b = sizes[-1]
     vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
-    ta = None if quick else _time(_batched(seconds, layout="array", kind=kind), vals) / b
+    ta = None if quick else best_of(_batched(seconds, layout="array", kind=kind), vals) / b
     return {"seconds": seconds, "controller": kind, "single_s": t1,
             "single_s_by_layout": singles,
             "layout": layout, "rows": rows,
@@ -161,8 +151,8 @@ def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False, rou
 def _devices(seconds, batch, kind, layout, weak):
     vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
     one = _batched(seconds, tuple(jax.devices()[:1]), layout, kind)
-    t1 = _time(one, vals)
-    t2 = _time(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), vals)
+    t1 = best_of(one, vals)
+    t2 = best_of(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), vals)
     w, c = time.perf_counter(), time.process_time()  # XLA CPU runs one device's kernels
     jax.block_until_ready(one(vals))  # on several threads: how many cores it keeps busy
     busy = (time.process_time() - c) / (time.perf_counter() - w)
@@ -170,7 +160,7 @@ def _devices(seconds, batch, kind, layout, weak):
            "two_devices_s": t2, "scaling_1_to_2": t1 / t2, "one_device_cores_busy": busy}
     if weak:  # the same per-device batch: twice the points on two devices
         v2 = jnp.linspace(6.0, 18.0, 2 * batch).reshape(2 * batch, 1)
-        t2w = _time(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), v2)
+        t2w = best_of(_batched(seconds, tuple(jax.devices()[:2]), layout, kind), v2)
         out.update(two_devices_double_batch_s=t2w, weak_scaling_1_to_2=2 * t1 / t2w)
     return out
 

@@ -55,17 +55,12 @@ from jax.flatten_util import ravel_pytree
 
 import hydrojax as hj
 from experiments import bench_fit, bench_sweep
-from experiments._common import OUT, log
-from hydrojax import integrate, slave_demo, teleop
+from experiments._common import OUT, alternating, best_of, log
+from hydrojax import compiler, integrate, slave_demo, teleop
 
 SECTIONS = ("forward", "batch", "devices", "grad", "fit", "flops")
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 QUICK_RTOLS = (1e-7,)  # --quick: one try per scipy method, no pilot run
-
-
-def _best(fn, *a, repeat=3):
-    """The fastest of ``repeat`` runs after a warm-up (compile) call."""
-    return min(_alternating({"fn": fn}, *a, rounds=repeat)["fn"])
 
 
 # --- forward ---------------------------------------------------------------------------------
@@ -101,8 +96,8 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS, ja
     X0 = teleop.initial_state(setup)
     y0, unravel = ravel_pytree(X0)
     ctx = (ctrl, setup)
-    flat = jax.jit(lambda t, y: ravel_pytree(teleop.field(t, unravel(y), None, ctx))[0])
-    jacobian = jax.jit(jax.jacfwd(lambda t, y: ravel_pytree(
+    flat = compiler.jit(lambda t, y: ravel_pytree(teleop.field(t, unravel(y), None, ctx))[0])
+    jacobian = compiler.jit(jax.jacfwd(lambda t, y: ravel_pytree(
         teleop.field(t, unravel(y), None, ctx))[0], argnums=1))
     n = int(round(seconds / integrate.SAMPLE_DT))
     ts = np.arange(n + 1) * integrate.SAMPLE_DT
@@ -195,7 +190,7 @@ def _diffrax_fn(ctrl, setup, seconds, substeps):
                               max_steps=n * substeps + 16)
         return sol.ys
 
-    return jax.jit(run)
+    return compiler.jit(run)
 
 
 ACCURACY = 1e-4  # stated accuracy of the forward comparison (relative to each state's range)
@@ -209,10 +204,10 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
     setup = teleop.make_setup(ctrl)
 
     def sim(substeps):
-        return jax.jit(lambda s: teleop.simulate(ctrl, s, seconds, substeps=substeps).y)
+        return compiler.jit(lambda s: teleop.simulate(ctrl, s, seconds, substeps=substeps).y)
 
     def sim_constants(substeps):
-        f = jax.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=substeps).y)
+        f = compiler.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=substeps).y)
         return lambda s: f()
 
     R = (4 if quick else 8) * integrate.SUBSTEPS
@@ -233,17 +228,17 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
     # parameter-only expression. ``hydrojax_traced_s``: the setup as a traced pytree, as
     # sweeps and fits run it (measured ~1.5x slower for this loop).
     if quick:
-        hj_traced_s, hj_s = None, _best(run, setup)
+        hj_traced_s, hj_s = None, best_of(run, setup)
     else:
-        hj_traced_s = _best(run, setup)
-        hj_s = _best(sim_constants(S), setup)
+        hj_traced_s = best_of(run, setup)
+        hj_s = best_of(sim_constants(S), setup)
     traced = "not timed" if hj_traced_s is None else f"{hj_traced_s:.3f} s"
     log(f"forward: hydrojax {hj_s:.3f} s (setup traced: {traced}), rel error "
         f"{hj_err:.2e}; diffrax ...")
     try:
         dfx_run = _diffrax_fn(ctrl, setup, seconds, S)
         X0 = teleop.initial_state(setup)
-        dfx_s = _best(dfx_run, X0)
+        dfx_s = best_of(dfx_run, X0)
         dfx_err = rel_error(dfx_run(X0), ref)
     except ImportError:
         dfx_s = dfx_err = None
@@ -279,21 +274,6 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
 # --- grad --------------------------------------------------------------------------------------
 
 
-def _alternating(progs, *args, rounds=3):
-    """Each program run once per round, in turn (after a warm-up call each): every run's
-    seconds. This machine's speed drifts within seconds; alternating puts the programs
-    whose ratio is quoted under the same conditions."""
-    for f in progs.values():
-        jax.block_until_ready(f(*args))
-    times = {k: [] for k in progs}
-    for _ in range(rounds):
-        for k, f in progs.items():
-            t0 = time.perf_counter()
-            jax.block_until_ready(f(*args))
-            times[k].append(time.perf_counter() - t0)
-    return times
-
-
 def _buffers_gib(compiled):
     m = compiled.memory_analysis()
     total = (m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes
@@ -311,7 +291,7 @@ def grad_section(seconds=30.0, quick=False):
         return jnp.concatenate([y.x / hj.params.INCH, y.P1 / hj.params.PSI,
                                 y.P2 / hj.params.PSI], axis=1)
 
-    data = jax.jit(outputs)(p) * 1.01  # any log: the cost does not depend on it
+    data = compiler.jit(outputs)(p) * 1.01  # any log: the cost does not depend on it
 
     def loss(params, ck=True):
         return 0.5 * jnp.mean((outputs(params, ck) - data) ** 2)
@@ -321,20 +301,20 @@ def grad_section(seconds=30.0, quick=False):
     n_params = int(sum(np.size(x) for x in leaves))
     log(f"grad: {seconds:g} s slave, {n_params} parameters: forward, reverse, jacfwd ...")
     def compiled(f):  # one compilation serves the timing and XLA's memory analysis
-        return jax.jit(f).lower(p).compile()
+        return compiler.jit(f).lower(p).compile()
 
     # the goal's reverse mode: the discrete adjoint computed across time (hydrojax/adjoint.py);
     # beside it the scan's own reverse mode, checkpointed (the default; quick: not timed)
     progs = {"forward": compiled(loss), "adjoint": compiled(jax.grad(lambda q: loss(q, "adjoint")))}
     if not quick:
         progs["scan"] = compiled(jax.grad(loss))
-    times = _alternating(progs, p, rounds=1 if quick else 4)
+    times = alternating(progs, p, rounds=1 if quick else 4)
     t_fwd, t_adj = min(times["forward"]), min(times["adjoint"])
     t_rev = min(times["scan"]) if "scan" in times else None
     adj, rev = progs["adjoint"], progs.get("scan")
     resid = lambda params: jnp.ravel(outputs(params) - data)  # noqa: E731
     # quick: neither the forward-mode Jacobian nor the uncheckpointed gradient (compiles)
-    t_jf = None if quick else _best(compiled(jax.jacfwd(resid)), p, repeat=1)
+    t_jf = None if quick else best_of(compiled(jax.jacfwd(resid)), p, repeat=1)
     mem = {"adjoint": _buffers_gib(adj), True: None if quick else _buffers_gib(rev),
            False: None if quick else _buffers_gib(compiled(jax.grad(lambda q: loss(q, False))))}
     g = adj(p)
@@ -385,7 +365,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
         return float((c[0] if isinstance(c, list) else c).get("flops", 0.0))  # none: all folded
 
     def cost(fn):
-        return flops_of(jax.jit(jax.vmap(fn)).lower(vals).compile())
+        return flops_of(compiler.jit(jax.vmap(fn)).lower(vals).compile())
 
     def state(rho):
         s = hj.sweep.apply(setup, ("gains.rho",), rho[None])
@@ -408,7 +388,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
         c_sub = cost(one_substep) - c_ctrl
     per_sample = c_ctrl + S * c_sub
     n = int(round(seconds / integrate.SAMPLE_DT))
-    t = _best(batched, vals.reshape(batch, 1))
+    t = best_of(batched, vals.reshape(batch, 1))
     flops = per_sample * n
     peak = fp64_peak_gflops()
     return {"batch": batch, "controller": kind, "layout": layout, "seconds": seconds,

@@ -312,7 +312,7 @@ def _eqn(eqn, grids):
 
 def _source(eqn):
     """Bind under the original equation's source location, so compiled HLO metadata and
-    profiles (experiments/profile_batch.py) name the model's lines, not this module's."""
+    profiles (experiments/perf/profile_batch.py) name the model's lines, not this module's."""
     try:
         from jax._src import source_info_util  # private; without it only metadata suffers
         return source_info_util.user_context(eqn.source_info.traceback,

@@ -170,7 +170,7 @@ def test_profile_attribution_charges_kernels_to_their_source_functions():
     its operations came from (read from the compiled HLO's stack frames)."""
     import jax.numpy as jnp
 
-    from experiments import profile_batch
+    from experiments.perf import profile_batch
 
     def heavy_part(x):
         return jnp.sin(x) * jnp.cos(2 * x) + jnp.exp(-x * x)
@@ -189,7 +189,7 @@ def test_profile_attribution_charges_kernels_to_their_source_functions():
 
 
 def test_layout_benchmark_versions_compute_the_same_trajectory():
-    from experiments import bench_layout as bl
+    from experiments.perf import bench_layout as bl
 
     p = jnp.stack([jnp.linspace(0.5, 2.0, 3), jnp.full(3, 0.1)], axis=1)
     arr = jax.vmap(bl.run("array", 7))(p)

@@ -6,7 +6,7 @@ times one trajectory and a vmapped batch (2nd-order locked controller sampled at
 ρ swept), best of 5, and prints one JSON line; the summary gives per-checkout medians
 and the ratios. Quote ratios, not times.
 
-Run: ``python experiments/ab_batch.py CHECKOUT_A CHECKOUT_B [--rounds 2] [--seconds 0.2]
+Run: ``python experiments/perf/ab_batch.py CHECKOUT_A CHECKOUT_B [--rounds 2] [--seconds 0.2]
 [--batch 256]`` (e.g. ``git worktree add ../old <commit>`` for A and ``.`` for B).
 """
 
@@ -21,6 +21,7 @@ _CHILD = r"""
 import sys, time, json
 sys.path.insert(0, sys.argv[1])
 import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
 import hydrojax
 assert hydrojax.__file__.startswith(sys.argv[1]), hydrojax.__file__
 from hydrojax import sweep, teleop
@@ -49,7 +50,7 @@ def measure(checkout, seconds, batch):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python experiments/ab_batch.py", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python experiments/perf/ab_batch.py", description=__doc__)
     ap.add_argument("a")
     ap.add_argument("b")
     ap.add_argument("--rounds", type=int, default=2)

@@ -6,7 +6,7 @@ with ``compiler_options={"xla_cpu_use_fusion_emitters": True | False}`` per prog
 both settings share the process and the machine's load): compile time, then run time
 (best of 3). ``hydrojax.compiler`` picks from this table — classic emitters process-wide,
 the fusion emitters for the batched sweep program. Prints a table (stderr) and JSON
-(stdout). Quote the ratios. Run: ``python -m experiments.bench_compiler [seconds]``.
+(stdout). Quote the ratios. Run: ``python -m experiments.perf.bench_compiler [seconds]``.
 """
 
 import json
@@ -16,7 +16,8 @@ import time
 import jax
 import jax.numpy as jnp
 
-from experiments.bench_sweep import _one, _time
+from experiments._common import best_of
+from experiments.bench_sweep import _one
 from hydrojax import compiler
 
 BATCH = 256
@@ -28,7 +29,7 @@ def _program(kind, seconds, batch, fusion):
     arg = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
     t0 = time.perf_counter()
     compiled = jax.jit(fn, compiler_options={compiler.FLAG: fusion}).lower(arg).compile()
-    return time.perf_counter() - t0, _time(compiled, arg) / batch
+    return time.perf_counter() - t0, best_of(compiled, arg) / batch
 
 
 def main(seconds=0.2, kinds=("kinematic", "locked2")):
@@ -48,7 +49,7 @@ def main(seconds=0.2, kinds=("kinematic", "locked2")):
                   f"{r['compile_fusion_over_classic']:.2f} ({r['fusion_compile_s']:.1f} / "
                   f"{r['classic_compile_s']:.1f} s), run fusion/classic "
                   f"{r['run_fusion_over_classic']:.2f}", file=sys.stderr, flush=True)
-    out = {"seconds": seconds, "rows": rows, "process_default_applied": compiler.APPLIED}
+    out = {"seconds": seconds, "rows": rows}
     print(json.dumps(out))
     return out
 

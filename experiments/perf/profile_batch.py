@@ -8,7 +8,7 @@ compiled HLO), and split by how often it ran: once per RK4 sub-step (the vector 
 or once per sample (the controller). Prints a table (stderr) and one JSON object (stdout).
 Quote shares, not times: the machine is shared.
 
-Run: ``python experiments/profile_batch.py [batch] [seconds] [--depth N]``.
+Run: ``python experiments/perf/profile_batch.py [batch] [seconds] [--depth N]``.
 """
 
 import collections

@@ -7,7 +7,7 @@ vectors. Every program is compiled first, then all are timed in alternating roun
 of ``rounds``), so machine drift hits each alike. Rows: the single trajectory (array
 layout, as the batch benchmark's baseline) and the batch of 256 (structure of arrays) per
 trajectory. Prints a table (stderr) and one JSON object (stdout). Quote ratios.
-Run: ``python -m experiments.bench_trig [seconds] [rounds]``.
+Run: ``python -m experiments.perf.bench_trig [seconds] [rounds]``.
 """
 
 import json
@@ -41,10 +41,10 @@ def _programs(seconds, use_trig, batched_opts):
 
 
 def main(seconds=0.2, rounds=4):
-    narrow = {k: v for k, v in compiler.BATCHED.items() if k != compiler.WIDTH}
-    progs = {"libm": _programs(seconds, False, compiler.BATCHED),
-             "trig": _programs(seconds, True, compiler.BATCHED)}
-    if compiler.WIDTH in compiler.BATCHED:
+    narrow = {k: v for k, v in compiler.options(batched=True).items() if k != compiler.WIDTH}
+    progs = {"libm": _programs(seconds, False, compiler.options(batched=True)),
+             "trig": _programs(seconds, True, compiler.options(batched=True))}
+    if compiler.WIDTH in compiler.options(batched=True):
         progs["trig, 256-bit"] = (None, _programs(seconds, True, narrow)[1])
     best = {(v, i): float("inf") for v in progs for i in (0, 1)}
     for _ in range(rounds):
@@ -56,7 +56,7 @@ def main(seconds=0.2, rounds=4):
                     best[v, i] = min(best[v, i], time.perf_counter() - t0)
     rows = {v: {"single_s": best[v, 0] if progs[v][0] else None,
                 "batch256_per_traj_s": best[v, 1] / 256} for v in progs}
-    out = {"seconds": seconds, "rounds": rounds, "batched_options": compiler.BATCHED,
+    out = {"seconds": seconds, "rounds": rounds, "batched_options": compiler.options(batched=True),
            "rows": rows,
            "batch_speedup_trig_over_libm": rows["libm"]["batch256_per_traj_s"]
            / rows["trig"]["batch256_per_traj_s"],

@@ -3,7 +3,7 @@ one process: kinematic vs 2nd-order locked (sampled at 1 kHz, exact and FD deriv
 vs 2nd-order locked in continuous time, and a vmapped batch over rho.
 
 Prints a table (stderr) and one JSON line (stdout). Quote the ratios, not the times.
-Run: ``python experiments/bench_teleop.py [seconds]``.
+Run: ``python experiments/perf/bench_teleop.py [seconds]``.
 """
 
 import dataclasses

@@ -2,28 +2,22 @@
 
 Prints a table and one JSON line: forward and gradient wall time, and the gradient's
 temporary memory (XLA memory analysis) with and without the per-sample checkpoint.
-Times are machine-dependent; quote the ratios. Run: ``python experiments/bench_integrator.py``.
+Times are machine-dependent; quote the ratios. Run: ``python experiments/perf/bench_integrator.py``.
 """
 
 import json
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 
 import hydrojax as hj
+from experiments._common import best_of
 from hydrojax import slave_demo
 
 
 def timed(fn, *a, repeat=3):
-    jax.block_until_ready(fn(*a))  # compile + warm-up
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*a))
-        best = min(best, time.perf_counter() - t0)
-    return best
+    return best_of(fn, *a, repeat=repeat)
 
 
 def main(seconds=30.0):

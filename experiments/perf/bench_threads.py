@@ -9,7 +9,7 @@ JAX starts — alternating, ``pairs`` times: ``free`` (every core) and ``pinned`
 The program: ``seconds`` of the kinematic closed loop, 4 sub-steps, setup as constants
 (the forward section's program), best of 3 runs after its compile. Prints a table (stderr)
 and one JSON object (stdout), written to ``experiments/out/bench_threads.json``. Quote the
-ratio. Run: ``python -m experiments.bench_threads [seconds] [pairs]``.
+ratio. Run: ``python -m experiments.perf.bench_threads [seconds] [pairs]``.
 """
 
 import json

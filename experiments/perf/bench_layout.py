@@ -5,7 +5,7 @@ code under ``vmap`` (state ``(batch, 2, 2)``), the same array code run through
 ``soa.scan`` (every element a ``(batch,)`` vector), and the field written by hand on
 scalars. Shows what the structure-of-arrays layout buys when nothing else costs
 (docs/sweep.md, "Where the time goes"). Prints a table (stderr) and JSON (stdout).
-Run: ``python -m experiments.bench_layout``.
+Run: ``python -m experiments.perf.bench_layout``.
 """
 
 import json
@@ -14,7 +14,7 @@ import sys
 import jax
 import jax.numpy as jnp
 
-from experiments.bench_sweep import _time
+from experiments._common import best_of
 from hydrojax import integrate, soa
 
 H, STEPS = 1e-3, 4
@@ -59,8 +59,8 @@ def main(n=4000, batch=256):
     rows = []
     for version in ("array", "soa", "scalars"):
         fn = run(version, n)
-        t1 = _time(jax.jit(fn), p1, repeat=5)
-        tb = _time(jax.jit(jax.vmap(fn)), pb, repeat=5) / batch
+        t1 = best_of(jax.jit(fn), p1, repeat=5)
+        tb = best_of(jax.jit(jax.vmap(fn)), pb, repeat=5) / batch
         rows.append({"version": version, "single_s": t1, "s_per_trajectory": tb,
                      "speedup": t1 / tb})
     base = rows[0]["single_s"]
