@@ -27,6 +27,7 @@ import numpy as np
 
 import hydrojax
 from hydrojax.controllers import cascade
+from hydrojax.passivity import cascade as pcascade
 
 
 def slave_master(env_damping=0.3):
@@ -90,7 +91,7 @@ def main(argv=None):
     e_a = np.asarray(coords(tra.t, tra.y)[0][:, 0])
     print(f"A (coordinated start): max |x1 - y1| = {np.abs(e_a).max():.2e} rad/s, "
           f"link speed range {np.ptp(np.asarray(tra.y.x[:, 0]), axis=0).round(3)} rad/s")
-    v = ctl.verify(a, Xa, n, dt=dt, substeps=substeps)
+    v = pcascade.verify(ctl, a, Xa, n, dt=dt, substeps=substeps)
     print(f"  passivity w.r.t. (6.13), W_L + V: {v.verdict} (deficit {v.deficit:.2e} J, "
           f"margin {v.margin:.2e} J)")
 
@@ -104,7 +105,7 @@ def main(argv=None):
           f"{np.abs(e_b[late]).max():.2e} rad/s after 0.5 s "
           f"(target rate {ctl.diagnostics()['coordination_rate']:.3g} 1/s)")
     for supply in ("teleop", "locked"):
-        v = ctl.verify(a, Xb, n, dt=dt, substeps=substeps, supply=supply)
+        v = pcascade.verify(ctl, a, Xb, n, dt=dt, substeps=substeps, supply=supply)
         what = "(6.13), W_L + V" if supply == "teleop" else "e_perp'(T1 + T2), W_L"
         print(f"  passivity w.r.t. {what}: {v.verdict} (deficit {v.deficit:.2e} J, "
               f"margin {v.margin:.2e} J)")

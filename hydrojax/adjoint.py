@@ -11,7 +11,7 @@ floating-point operations forward; the tests compare it with the scan's gradient
    a. the chunk's sub-steps recomputed from its stored sample states, the chunk's samples
       side by side (``vmap``: they are independent given their start states), keeping the
       four points ``z_i`` at which each RK4 sub-step evaluated the field
-      (``integrate.rk4_stages``);
+      (``rk4.rk4_stages``);
    b. the field's Jacobians ``J_i = df/dz`` at all those points at once, one ``jacfwd``
       per leaf of the state (JAX's symbolic zeros keep a leaf's tangents out of the parts
       of the field that do not read it: a valve's spool position never enters the
@@ -53,7 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from hydrojax import integrate
+from hydrojax import rk4
 
 CHUNK = 100  # samples per backward chunk: wide enough batches, small enough buffers
 
@@ -80,13 +80,13 @@ def _cotangent(leaves, treedef, idx, cts):
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 4))
 def trajectory(field, y0, args, inputs, cfg: Config):
-    """``integrate.sample_loop`` (no checkpoints: nothing differentiates through it) with
+    """``rk4.sample_loop`` (no checkpoints: nothing differentiates through it) with
     the reverse mode described in the module docstring."""
     return _forward(field, y0, args, inputs, cfg)
 
 
 def _forward(field, y0, args, inputs, cfg):
-    return integrate.sample_loop(field, y0, args, inputs, cfg.n, cfg.dt, cfg.substeps, cfg.t0)
+    return rk4.sample_loop(field, y0, args, inputs, cfg.n, cfg.dt, cfg.substeps, cfg.t0)
 
 
 def _fwd(field, y0, args, inputs, cfg):
@@ -105,8 +105,8 @@ def _bwd(field, cfg, res, ct_ys):
     ctf = jax.vmap(ravel)(ct_ys).astype(ysf.dtype)
     a_leaves, a_def = jax.tree_util.tree_flatten(args)
     u_leaves, u_def = jax.tree_util.tree_flatten(inputs)
-    ai = [i for i, x in enumerate(a_leaves) if integrate.floating(x)]
-    ui = [i for i, x in enumerate(u_leaves) if integrate.floating(x)]
+    ai = [i for i, x in enumerate(a_leaves) if rk4.floating(x)]
+    ui = [i for i, x in enumerate(u_leaves) if rk4.floating(x)]
     a_f = [a_leaves[i] for i in ai]
 
     s_def = jax.tree_util.tree_structure(y0)
@@ -117,7 +117,7 @@ def _bwd(field, cfg, res, ct_ys):
 
     def stages(yf, ul, t):  # one RK4 sub-step on flat states: next state, stage points
         u_k, args_k = unpack(ul, a_f)
-        y1, pts = integrate.rk4_stages(field, t, unravel(yf), u_k, args_k, h)
+        y1, pts = rk4.rk4_stages(field, t, unravel(yf), u_k, args_k, h)
         return ravel(y1), jnp.stack([ti for ti, _ in pts]), jnp.stack([ravel(z) for _, z in pts])
 
     def field_flat(z, ul, af, t):
@@ -154,7 +154,7 @@ def _bwd(field, cfg, res, ct_ys):
     def one_chunk(carry, xc):
         lam, g_args = carry
         st, uc, ctc, kc = xc
-        tk = cfg.t0 + kc * dt  # as integrate.advance: t = t0 + k dt, then t + i h
+        tk = cfg.t0 + kc * dt  # as rk4.advance: t = t0 + k dt, then t + i h
 
         def sample_stages(y, uk, t):  # the S sub-steps' stage times and points, one sample
             def sub(yy, i):
@@ -171,9 +171,9 @@ def _bwd(field, cfg, res, ct_ys):
         # the sub-step's Jacobian from the stages' (rk4_stages): dk_i/dy = K_i,
         # K_{i+1} = J_{i+1} (I + a_i h K_i)
         K = [J[:, 0]]
-        for i, a in enumerate(integrate.RK4_A):
+        for i, a in enumerate(rk4.RK4_A):
             K.append(J[:, i + 1] + (a * h) * J[:, i + 1] @ K[-1])
-        A = eye + h * sum(b * Ki for b, Ki in zip(integrate.RK4_B, K))
+        A = eye + h * sum(b * Ki for b, Ki in zip(rk4.RK4_B, K))
         ct_sub = jnp.zeros((C, S, N), ctc.dtype).at[:, -1].set(ctc).reshape(C * S, N)
 
         def back(l, a_c):
@@ -184,9 +184,9 @@ def _bwd(field, cfg, res, ct_ys):
         lam, lam_end = jax.lax.scan(back, lam, (A, ct_sub), reverse=True)
         # the stages' cotangents mu_i = dL/dk_i, the reverse of rk4_stages:
         # mu_i = b_i h lambda + a_i h J_{i+1}^T mu_{i+1}
-        mu = [(integrate.RK4_B[3] * h) * lam_end]
+        mu = [(rk4.RK4_B[3] * h) * lam_end]
         for i in (2, 1, 0):
-            mu.insert(0, (integrate.RK4_B[i] * h) * lam_end + (integrate.RK4_A[i] * h)
+            mu.insert(0, (rk4.RK4_B[i] * h) * lam_end + (rk4.RK4_A[i] * h)
                       * jnp.einsum("mij,mi->mj", J[:, i + 1], mu[0]))
         mu = jnp.stack(mu, axis=1).reshape(M, N)
 

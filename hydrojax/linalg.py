@@ -1,7 +1,9 @@
-"""Closed-form 2x2 linear algebra. The teleoperator's matrices are 2x2 (two teleoperated
+"""Closed-form small linear algebra. The teleoperator's matrices are 2x2 (two teleoperated
 links); closed forms avoid a LAPACK call per use inside the scan body, which dominates the
-cost of nested forward-mode derivatives on CPU. ``solve``/``inv`` fall back to
-``jnp.linalg`` for other sizes."""
+cost of nested forward-mode derivatives on CPU, and the compilation of one per use.
+``inv`` has closed forms up to 3x3 and takes an array namespace (``xp=numpy`` for concrete
+design algebra that should compile nothing); ``solve``/``inv`` fall back to
+``xp.linalg`` for other sizes."""
 
 import jax.numpy as jnp
 
@@ -10,13 +12,21 @@ def det2(A):
     return A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
 
 
-def inv(A):
-    if A.shape[-2:] != (2, 2):
-        return jnp.linalg.inv(A)
-    d = det2(A)
-    adj = jnp.stack([jnp.stack([A[..., 1, 1], -A[..., 0, 1]], -1),
-                     jnp.stack([-A[..., 1, 0], A[..., 0, 0]], -1)], -2)
-    return adj / d[..., None, None]
+def inv(A, xp=jnp):
+    """Inverse of (a stack of) square matrices: closed forms for 1x1, 2x2 and 3x3."""
+    A = xp.asarray(A)
+    p = A.shape[-1]
+    if A.shape[-2] != p or p > 3:
+        return xp.linalg.inv(A)
+    if p == 1:
+        return 1.0 / A
+    if p == 2:
+        adj = xp.stack([xp.stack([A[..., 1, 1], -A[..., 0, 1]], -1),
+                        xp.stack([-A[..., 1, 0], A[..., 0, 0]], -1)], -2)
+        return adj / det2(A)[..., None, None]
+    r0, r1, r2 = A[..., 0, :], A[..., 1, :], A[..., 2, :]
+    c = xp.stack([xp.cross(r1, r2), xp.cross(r2, r0), xp.cross(r0, r1)], -1)
+    return c / xp.sum(r0 * c[..., :, 0], axis=-1)[..., None, None]
 
 
 def solve_entries(A, b):

@@ -64,6 +64,11 @@ QUANTITIES = {"q": "angle", "qd": "rate", "x": "length", "xd": "speed", "P": "pr
               "xv": "volt", "U": "volt", "Fx": "vrate", "Tq": "torque", "Fq": "torque",
               "Fe": "force", "FL": "force"}
 UNITLESS_OK = ("xv", "U")
+# a typical sensor's noise (standard deviation, SI) per quantity kind: LVDT strokes 25 um,
+# encoders 1e-4 rad, pressure transducers 1 psi, load cells 5 N; commands (vrate) none.
+# The synthetic logs add ``noise`` times these, and the fits weigh residuals by them.
+SENSOR_NOISE = {"angle": 1e-4, "rate": 1e-3, "length": 25e-6, "speed": 1e-3,
+                "pressure": PSI, "volt": 5e-3, "vrate": 0.0, "torque": 5e-3, "force": 5.0}
 UNIFORM_TOL = 0.01
 _NAME = re.compile(r"^(qd|q|xd|xv|x|P|U|Fx|Tq|Fq|Fe|FL)(\d+)(?:_(\d+))?(?:_([A-Za-z]+))?$")
 _ALL_UNITS = {u: (kind, f) for kind, d in UNITS.items() for u, f in d.items()}

@@ -77,7 +77,8 @@ def _is_concrete(v: Any) -> bool:
 def pytree_dataclass(cls):
     """Frozen dataclass whose fields are all pytree leaves.
 
-    Construction by the user validates concrete values (``cls._validate``); JAX's
+    Construction by the user validates concrete values (``cls._validate``; fields named in
+    ``cls._optional`` may be None, meaning "not given"); JAX's
     unflattening bypasses ``__init__``, so gradients, tangents and batched or traced
     copies of a parameter pytree (whose leaves need not be physical) are never rejected.
     """
@@ -85,7 +86,9 @@ def pytree_dataclass(cls):
     def __post_init__(self):
         names = [f.name for f in dataclasses.fields(self)]
         values = [getattr(self, n) for n in names]
-        if not all(_is_concrete(v) for v in values):
+        optional = getattr(self, "_optional", ())  # fields that may be None ("not given")
+        if not all(_is_concrete(v) or (v is None and n in optional)
+                   for n, v in zip(names, values)):
             return  # traced: validated at the boundary
         for n, v in zip(names, values):
             if isinstance(v, (list, tuple, int, float)):

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hydrojax import compiler, integrate, paths, teleop
+from hydrojax.passivity import cascade as pcascade
 from hydrojax.passivity import verify
 
 MISMATCH = ("inertia", "friction", "volume", "flow")
@@ -437,3 +438,54 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
         table.to_csv(os.path.join(out, "sweep.csv"))
         table.to_json(os.path.join(out, "sweep.json"))
     return table
+
+
+def cascade(ctl, efforts, design, state0, n_steps, *, dt=1e-2, substeps=2, refine=2):
+    """Evaluate a design (``grid``/``random``) on the chapter-6 controller ``ctl`` (a
+    ``controllers.cascade.Cascade``) with exogenous ``efforts``. Its axes are dotted paths
+    into ``CascadeParams`` — a stack (``"coord_damping"``) or one block (``"L[1]"``) — each
+    value a factor *scaling* that leaf or block (matrices have no scalar value to set). One
+    jitted vmapped call per step level; per point the max and final |e| = |x1 - y1| and the
+    passivity verdict w.r.t. (6.13) with storage W_L + V (``verify.judge``: base step and
+    step/refine). Returns a ``Table``."""
+    base = ctl.params
+    # sweep.Design files bare names under teleop's "gains."; CascadeParams has no such
+    # field, so the prefix is dropped
+    names = [nm[6:] if nm.startswith("gains.") else nm for nm in design.names]
+    for name in names:
+        path, i = paths.split(name)
+        leaf = np.shape(paths.get(base, path))
+        if i is not None and not 0 <= i < leaf[0]:
+            raise ValueError(f"sweep.cascade: axis {name!r}: block index out of range "
+                             f"(the stack has {leaf[0]} blocks)")
+
+    def at(v):
+        q = base
+        for k, name in enumerate(names):
+            path, i = paths.split(name)
+            leaf = jnp.asarray(paths.get(q, path), dtype=float)
+            leaf = leaf * v[k] if i is None else leaf.at[i].multiply(v[k])
+            q = paths.put_traced(q, path, leaf)
+        return q
+
+    def one(v, sub):
+        a = ctl.prepare(efforts, at(v))
+        tr = ctl.simulate(a, state0, n_steps, dt=dt, substeps=sub)
+        e = jnp.sqrt(jnp.sum((tr.y.x[:, 0] - tr.y.y[:, 0]) ** 2, axis=-1))
+        return {"max_abs_e": jnp.max(e), "final_abs_e": e[-1], "finite": tr.finite,
+                "record": pcascade.record(ctl, tr, a, "teleop")}
+
+    vals = jnp.asarray(design.values, dtype=float)
+    out = [jax.jit(jax.vmap(lambda v, s=substeps * refine**lv: one(v, s)))(vals)
+           for lv in (0, 1)]
+    rows = []
+    for j in range(len(design)):
+        row = {nm: float(design.values[j, k]) for k, nm in enumerate(names)}
+        row.update({k: float(out[0][k][j]) for k in ("max_abs_e", "final_abs_e")},
+                   finite=bool(out[0]["finite"][j]))
+        v = verify.judge(lambda level, e: out[level]["record"], j, steps=n_steps * substeps,
+                     refine=refine) if row["finite"] else None
+        row.update(verdict=None if v is None else v.verdict,
+                   margin=None if v is None else v.margin)
+        rows.append(row)
+    return Table(rows)

@@ -29,11 +29,10 @@ import numpy as np
 
 from hydrojax import compiler, integrate, logs, teleop
 from hydrojax.models import backhoe, slave
-from hydrojax.params import INCH, PSI, default_params
+from hydrojax.params import INCH, default_params
 
 SCENARIOS = ("valve-prbs", "poses", "digging")
-SENSOR_NOISE = {"angle": 1e-4, "rate": 1e-3, "length": 25e-6, "speed": 1e-3,
-                "pressure": PSI, "volt": 5e-3, "vrate": 0.0, "torque": 5e-3, "force": 5.0}
+SENSOR_NOISE = logs.SENSOR_NOISE  # per quantity kind (hydrojax.logs)
 
 
 def truth(params):

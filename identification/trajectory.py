@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from hydrojax import integrate
+from hydrojax.logs import SENSOR_NOISE
 from hydrojax.models import slave
-from hydrojax.synthetic_logs import SENSOR_NOISE
 from identification import core, parameters
 from identification.filters import savgol
 

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 import hydrojax
 from hydrojax.controllers import bondgraph
 from hydrojax.controllers import cascade as cc
+from hydrojax.passivity import cascade as pcascade
 from hydrojax.passivity.ledger import Record
 from hydrojax.passivity.verdict import assess
 
@@ -396,9 +397,9 @@ def test_cascade_verify_helper():
     P, ctl, eff = _setup(3, 2, 2, 17, "2nd-order", dissipation=(0.5, 2.0))
     a = ctl.prepare(eff)
     Xc = ctl.coordinated_state(a, zeta0=jnp.ones((3, 2)))
-    v = ctl.verify(a, Xc, N_STEPS, dt=DT, substeps=SUB)
+    v = pcascade.verify(ctl, a, Xc, N_STEPS, dt=DT, substeps=SUB)
     assert v.verdict == "passive" and v.margin >= 0
-    v = ctl.verify(a, Xc, N_STEPS, dt=DT, substeps=SUB, supply="locked")
+    v = pcascade.verify(ctl, a, Xc, N_STEPS, dt=DT, substeps=SUB, supply="locked")
     assert v.verdict == "passive"
 
 
@@ -429,9 +430,9 @@ def test_cascade_printed_forms_flagged_by_verdict(variant):
     a_ok = ctl.prepare(eff)
     rng = np.random.default_rng(1)
     Xc = ctl.coordinated_state(a_ok, zeta0=jnp.asarray(rng.standard_normal((3, 2))))
-    v = ctl.verify(a, Xc, 1000, dt=DT, substeps=SUB)
+    v = pcascade.verify(ctl, a, Xc, 1000, dt=DT, substeps=SUB)
     assert v.verdict == "violation"
-    assert ctl.verify(a_ok, Xc, 1000, dt=DT, substeps=SUB).verdict == "passive"
+    assert pcascade.verify(ctl, a_ok, Xc, 1000, dt=DT, substeps=SUB).verdict == "passive"
 
 
 @pytest.mark.parametrize("variant,locked", [("D_signs", "m-order"), ("no_Lc", "m-order"),
@@ -485,7 +486,7 @@ def test_cascade_vmap_over_gain_equals_individual_runs():
         return ctl.storage(tr.t[-1], X, a)["coordination"], tr.y.x
 
     a_np = ctl.prepare(eff)  # NumPy path (concrete params) = jax path (traced params)
-    a_jx = jax.jit(lambda q: ctl.prepare(eff, q))(P)
+    a_jx = jax.jit(lambda q: ctl.prepare(eff, q))(ctl.params)
     for u, v in zip(jax.tree_util.tree_leaves(a_np), jax.tree_util.tree_leaves(a_jx)):
         np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=1e-11,
                                    atol=1e-12 * max(1.0, float(np.max(np.abs(u)))))
@@ -676,7 +677,7 @@ def test_cascade_sweep_trajectories_and_verdicts_slow(case):
     _check_trajectory(*case)
     P, ctl, eff = _setup(m, n, p, seed, locked, dissipation=(0.5, 2.0))
     a = ctl.prepare(eff)
-    v = ctl.verify(a, _random_state(ctl, seed), N_STEPS, dt=DT, substeps=SUB)
+    v = pcascade.verify(ctl, a, _random_state(ctl, seed), N_STEPS, dt=DT, substeps=SUB)
     assert v.verdict == "passive", v
 
 
@@ -698,7 +699,7 @@ def test_cascade_example_script_runs(tmp_path, capsys):
 
 
 def test_cascade_sweep_points_equal_individual_runs_and_are_passive():
-    """Cascade.sweep over a grid scaling the coordination damping (a stack) and one slave
+    """sweep.cascade over a grid scaling the coordination damping (a stack) and one slave
     dissipation block: each row equals the run of the correspondingly scaled parameters to
     1e-12, the coordination error decays, and every point is passive w.r.t. (6.13) from a
     coordinated start; a block index out of range is refused by name."""
@@ -710,7 +711,7 @@ def test_cascade_sweep_points_equal_individual_runs_and_are_passive():
     ctl = cc.build(P, "m-order")
     X0 = ctl.coordinated_state(ctl.prepare(eff))
     design = sweep.grid({"coord_damping": (0.5, 2.0), "L[1]": (1.0, 3.0)})
-    table = ctl.sweep(eff, design, X0, 200, dt=DT, substeps=SUB)
+    table = sweep.cascade(ctl, eff, design, X0, 200, dt=DT, substeps=SUB)
     assert len(table) == 4
     for row in table.rows:
         q = dataclasses.replace(P, coord_damping=P.coord_damping * row["coord_damping"],
@@ -721,7 +722,7 @@ def test_cascade_sweep_points_equal_individual_runs_and_are_passive():
         np.testing.assert_allclose(row["max_abs_e"], e.max(), rtol=1e-12, atol=1e-15)
         assert row["finite"] and row["verdict"] == "passive", row
     with pytest.raises(ValueError, match="L\\[7\\]"):
-        ctl.sweep(eff, sweep.grid({"L[7]": (1.0,)}), X0, 10, dt=DT, substeps=SUB)
+        sweep.cascade(ctl, eff, sweep.grid({"L[7]": (1.0,)}), X0, 10, dt=DT, substeps=SUB)
 
 
 def test_cascade_simulate_warns_outside_rk4_stability():

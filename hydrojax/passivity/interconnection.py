@@ -287,7 +287,7 @@ class BackhoeBlock(_SlaveBlock):
 
 
 @pytree_dataclass
-class Cascade:
+class CascadeInterconnection:
     """Pi1 -> Pi2 of Fig. 2.1 (``u1' = y2``, ``u2 = y1'``): a Pi1-type two-port with
     ``gamma = gamma1 gamma2`` and storage ``W1 + gamma1 W2`` (Lemma 1). State ``(x1, x2)``,
     ports ``u1`` (Pi1's) and ``u2`` (Pi2's). Build it with ``cascade``."""
@@ -366,13 +366,13 @@ def cascade(pi1, pi2):
         raise ValueError(f"cascade: pi2: {type(pi1).__name__}.y2 depends on its u2 and "
                          f"{type(pi2).__name__}.y1 on its u1: the loop is algebraic "
                          "(not well posed)")
-    return Cascade(pi1, pi2)
+    return CascadeInterconnection(pi1, pi2)
 
 
 def _wrong_gammas(system, gamma_supply, gamma_storage):
     """Defaults of the alternative (wrong) scaling: supply gamma1 + gamma2, storage W1 + W2."""
-    if not isinstance(system, Cascade):
-        raise ValueError(f"system: expected a Cascade (from cascade()), got "
+    if not isinstance(system, CascadeInterconnection):
+        raise ValueError(f"system: expected a CascadeInterconnection (from cascade()), got "
                          f"{type(system).__name__}")
     if gamma_supply is None:
         gamma_supply = system.pi1.gamma + system.pi2.gamma
