@@ -20,13 +20,21 @@ recursively with element-tuple carries. ``scan(f, init, xs)`` is ``lax.scan`` wi
 body so evaluated and the carry held as a tuple of scalars between iterations.
 
 Results are the same operations on the same values (reductions are summed left to right,
-as XLA may not): equal to the array evaluation to rounding (tested to 1e-12). Anything
-else (``gather``, ``dynamic_slice``, ``cond``, scans with ``xs``, …) raises
-``NotImplementedError`` naming the primitive; use the array path for such functions.
+as XLA may not): equal to the array evaluation to rounding (tested to 1e-12).
+
+Containment. The interpreter reads jaxprs, whose primitives and params change between JAX
+releases, so it runs only on the releases in ``TESTED`` (elsewhere ``scan`` and
+``evaluate`` are ``lax.scan`` and the function itself, with a warning). An equation it has
+no rule for (``gather``, ``dynamic_slice``, ``cond``, a scan with ``xs`` …) is bound as the
+original primitive on whole arrays (``jax.core.eval_jaxpr``'s way, a ``UserWarning`` once
+per primitive): slower, never wrong. ``custom_jvp``/``custom_vjp`` calls keep their rules:
+the primal is interpreted element by element inside a ``custom_jvp``/``custom_vjp`` whose
+derivative is JAX's derivative of the original call.
 """
 
 import contextlib
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -41,6 +49,8 @@ copy cos cosh digamma div eq erf erf_inv erfc exp exp2 expm1 floor ge gt imag in
 is_finite le lgamma log log1p logistic lt max min mul ne neg nextafter not or pow real
 reduce_precision rem round rsqrt select_n sign sin sinh sqrt square sub tan tanh xor
 """.split())
+TESTED = ((0, 10), (0, 11))  # [low, high) jax (major, minor) whose jaxprs this reads, tested
+_WARNED = set()
 _FOLD = {"reduce_sum": lax.add, "reduce_max": lax.max, "reduce_min": lax.min,
          "reduce_prod": lax.mul, "reduce_and": lax.bitwise_and, "reduce_or": lax.bitwise_or}
 
@@ -253,9 +263,7 @@ def _loop(name, grids, params, out_avals):
     if name == "scan":
         nc, ncarry = params["num_consts"], params["num_carry"]
         if len(grids) != nc + ncarry or len(out_avals) != ncarry:
-            raise NotImplementedError(
-                "soa: scan with xs or ys inside the evaluated function (only fori_loop-style "
-                "scans are supported; use soa.scan for the outer loop)")
+            return None  # a scan with xs or ys inside: bound on arrays (``_eqn``)
         body = _sub(params["jaxpr"])
         consts = _flat(grids[:nc])
         carry_avals = out_avals
@@ -298,16 +306,60 @@ def _eqn(eqn, grids):
     if name in ("custom_jvp_call", "custom_vjp_call", "custom_vjp_call_jaxpr"):
         inner = params.get("call_jaxpr") or params.get("fun_jaxpr")
         inner = inner if hasattr(inner, "consts") else _open(inner)
-        return _call(_sub(inner), grids, out_avals)
+        return _custom(eqn, _sub(inner), grids, out_avals, name == "custom_jvp_call")
     if name in ("checkpoint", "remat", "remat2"):
         fn = jax.checkpoint(_sub(_open(params["jaxpr"])), prevent_cse=params["prevent_cse"],
                             policy=params.get("policy"))
         return _call(fn, grids, out_avals)
     if name in ("scan", "while"):
-        return _loop(name, grids, params, out_avals)
-    raise NotImplementedError(
-        f"soa: primitive {name!r} has no structure-of-arrays rule (use the array path, "
-        f"or add a rule to hydrojax/soa.py)")
+        out = _loop(name, grids, params, out_avals)
+        if out is not None:
+            return out
+    if name not in _WARNED:
+        _WARNED.add(name)
+        warnings.warn(f"soa: primitive {name!r} has no structure-of-arrays rule; it is "
+                      "evaluated on whole arrays (correct, slower: add a rule to "
+                      "hydrojax/soa.py)", stacklevel=2)
+    return _bound(eqn, grids, out_avals)
+
+
+def _arrays(grids, avals):
+    return [jnp.reshape(jnp.stack(list(g.ravel())), a.shape).astype(a.dtype) if g.size
+            else jnp.zeros(a.shape, a.dtype) for g, a in zip(grids, avals)]
+
+
+def _bind_original(eqn, *arrays):
+    params = eqn.primitive.get_bind_params(eqn.params)  # as jax.core.eval_jaxpr binds
+    subfuns, params = params if isinstance(params, tuple) else ((), params)  # jax < 0.5
+    outs = eqn.primitive.bind(*subfuns, *arrays, **params)
+    return list(outs) if eqn.primitive.multiple_results else [outs]
+
+
+def _bound(eqn, grids, out_avals):
+    """The equation as its own primitive on whole arrays, back to element grids."""
+    ins = _arrays(grids, [v.aval for v in eqn.invars])
+    return [_grid(o) for o in _bind_original(eqn, *ins)]
+
+
+def _custom(eqn, fn_of_elems, grids, out_avals, jvp):
+    """A custom-derivative call: the primal element by element, the derivative JAX's
+    derivative of the original call on arrays (so the custom rule is the one applied)."""
+    in_avals = [v.aval for v in eqn.invars]
+
+    def primal(*arrays):
+        elems = _flat([_grid(a) for a in arrays])
+        return tuple(_arrays(_unflat(fn_of_elems(*elems), out_avals), out_avals))
+
+    def original(*arrays):
+        return tuple(_bind_original(eqn, *arrays))
+
+    if jvp:
+        f = jax.custom_jvp(primal)
+        f.defjvp(lambda prim, tan: jax.jvp(original, prim, tan))
+    else:
+        f = jax.custom_vjp(primal)
+        f.defvjp(lambda *a: (primal(*a), a), lambda a, ct: jax.vjp(original, *a)[1](ct))
+    return [_grid(o) for o in f(*_arrays(grids, in_avals))]
 
 
 def _source(eqn):
@@ -342,8 +394,27 @@ def _eval(jaxpr, consts, args):
 
 # --- public entry points --------------------------------------------------------------------
 
+def supported():
+    """Whether this JAX release is one the interpreter was tested on (``TESTED``)."""
+    try:
+        v = tuple(int(p) for p in jax.__version__.split(".")[:2])
+    except ValueError:
+        return False
+    return TESTED[0] <= v < TESTED[1]
+
+
+def _unsupported(where):
+    if where not in _WARNED:
+        _WARNED.add(where)
+        warnings.warn(f"soa.{where}: jax {jax.__version__} is outside the tested range "
+                      f"{TESTED}; using the array layout", stacklevel=3)
+
+
 def evaluate(fn, *args):
     """``fn(*args)`` computed element by element (module docstring); same pytree out."""
+    if not supported():
+        _unsupported("evaluate")
+        return fn(*args)
     closed, shape = jax.make_jaxpr(fn, return_shape=True)(*args)
     outs = _eval(closed.jaxpr, [_grid(c) for c in closed.consts],
                  [_grid(x) for x in jax.tree_util.tree_leaves(args)])
@@ -353,6 +424,9 @@ def evaluate(fn, *args):
 def scan(f, init, xs, length=None):
     """``lax.scan(f, init, xs)`` with ``f`` evaluated element by element and the carry held
     between iterations as a tuple of scalars (the structure-of-arrays layout)."""
+    if not supported():
+        _unsupported("scan")
+        return lax.scan(f, init, xs, length=length)
     x0 = jax.tree_util.tree_map(lambda a: a[0], xs)
     closed, (c_shape, y_shape) = jax.make_jaxpr(f, return_shape=True)(init, x0)
     consts = [_grid(c) for c in closed.consts]

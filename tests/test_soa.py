@@ -93,11 +93,58 @@ def test_resharding_is_placement_only():
         _close(soa.evaluate(f, X), 2.0 * X + 1.0)
 
 
-def test_unsupported_primitive_is_named():
-    with pytest.raises(NotImplementedError, match="'cumsum'"):
-        soa.evaluate(jnp.cumsum, X)
-    with pytest.raises(NotImplementedError, match="dynamic_slice|gather"):
-        soa.evaluate(lambda x, i: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), X, 1)
+def test_unknown_primitives_fall_back_to_arrays_with_a_warning():
+    """An equation without a rule is bound on whole arrays: the same result, and a warning
+    that names the primitive; so are scans with xs inside the function."""
+    soa._WARNED.clear()
+    with pytest.warns(UserWarning, match="'cumsum'"):
+        _close(soa.evaluate(jnp.cumsum, X), jnp.cumsum(X))
+    with pytest.warns(UserWarning, match="dynamic_slice|gather"):
+        _close(soa.evaluate(lambda x, i: jax.lax.dynamic_index_in_dim(x, i, keepdims=False),
+                            X, 1), X[1])
+
+    def inner_scan(x):
+        return jax.lax.scan(lambda c, v: (c + v, c * v), 0.0, x)
+
+    with pytest.warns(UserWarning, match="'scan'"):
+        _close(soa.evaluate(inner_scan, X), inner_scan(X))
+    # inside soa.scan's body too, under vmap
+    f = lambda c, x: (c * 1.5 + jnp.cumsum(c)[::-1], jnp.sum(c))  # noqa: E731
+    c0 = jnp.stack([X, 2 * X])
+    _close(jax.vmap(lambda c: soa.scan(f, c, jnp.arange(3.0)))(c0),
+           jax.vmap(lambda c: jax.lax.scan(f, c, jnp.arange(3.0)))(c0), 1e-13)
+
+
+def test_custom_derivative_rules_are_kept():
+    """A custom_jvp / custom_vjp rule that is not the primal's derivative survives the
+    element-by-element evaluation (the interpreter once dropped it)."""
+    @jax.custom_jvp
+    def f(x):
+        return jnp.sin(x)
+
+    f.defjvp(lambda p, t: (f(p[0]), 3.0 * t[0]))  # deliberately not cos
+
+    @jax.custom_vjp
+    def g(x):
+        return x * x
+
+    g.defvjp(lambda x: (g(x), x), lambda x, ct: (-ct,))  # deliberately not 2 x ct
+
+    _close(jax.jvp(lambda x: soa.evaluate(f, x), (X,), (jnp.ones(2),)),
+           (jnp.sin(X), 3.0 * jnp.ones(2)))
+    _close(jax.grad(lambda x: jnp.sum(soa.evaluate(g, x)))(X), -jnp.ones(2))
+    _close(soa.evaluate(lambda x: f(x) + g(x), X), jnp.sin(X) + X * X)
+
+
+def test_outside_the_tested_jax_range_it_is_the_array_layout(monkeypatch):
+    monkeypatch.setattr(soa, "TESTED", ((0, 1), (0, 2)))
+    soa._WARNED.clear()
+    with pytest.warns(UserWarning, match="outside the tested range"):
+        _close(soa.evaluate(_mixed, X, MAT), _mixed(X, MAT))
+    f = lambda c, x: (c + x, c)  # noqa: E731
+    with pytest.warns(UserWarning, match="outside the tested range"):
+        _close(soa.scan(f, 0.0, jnp.arange(3.0)), jax.lax.scan(f, 0.0, jnp.arange(3.0)))
+    soa._WARNED.clear()
 
 
 # locked2's nested Lie derivatives are the hardest case for soa.evaluate, but its SoA
