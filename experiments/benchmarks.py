@@ -377,8 +377,8 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
 
     def one_substep(rho):  # the same, then one RK4 sub-step of the sample's length / S
         s, X0 = state(rho)
-        body = teleop.sample_step(ctrl, s, dt=integrate.SAMPLE_DT / S, substeps=1)
-        return body((X0, teleop._fd_init()), 0)[1]
+        h = integrate.SAMPLE_DT / S
+        return teleop.simulate(ctrl, s, h, dt=h, substeps=1, checkpoint=False).y
 
     batched = bench_sweep._batched(seconds, layout=layout, kind=kind)  # the batch section's
     c_ctrl = cost(controller)

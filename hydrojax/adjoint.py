@@ -1,10 +1,10 @@
 """Discrete adjoint of ``integrate.simulate`` with the linearisations computed across time.
 
-``integrate.simulate(..., checkpoint="adjoint")`` runs the same RK4 forward pass, and its
-reverse mode is this module's ``jax.custom_vjp`` instead of JAX's transpose of the scan.
-The result is the exact gradient of the same discrete map (the same RK4 steps, the same
-floating-point operations forward; the tests compare it with the scan's gradient to
-1e-10), computed in a different order:
+``integrate.simulate(..., checkpoint="adjoint")`` and ``teleop.simulate(...,
+checkpoint="adjoint")`` run the same RK4 forward pass, and their reverse mode is this
+module's ``jax.custom_vjp`` instead of JAX's transpose of the scan. The result is the exact
+gradient of the same discrete map (the same RK4 steps, the same floating-point operations
+forward; the tests compare it with the scan's gradient to 1e-10), computed in a different order:
 
 1. The forward pass keeps the state at every sample (the trajectory it returns anyway).
 2. Backwards over chunks of ``CHUNK`` samples (a reverse ``scan`` over the chunks):
@@ -35,6 +35,17 @@ for small states; ``experiments/benchmarks.py`` (grad) measures it against the s
 gradient. Differentiating the field stage by stage rather than ``jacfwd`` of the whole
 RK4 step is what lets (b) use the symbolic zeros (in a whole step every tangent reaches
 every stage through ``k_1``): 3.6x cheaper Jacobians on the slave (docs/results.md).
+
+Sampled-data controllers. Given ``control`` (``rk4.sample_loop``: the input held over
+sample k is ``u_k = g(y_k)``, computed from the state at the sample instant, as
+``teleop.simulate``'s 1 kHz laws are), each sub-step's Jacobian keeps u fixed and the
+feedback enters once per sample: after the sample's sub-steps, the stage cotangents give
+``dL/du_k = sum_i (df/du)^T mu_i`` and lambda at the sample's start gains
+``(dg/dy_k)^T dL/du_k``. So (c) and (d) run sample by sample inside the backward scan
+(still mat-vecs: ``df/du`` at every stage point and ``dg/dy`` at every sample start are
+computed batched, in (b)); the parameters' and inputs' cotangents gain the controller's
+``vjp``, batched over the chunk's samples. A controller with a state of its own (the
+``fd`` filter) is not supported.
 
 Memory: the trajectory (n x N, returned anyway), one chunk's stage points and Jacobians
 (CHUNK x substeps x 4 x N x N), and the chunk's vjp residuals.
@@ -78,23 +89,25 @@ def _cotangent(leaves, treedef, idx, cts):
     return jax.tree_util.tree_unflatten(treedef, _with(zeros, idx, cts))
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 4))
-def trajectory(field, y0, args, inputs, cfg: Config):
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 4, 5))
+def trajectory(field, y0, args, inputs, cfg: Config, control=None):
     """``rk4.sample_loop`` (no checkpoints: nothing differentiates through it) with
-    the reverse mode described in the module docstring."""
-    return _forward(field, y0, args, inputs, cfg)
+    the reverse mode described in the module docstring; ``control``: a sampled-data
+    controller as in ``rk4.sample_loop`` without a state of its own (``c`` is None)."""
+    return _forward(field, y0, args, inputs, cfg, control)
 
 
-def _forward(field, y0, args, inputs, cfg):
-    return rk4.sample_loop(field, y0, args, inputs, cfg.n, cfg.dt, cfg.substeps, cfg.t0)
+def _forward(field, y0, args, inputs, cfg, control):
+    return rk4.sample_loop(field, y0, args, inputs, cfg.n, cfg.dt, cfg.substeps, cfg.t0,
+                           control=control)
 
 
-def _fwd(field, y0, args, inputs, cfg):
-    ys = _forward(field, y0, args, inputs, cfg)
+def _fwd(field, y0, args, inputs, cfg, control):
+    ys = _forward(field, y0, args, inputs, cfg, control)
     return ys, (y0, args, inputs, ys)
 
 
-def _bwd(field, cfg, res, ct_ys):
+def _bwd(field, cfg, control, res, ct_ys):
     y0, args, inputs, ys = res
     n, S, dt = cfg.n, cfg.substeps, cfg.dt
     h = dt / S
@@ -111,9 +124,26 @@ def _bwd(field, cfg, res, ct_ys):
 
     s_def = jax.tree_util.tree_structure(y0)
 
+    def args_of(af):
+        return jax.tree_util.tree_unflatten(a_def, _with(a_leaves, ai, af))
+
+    def inputs_of(ul):
+        return jax.tree_util.tree_unflatten(u_def, ul)
+
+    if control is None:  # the field's u: the input sample's leaves
+        unpack_u = inputs_of
+    else:  # the field's u: the controller's output, one flat vector
+        u_shape = jax.eval_shape(lambda: control(
+            jnp.asarray(0), cfg.t0, y0, jax.tree_util.tree_map(lambda a: a[0], inputs), None,
+            args)[0])
+        unravel_held = ravel_pytree(jax.tree_util.tree_map(
+            lambda a: jnp.zeros(a.shape, a.dtype), u_shape))[1]
+
+        def unpack_u(ul):
+            return unravel_held(ul[0])
+
     def unpack(ul, af):
-        return (jax.tree_util.tree_unflatten(u_def, ul),
-                jax.tree_util.tree_unflatten(a_def, _with(a_leaves, ai, af)))
+        return unpack_u(ul), args_of(af)
 
     def stages(yf, ul, t):  # one RK4 sub-step on flat states: next state, stage points
         u_k, args_k = unpack(ul, a_f)
@@ -151,10 +181,19 @@ def _bwd(field, cfg, res, ct_ys):
     xs = (chunked(starts), [chunked(x) for x in u_leaves], cts.reshape(nc, C, N), chunked(ks))
     eye = jnp.eye(N, dtype=ysf.dtype)
 
+    def held(yf, ul, k, af):  # the sample's held input: the controller's output, flat
+        u, _ = control(k, cfg.t0 + k * dt, unravel(yf), inputs_of(ul), None, args_of(af))
+        return ravel(u)
+
     def one_chunk(carry, xc):
         lam, g_args = carry
-        st, uc, ctc, kc = xc
+        st, uin, ctc, kc = xc
         tk = cfg.t0 + kc * dt  # as rk4.advance: t = t0 + k dt, then t + i h
+        if control is None:
+            uc = uin
+        else:  # u_k = control(y_k), and G_k = du_k/dy_k at each sample start
+            uc = [jax.vmap(held, (0, 0, 0, None))(st, uin, kc, a_f)]
+            G = jax.vmap(jax.jacfwd(held), (0, 0, 0, None))(st, uin, kc, a_f)  # (C, nu, N)
 
         def sample_stages(y, uk, t):  # the S sub-steps' stage times and points, one sample
             def sub(yy, i):
@@ -174,30 +213,59 @@ def _bwd(field, cfg, res, ct_ys):
         for i, a in enumerate(rk4.RK4_A):
             K.append(J[:, i + 1] + (a * h) * J[:, i + 1] @ K[-1])
         A = eye + h * sum(b * Ki for b, Ki in zip(rk4.RK4_B, K))
-        ct_sub = jnp.zeros((C, S, N), ctc.dtype).at[:, -1].set(ctc).reshape(C * S, N)
+        if control is None:
+            ct_sub = jnp.zeros((C, S, N), ctc.dtype).at[:, -1].set(ctc).reshape(C * S, N)
 
-        def back(l, a_c):
-            Ak, ck = a_c
-            l = l + ck  # lambda at the end of this sub-step
-            return Ak.T @ l, l
+            def back(l, a_c):
+                Ak, ck = a_c
+                l = l + ck  # lambda at the end of this sub-step
+                return Ak.T @ l, l
 
-        lam, lam_end = jax.lax.scan(back, lam, (A, ct_sub), reverse=True)
-        # the stages' cotangents mu_i = dL/dk_i, the reverse of rk4_stages:
-        # mu_i = b_i h lambda + a_i h J_{i+1}^T mu_{i+1}
-        mu = [(rk4.RK4_B[3] * h) * lam_end]
-        for i in (2, 1, 0):
-            mu.insert(0, (rk4.RK4_B[i] * h) * lam_end + (rk4.RK4_A[i] * h)
-                      * jnp.einsum("mij,mi->mj", J[:, i + 1], mu[0]))
-        mu = jnp.stack(mu, axis=1).reshape(M, N)
+            lam, lam_end = jax.lax.scan(back, lam, (A, ct_sub), reverse=True)
+            mu = _stage_cotangents(lam_end, J, h).reshape(M, N)
+        else:
+            # the held input reads the sample's start state: after each sample's sub-steps,
+            # lambda gains G^T (df/du)^T mu, so the recursion runs sample by sample
+            B = jax.vmap(lambda z, u, t: jax.jacfwd(  # d field / d u at every stage point
+                lambda uu: field_flat(unravel(z), [uu], a_f, t))(u))(Zf, U4[0], Tf)
+            B = B.reshape(C, S, 4, N, -1)
+
+            def back_sample(l, x):
+                Ak, Jk, Bk, Gk, ck = x
+
+                def sub(ll, a_):
+                    return a_.T @ ll, ll
+
+                l, lam_end = jax.lax.scan(sub, l + ck, Ak, reverse=True)
+                mu_k = _stage_cotangents(lam_end, Jk, h)  # (S, 4, N)
+                ct_u = jnp.einsum("sinu,sin->u", Bk, mu_k)
+                return l + Gk.T @ ct_u, (mu_k, ct_u)
+
+            lam, (mu, ct_u) = jax.lax.scan(
+                back_sample, lam, (A.reshape(C, S, N, N), J.reshape(C, S, 4, N, N), B, G,
+                                   ctc), reverse=True)
+            mu = mu.reshape(M, N)
 
         def vjp_au(z, ul, t, m):  # (d field / d(args, u))^T mu at one stage point
             uf = [ul[i] for i in ui]
             return jax.vjp(lambda af, uf: field_flat(unravel(z), _with(ul, ui, uf), af, t),
                            a_f, uf)[1](m)
 
-        ga, gu = jax.vmap(vjp_au)(Zf, U4, Tf, mu)
+        if control is None:
+            ga, gu = jax.vmap(vjp_au)(Zf, U4, Tf, mu)
+            gu = [d.reshape((C, S * 4) + d.shape[1:]).sum(1) for d in gu]
+        else:
+            ga = jax.vmap(lambda z, u, t, m: jax.vjp(
+                lambda af: field_flat(unravel(z), [u], af, t), a_f)[1](m)[0])(Zf, U4[0], Tf, mu)
+
+            def vjp_held(yf, ul, k, c):  # (du_k/d(args, inputs))^T ct_u
+                uf = [ul[i] for i in ui]
+                return jax.vjp(lambda af, uf: held(yf, _with(ul, ui, uf), k, af),
+                               a_f, uf)[1](c)
+
+            gh, gu = jax.vmap(vjp_held, (0, 0, 0, 0))(st, uin, kc, ct_u)
+            g_args = [g + d.sum(0) for g, d in zip(g_args, gh)]
         g_args = [g + d.sum(0) for g, d in zip(g_args, ga)]
-        gu = [d.reshape((C, S * 4) + d.shape[1:]).sum(1) for d in gu]
         return (lam, g_args), gu
 
     init = (jnp.zeros(N, ysf.dtype), [jnp.zeros_like(x) for x in a_f])
@@ -205,6 +273,17 @@ def _bwd(field, cfg, res, ct_ys):
     gu = [d.reshape((nc * C,) + d.shape[2:])[:n] for d in gu]
     return (unravel(lam0), _cotangent(a_leaves, a_def, ai, g_args),
             _cotangent(u_leaves, u_def, ui, gu))
+
+
+def _stage_cotangents(lam_end, J, h):
+    """The stages' cotangents mu_i = dL/dk_i, the reverse of rk4_stages, for sub-steps
+    whose end cotangents are ``lam_end`` (..., N) and stage Jacobians ``J`` (..., 4, N, N):
+    mu_i = b_i h lambda + a_i h J_{i+1}^T mu_{i+1}; returns (..., 4, N)."""
+    mu = [(rk4.RK4_B[3] * h) * lam_end]
+    for i in (2, 1, 0):
+        mu.insert(0, (rk4.RK4_B[i] * h) * lam_end + (rk4.RK4_A[i] * h)
+                  * jnp.einsum("...ij,...i->...j", J[..., i + 1, :, :], mu[0]))
+    return jnp.stack(mu, axis=-2)
 
 
 trajectory.defvjp(_fwd, _bwd)

@@ -88,18 +88,22 @@ def _n_samples(inputs, n_steps):
 
 def simulate(field: Callable, y0, args=None, inputs=None, *, dt: float = SAMPLE_DT,
              substeps: int = SUBSTEPS, n_steps: int | None = None, t0: float = 0.0,
-             checkpoint: bool | str = True) -> Trajectory:
+             checkpoint: bool | str = True, control: Callable | None = None) -> Trajectory:
     """Integrate ``field(t, y, u, args)`` from y0 over len(inputs) samples of length dt
-    (``checkpoint``: True, "substep", False or "adjoint", the module docstring)."""
+    (``checkpoint``: True, "substep", False or "adjoint", the module docstring).
+    ``control(k, t, y, u_k, c, args) -> (u, c)``: a sampled-data controller whose output,
+    computed from the state at each sample instant, is the ``u`` held over the sample (its
+    ``c`` is None here: ``rk4.sample_loop`` carries controller states)."""
     runtime.require_x64("hydrojax.integrate.simulate")
     check_step(dt, substeps)
     ck_sub, ck_sample = check_checkpoint(checkpoint, adjoint=True)
     n = _n_samples(inputs, n_steps)
     if checkpoint == "adjoint":
         ys = adjoint.trajectory(field, y0, args, inputs,
-                                adjoint.Config(n, float(dt), substeps, float(t0)))
+                                adjoint.Config(n, float(dt), substeps, float(t0)), control)
     else:
-        ys = sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub, ck_sample)
+        ys = sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub, ck_sample,
+                         control=control)
     ys = stack_with_initial(y0, ys)
     return Trajectory(t0 + dt * jnp.arange(n + 1), ys, all_finite(ys))
 

@@ -95,19 +95,31 @@ def advance(field, t, y, u, args, dt, substeps, checkpoint=False, stage_loop=Fal
     return jax.lax.fori_loop(0, substeps, jax.checkpoint(sub) if checkpoint else sub, y)
 
 
-def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_sample=False):
-    """The states after each of the n samples (leading axis n): ``integrate.simulate``'s
-    scan."""
-    def sample(y, k_u):
+def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_sample=False,
+                control=None, c0=None, stage_loop=False, scan=jax.lax.scan):
+    """The states after each of the n samples (leading axis n): the one sample loop behind
+    ``integrate.simulate`` and ``teleop.simulate``.
+
+    Sample k starts at ``t = t0 + k dt`` and holds ``u`` over ``substeps`` RK4 steps: ``u``
+    is ``inputs[k]`` or, given ``control``, a sampled-data controller's output
+    ``control(k, t, y, inputs[k], c, args) -> (u, c')`` computed from the state at the
+    sample instant (``c``: the controller's own state, starting at ``c0``).
+    ``ck_sub``/``ck_sample``: checkpoint each RK4 step / each sample; ``stage_loop``: as
+    ``rk4_step``; ``scan``: ``lax.scan`` or a drop-in (``soa.scan``)."""
+    def sample(carry, k_u):
+        y, c = carry
         k, u = k_u
-        return advance(field, t0 + k * dt, y, u, args, dt, substeps, ck_sub)
+        t = t0 + k * dt
+        if control is not None:
+            u, c = control(k, t, y, u, c, args)
+        return advance(field, t, y, u, args, dt, substeps, ck_sub, stage_loop), c
 
     if ck_sample:
         sample = jax.checkpoint(sample)
 
-    def body(y, k_u):
-        y1 = sample(y, k_u)
-        return y1, y1
+    def body(carry, k_u):
+        carry = sample(carry, k_u)
+        return carry, carry[0]
 
-    _, ys = jax.lax.scan(body, tie(y0, args, inputs), (jnp.arange(n), inputs))
+    _, ys = scan(body, tie((y0, c0), args, inputs), (jnp.arange(n), inputs))
     return ys

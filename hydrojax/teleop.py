@@ -35,7 +35,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hydrojax import environment, integrate, linalg, runtime, smooth, soa
+from hydrojax import adjoint, environment, integrate, linalg, rk4, runtime, smooth, soa
 from hydrojax import rig as rig_
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
@@ -410,43 +410,31 @@ def mismatched_estimate(params, inertia=0.9, volume=1.0, flow=1.0, friction=0.8)
     return dataclasses.replace(params, backhoe=b, joystick=j, actuator=a, valve=v)
 
 
-def sample_step(controller: Controller, setup: Setup, *, dt=integrate.SAMPLE_DT,
-                substeps=integrate.SUBSTEPS, fd_tau=0.0, t0=0.0, checkpoint=False,
-                stage_loop=False):
-    """One 1 kHz sample of the closed loop as a scan body ``((X, c), k) -> ((X', c'), X')``:
-    the sampled controller (``c``: the ``fd`` filter state) held over ``substeps`` RK4
-    steps, or the continuous loop integrated over the sample (``checkpoint``, ``stage_loop``:
-    as ``integrate.advance``)."""
-    ctx = (controller, setup)
-    p = setup.params
-    t0 = jnp.asarray(t0, dtype=float)
-
-    def body(carry, k):
-        X, c = carry
-        t = t0 + k * dt
+def sampled_control(controller: Controller, dt=integrate.SAMPLE_DT, fd_tau=0.0):
+    """The 1 kHz sampled-data controller as ``rk4.sample_loop``'s ``control(k, t, X, _, c,
+    setup) -> (u, c')``: with a rig it reads ``rig.measure(X)`` (the JR3 reads the true Tq
+    plus its noise) and adds the passifying feedback Gamma FL of the measured pressures to
+    ``u``; ``c`` is the ``fd`` implementation's filter state (None otherwise)."""
+    def control_at(k, t, X, _, c, setup):
         Xm, seen = X, setup
-        rigged = setup.rig is not None and not controller.continuous
-        if rigged:
+        if setup.rig is not None:
             Xm, dTq = rig_.measure(X, k, setup.rig, dt)
-            # the JR3 reads the true Tq (plus its noise), not the operator model at Xm
             op = setup.scenario.operator
             dTq = (dTq + environment.operator_torque(X.q, X.qd, t, op, X.op)
                    - environment.operator_torque(Xm.q, Xm.qd, t, op, Xm.op))
             f = setup.scenario.forcing
             seen = setup._replace(scenario=dataclasses.replace(
                 setup.scenario, forcing=dataclasses.replace(f, Tq_bias=f.Tq_bias + dTq)))
-        if controller.continuous:
-            u = None
-        elif controller.derivative == "fd":
+        if controller.derivative == "fd":
             u, c = fd_control(Xm, t, c, seen, controller.order, dt, fd_tau)
         else:  # exact Lie derivatives at the sample instant, held over the sample
             u = control(Xm, t, controller, seen)
-        if rigged:
-            u = (*u, valve.pressure_feedback(slave.load_force(Xm.slave, p), p.valve))
-        X = integrate.advance(field, t, X, u, ctx, dt, substeps, checkpoint, stage_loop)
-        return (X, c), X
+        if setup.rig is not None:
+            u = (*u, valve.pressure_feedback(slave.load_force(Xm.slave, setup.params),
+                                             setup.params.valve))
+        return u, c
 
-    return body
+    return control_at
 
 
 def check_layout(layout, where="teleop.simulate"):
@@ -460,7 +448,8 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     """Simulate the closed loop for ``duration`` s; returns an ``integrate.Trajectory`` of
     ``TeleopState`` at the sample rate (jit this function with ``controller`` static).
     ``checkpoint``: as ``integrate.simulate`` (True: samples and RK4 steps; "substep";
-    False). ``layout="soa"`` runs the sample loop through ``soa.scan`` (every state
+    False; "adjoint": the discrete adjoint of ``hydrojax.adjoint`` through the sampled
+    law, reverse mode only). ``layout="soa"`` runs the sample loop through ``soa.scan`` (every state
     element a scalar: under ``vmap`` the batch vectorises, ~1.5x the batched throughput;
     the same result to rounding; sweeps use it) — ``"array"`` is faster for one run. The
     array layout runs each RK4 step's stages as a loop (``integrate.rk4_step(stage_loop=
@@ -469,17 +458,31 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     runtime.require_x64("hydrojax.teleop.simulate")
     check_layout(layout)
     integrate.check_step(dt, substeps, "teleop.simulate")
-    ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate")
+    ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate", adjoint=True)
     if not duration > 0:
         raise ValueError(f"teleop.simulate: duration: expected a positive time (s), got "
                          f"{duration!r}")
     n = int(round(duration / dt))
     X0 = initial_state(setup, E0, t0)
-    body = sample_step(controller, setup, dt=dt, substeps=substeps, fd_tau=fd_tau, t0=t0,
-                       checkpoint=ck_sub, stage_loop=layout == "array")
-    step = jax.checkpoint(body) if ck_sample else body
-    _, ys = (soa.scan if layout == "soa" else jax.lax.scan)(
-        step, integrate.tie((X0, _fd_init()), setup), jnp.arange(n))
+
+    def plant(t, X, u, s):  # the controller is static, the setup traced
+        return field(t, X, u, (controller, s))
+
+    if checkpoint == "adjoint":
+        if controller.continuous or controller.derivative == "fd":
+            raise ValueError("teleop.simulate: checkpoint='adjoint' needs the sampled law "
+                             "with exact derivatives (sampled=True, derivative='exact')")
+        if layout != "array":
+            raise ValueError("teleop.simulate: checkpoint='adjoint' runs the array layout")
+        ys = adjoint.trajectory(plant, X0, setup, None,
+                                adjoint.Config(n, float(dt), substeps, float(t0)),
+                                sampled_control(controller, dt))
+    else:
+        law = None if controller.continuous else sampled_control(controller, dt, fd_tau)
+        c0 = _fd_init() if controller.derivative == "fd" and law is not None else None
+        ys = rk4.sample_loop(plant, X0, setup, None, n, dt, substeps, t0, ck_sub, ck_sample,
+                             control=law, c0=c0, stage_loop=layout == "array",
+                             scan=soa.scan if layout == "soa" else jax.lax.scan)
     ys = integrate.stack_with_initial(X0, ys)
     t0 = jnp.asarray(t0, dtype=float)
     return integrate.Trajectory(t0 + dt * jnp.arange(n + 1), ys, integrate.all_finite(ys))

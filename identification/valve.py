@@ -13,6 +13,7 @@
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -30,24 +31,25 @@ def _initial_state(log):
                             jnp.asarray(log.stack("xv")[0]))
 
 
-def simulate(params, log):
-    """The slave driven by the log's U (held per sample), pressure feedback off."""
+def simulate(params, log, checkpoint=True):
+    """The slave driven by the log's U (held per sample), pressure feedback off
+    (``checkpoint``: as ``integrate.simulate``)."""
     p = params  # fit() sets valve.feedback = 0 in the nominal: the test's open valve
     U = jnp.asarray(log.stack("U"))[:-1]
 
     def field(t, s, u, p):
         return slave.vector_field(s, p.valve.Omega12 * u, jnp.zeros(2), p)
 
-    return integrate.simulate(field, _initial_state(log), p, U, dt=log.dt)
+    return integrate.simulate(field, _initial_state(log), p, U, dt=log.dt, checkpoint=checkpoint)
 
 
-def residual_fn(log):
+def residual_fn(log, checkpoint=True):
     meas = {"xv": log.stack("xv"), "x": log.stack("x"), "P1": log.stack("P", chamber=1),
             "P2": log.stack("P", chamber=2)}
     scale = {k: np.maximum(np.std(v, axis=0), 1e-12) for k, v in meas.items()}
 
     def residual(params):
-        y = simulate(params, log).y
+        y = simulate(params, log, checkpoint).y
         model = {"xv": y.xv, "x": y.x, "P1": y.P1, "P2": y.P2}
         return jnp.concatenate([jnp.ravel((model[k] - meas[k]) / scale[k]) for k in meas])
 
@@ -64,7 +66,14 @@ def fit(log, nominal, start=None, groups=GROUPS, method="lm", **kw):
     sp = parameters.space(nominal, groups)
     z0 = None if start is None else sp.to_z(dataclasses.replace(
         start, valve=dataclasses.replace(start.valve, feedback=0.0)))
-    return core.fit(residual_fn(log), sp, z0=z0, method=method, **kw)
+    # the optax methods take reverse-mode gradients: the discrete adjoint (hydrojax.adjoint)
+    # computes them ~5x faster than the checkpointed scan; LM and GN need jacfwd
+    if method not in ("adam", "lbfgs"):
+        return core.fit(residual_fn(log), sp, z0=z0, method=method, **kw)
+    # the Jacobian at the optimum (standard errors) is forward mode: the checkpointed scan
+    scan = residual_fn(log)
+    kw.setdefault("jacobian", jax.jacfwd(lambda z: jnp.ravel(scan(sp.to_params(z)))))
+    return core.fit(residual_fn(log, "adjoint"), sp, z0=z0, method=method, **kw)
 
 
 def empirical_transfer(log, link=1):

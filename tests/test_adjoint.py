@@ -98,13 +98,69 @@ def test_gradient_matches_finite_differences():
         np.testing.assert_allclose(g[name][idx], fd, rtol=1e-6)
 
 
-def test_forward_pass_is_unchanged():
+def _numpy_rk4(n, dt=0.01, substeps=3, t0=0.0):
+    """The oscillator integrated by a plain NumPy RK4 loop: an implementation independent
+    of hydrojax's (no scan, no pytrees)."""
+    k, c, eps = np.asarray(ARGS["k"]), float(ARGS["c"]), float(ARGS["eps"])
+    force, flag = (np.asarray(a) for a in _inputs(n))
+    x, v = np.asarray(Y0["x"], float).copy(), np.asarray(Y0["v"], float).copy()
+
+    def f(t, x, v, j):
+        return v, -k * x - c * v - eps * x**3 + force[j] * flag[j] + 0.1 * np.sin(3 * t)
+
+    h, out = dt / substeps, [x.copy()]
+    for j in range(n):
+        for i in range(substeps):
+            t = t0 + j * dt + i * h
+            k1 = f(t, x, v, j)
+            k2 = f(t + h / 2, x + h / 2 * k1[0], v + h / 2 * k1[1], j)
+            k3 = f(t + h / 2, x + h / 2 * k2[0], v + h / 2 * k2[1], j)
+            k4 = f(t + h, x + h * k3[0], v + h * k3[1], j)
+            x = x + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            v = v + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        out.append(x.copy())
+    return np.array(out)
+
+
+def test_forward_pass_is_rk4():
+    """Both modes' forward pass is classical RK4 with the zero-order hold, as a plain NumPy
+    loop computes it (to rounding)."""
     n = 250
-    run = lambda ck: jax.jit(lambda: simulate(  # noqa: E731
-        _oscillator, Y0, ARGS, _inputs(n), dt=0.01, substeps=3, checkpoint=ck))()
-    a, b = run("adjoint"), run(True)
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-        np.testing.assert_array_equal(x, y)
+    for ck in ("adjoint", True):
+        y = jax.jit(lambda ck=ck: simulate(_oscillator, Y0, ARGS, _inputs(n), dt=0.01,
+                                           substeps=3, checkpoint=ck))().y
+        np.testing.assert_allclose(y["x"], _numpy_rk4(n), rtol=1e-12, atol=1e-13)
+
+
+def _pd(k, t, y, u, c, args):
+    """A sampled PD law on the oscillator: the force held over the sample is the input's
+    minus the gains times the sampled state (and the input's flag passes through)."""
+    force, flag = u
+    return (force - args["kp"] * y["x"] - args["kd"] * y["v"] * jnp.cos(t), flag), c
+
+
+def test_sampled_controller_gradient_is_the_scans_gradient():
+    """With a controller evaluated from the state at each sample (``control``), the
+    adjoint's gradient w.r.t. y0, every float parameter (the gains included) and every float
+    input sample equals the scan's: lambda gains (du/dy)^T (df/du)^T mu at each sample."""
+    n = 230  # three chunks, the last padded
+    args = {**ARGS, "kp": jnp.array([1.5, 0.4]), "kd": jnp.asarray(0.7)}
+
+    def grads(ck):
+        def loss(y0, args, u):
+            y = simulate(_oscillator, y0, args, u, dt=0.01, substeps=3, t0=0.1,
+                         checkpoint=ck, control=_pd).y
+            return jnp.sum(jnp.linspace(0.5, 1.5, n + 1)[:, None] * y["x"] ** 2) + \
+                0.3 * jnp.sum(y["v"][-1] ** 3)
+        return jax.jit(jax.grad(loss, argnums=(0, 1, 2), allow_int=True))(Y0, args,
+                                                                          _inputs(n))
+
+    got, ref = grads("adjoint"), grads(True)
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(ref)
+    assert float(jnp.max(jnp.abs(ref[1]["kp"]))) > 0.1  # the gains do matter
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
+        if a.dtype != jax.dtypes.float0:
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12 * np.max(np.abs(b)))
 
 
 def test_without_inputs_and_under_vmap():
@@ -163,11 +219,35 @@ def test_forward_mode_and_bad_modes_raise():
     with pytest.raises(ValueError, match="checkpoint: expected one of .*'adjoint'"):
         simulate(_oscillator, Y0, ARGS, _inputs(5), checkpoint="adjoin")
     from hydrojax import teleop
-    ctrl = teleop.Controller(kind="kinematic")
-    with pytest.raises(ValueError, match="checkpoint: expected one of True, False, 'substep',"
-                                         " got 'adjoint'"):
-        teleop.simulate(ctrl, teleop.make_setup(ctrl), 0.01, checkpoint="adjoint")
+    for ctrl in (teleop.Controller(kind="kinematic", sampled=False),
+                 teleop.Controller(kind="locked2", derivative="fd")):
+        with pytest.raises(ValueError, match="checkpoint='adjoint' needs the sampled law"):
+            teleop.simulate(ctrl, teleop.make_setup(ctrl), 0.01, checkpoint="adjoint")
     assert integrate.check_checkpoint("adjoint", adjoint=True) == (True, False)
+
+
+# each closed loop's reverse-mode program compiles for 1-3 minutes: slow
+@pytest.mark.slow
+@pytest.mark.parametrize("kind,rigged", [("kinematic", True), ("locked2", False)])
+def test_closed_loop_gradient_is_the_scans_gradient(kind, rigged):
+    """``teleop.simulate(checkpoint="adjoint")``: the sampled law (with the rig: its
+    measurements and held feedback) differentiated through the discrete adjoint gives the
+    checkpointed scan's gradient w.r.t. every plant parameter, to 1e-9."""
+    from hydrojax import rig, teleop
+
+    ctrl = teleop.Controller(kind=kind, model="imperfect")
+    s = teleop.make_setup(ctrl, rig=rig.thesis_rig() if rigged else None)
+
+    def grad(ck):
+        def loss(p):
+            tr = teleop.simulate(ctrl, s._replace(params=p), 0.02, checkpoint=ck)
+            return jnp.sum(tr.y.slave.x[:, 0] ** 2) * 1e3 + jnp.sum(tr.y.q ** 2)
+        return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(s.params))
+
+    got, ref = grad("adjoint"), grad(True)
+    scale = max(float(np.max(np.abs(r))) for r in ref)
+    for a, b in zip(got, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * scale)
 
 
 @pytest.mark.slow  # one more 30 s reverse-mode compilation (~30 s)
