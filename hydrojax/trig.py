@@ -6,7 +6,7 @@ each on the 2-core benchmark machine, at any batch size), while multiplies, adds
 sines and cosines per RK4 sub-step (Table 3.2's mass matrix, gravity and tip kinematics,
 (3.1)'s joystick, the operator's reference), and XLA duplicates them into each fused
 kernel that reads them (it counts them as cheap): in a batched sweep they were ≈ 3/4 of
-the run time (``docs/sweep.md``, round 6).
+the run time (``docs/sweep.md``, "Vectorised trigonometry").
 
 Method: Cody–Waite reduction ``r = x − k π/2``, ``k = round(2x/π)``, with π/2 split into
 four parts, the first three of 26 significant bits (each ``k · part`` exact for

@@ -192,6 +192,7 @@ def test_without_inputs_and_under_vmap():
         np.testing.assert_allclose(a, b, rtol=1e-12)
 
 
+@pytest.mark.slow  # the slave's reverse-mode programs (the oscillator's cover the algebra)
 def test_hydraulic_slave_gradient(params):
     """The slave's output-error gradient (the benchmark's loss, 0.23 s: three chunks, the
     last padded) w.r.t. every parameter leaf equals the scan's, as sensitivities g * p."""

@@ -113,7 +113,7 @@ def _free_field(t, y, u, p):
     return xd, backhoe.acceleration(x, xd, z, z, p.backhoe, p.smoothing)
 
 
-@pytest.mark.parametrize("dof", [3, 2])
+@pytest.mark.parametrize("dof", [pytest.param(3, marks=pytest.mark.slow), 2])
 def test_frictionless_backhoe_conserves_energy(params, dof):
     b = dataclasses.replace(params.backhoe, coulomb=np.zeros(3), viscous=np.zeros(3))
     p = dataclasses.replace(params, backhoe=b)
@@ -142,7 +142,7 @@ def test_stroke_transmission_preserves_power(params, rng):
 
 
 
-@pytest.mark.parametrize("dof", [3, 2])
+@pytest.mark.parametrize("dof", [pytest.param(3, marks=pytest.mark.slow), 2])
 def test_closed_forms_match_automatic_differentiation(params, rng, dof):
     """The closed-form Christoffel Cx, the scalar solve of (3.23) and the tip Jacobian equal
     what automatic differentiation and a matrix solve give from Mx(x) and p(x) alone."""

@@ -331,6 +331,7 @@ def _check_trajectory(m, n, p, seed, locked):
 
 @settings(max_examples=6, deadline=None, derandomize=True)
 @given(shapes)
+@pytest.mark.slow  # (pointwise: test_cascade_laws_give_coordination_and_locked_dynamics_pointwise)
 def test_cascade_error_and_locked_dynamics_along_trajectories(case):
     """Along a simulated run of the true closed loop from an uncoordinated state:
     (e, e2..en) follow the exact solution of (6.19) and (e⊥, z2..zm) the exact solution of

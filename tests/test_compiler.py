@@ -59,6 +59,7 @@ def test_options_are_per_program_and_only_where_tested():
         assert single == batched == {}
 
 
+@pytest.mark.slow  # two more closed-loop compilations
 @pytest.mark.skipif(compiler.options() == {}, reason="the emitter option is not known here")
 def test_both_emitters_give_the_closed_loop_to_rounding():
     c = teleop.Controller(kind="kinematic")

@@ -35,6 +35,7 @@ def test_ringing_tells_a_ringing_force_from_a_step_and_an_impact_spike():
     assert smooth < 0.3 * max(_digging.highpass_fraction(*_window(ring), tc, 1e-3))
 
 
+@pytest.mark.slow  # a closed loop of its own
 def test_haptic_torque_is_the_torque_that_drove_the_joystick():
     """(3.1) along a logged run of the 1 kHz sampled kinematic law: over each sample the
     change of q' equals the joystick's acceleration under the recomputed Fq, held from the

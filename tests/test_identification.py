@@ -67,6 +67,7 @@ def test_gradient_fit_equals_least_squares_on_the_linear_problem(inertia_fit, po
             assert v == pytest.approx(ls[name], rel=1e-7), name
 
 
+@pytest.mark.slow  # one more optimiser's program (LM and Adam are fast-tested)
 def test_lbfgs_reaches_the_same_optimum(poses_log, truth, inertia_fit):
     r = inertia.fit(poses_log, truth, start=_start(truth), method="lbfgs", steps=300,
                     tol=1e-14)
@@ -101,6 +102,26 @@ def test_space_transforms_and_errors(truth):
         parameters.space(truth, ["backhoe.psi"], transforms={"backhoe.psi": "box"})
     with pytest.raises(ValueError, match="method"):
         core.fit(lambda p: jnp.zeros(1), sp, method="newton")
+
+
+@pytest.mark.parametrize("method", ["lm", "gauss-newton", "adam", "lbfgs"])
+def test_every_method_reaches_the_least_squares_solution(truth, method):
+    """On a small linear least-squares problem in two parameters of a real parameter
+    space, each optimiser reaches NumPy's lstsq solution."""
+    sp = parameters.space(truth, ["valve.KQ"])
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((40, 2))
+    b = A @ np.array([0.7, -0.4]) + 0.01 * rng.standard_normal(40)
+    kq0 = np.asarray(truth.valve.KQ)
+
+    def residual(p):  # linear in the relative change of KQ
+        return jnp.asarray(A) @ (p.valve.KQ / kq0 - 1.0) - jnp.asarray(b)
+
+    want = np.linalg.lstsq(A, b, rcond=None)[0]
+    steps, lr = {"adam": (3000, 2e-2), "lbfgs": (200, None)}.get(method, (50, None))
+    r = core.fit(residual, sp, method=method, steps=steps, **({"lr": lr} if lr else {}))
+    got = np.array([r.values["valve.KQ[0]"], r.values["valve.KQ[1]"]]) / kq0 - 1.0
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 if method != "adam" else 1e-4)
 
 
 @pytest.mark.slow

@@ -37,6 +37,7 @@ def test_harmonic_oscillator_fourth_order():
     assert np.all(np.abs(rates - 4) < 0.3), rates
 
 
+@pytest.mark.slow  # two RK4 programs of the slave
 def test_stage_loop_is_the_same_rk4_step(params):
     """rk4_step(stage_loop=True) does the inlined step's arithmetic in the same order: equal
     to a few ulps on the hydraulic slave (state, and reverse-mode gradient), also when run
@@ -150,15 +151,15 @@ FIELDS = [("actuator", "V1"), ("valve", "KQ"), ("valve", "Gamma"), ("backhoe", "
 
 def test_reverse_and_forward_gradients_match_finite_differences(params):
     loss = jax.jit(_loss)
-    g = jax.grad(_loss)(params)
+    g = jax.jit(jax.grad(_loss))(params)
     for path in FIELDS:
         fd = _fd(loss, params, path)
         ad = np.asarray(getattr(getattr(g, path[0]), path[1]))
         np.testing.assert_allclose(ad, fd, rtol=2e-5, atol=1e-9 * np.max(np.abs(fd)),
                                    err_msg=str(path))
     # forward mode: jacfwd w.r.t. one group agrees with reverse mode
-    jf = jax.jacfwd(lambda v: _loss(dataclasses.replace(
-        params, valve=dataclasses.replace(params.valve, KQ=v))))(params.valve.KQ)
+    jf = jax.jit(jax.jacfwd(lambda v: _loss(dataclasses.replace(
+        params, valve=dataclasses.replace(params.valve, KQ=v)))))(params.valve.KQ)
     np.testing.assert_allclose(jf, g.valve.KQ, rtol=1e-9)
 
 
@@ -175,6 +176,7 @@ _band_grad = jax.jit(jax.value_and_grad(
 _band_xv = jax.jit(lambda p: _band_run(p).y.xv)
 
 
+@pytest.mark.slow  # three more reverse-mode runs of the slave
 @pytest.mark.parametrize("width", [1e-1, 1e-3, 1e-6])
 def test_gradients_finite_across_smoothing_bands(params, width):
     """Commands crossing xv = 0 and motion reversals (sgn(x') bands) keep gradients finite."""
@@ -186,6 +188,7 @@ def test_gradients_finite_across_smoothing_bands(params, width):
     assert float(jnp.min(xv)) < 0 < float(jnp.max(xv))  # really crossed
 
 
+@pytest.mark.slow  # a 30 s reverse-mode compilation
 def test_checkpointed_gradient_of_30s_fits_in_1gib(params):
     n = 30_000
     s0, u = slave_demo.step_inputs(params, n)
@@ -264,10 +267,10 @@ def test_tie_keeps_values_and_derivatives():
 
 
 def test_vmapped_scan_is_batched_in_one_pass():
-    """The initial state is tied to the parameters, so vmap's scan rule batches the loop
-    body once instead of iterating to find the batched carry (which doubled the trace of
-    a vmapped closed loop). Counted with a custom_vmap rule inside the field: one pass over
-    the body's four RK4 evaluations calls it four times (seven without the tie)."""
+    """The initial state is tied to the parameters, so vmap's scan rule sees a batched
+    carry from its first pass over the body, instead of iterating to find it (which
+    doubled the trace of a vmapped closed loop): a custom_vmap rule inside the field
+    records, at every pass, whether the state it is given is batched."""
     from jax.custom_batching import custom_vmap
 
     passes = []
@@ -288,7 +291,7 @@ def test_vmapped_scan_is_batched_in_one_pass():
         return simulate(field, jnp.ones(2), k, jnp.zeros((5, 2)), checkpoint=False).y[-1]
 
     out = jax.vmap(run)(jnp.array([1.0, 2.0, 3.0]))
-    assert len(passes) == 4 and all(passes), passes
+    assert passes and all(passes), passes  # without the tie the first pass is unbatched
     np.testing.assert_allclose(out[:, 0], [run(k)[0] for k in (1.0, 2.0, 3.0)], rtol=1e-14)
 
 

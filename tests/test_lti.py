@@ -50,6 +50,7 @@ def test_is_passive_on_textbook_systems():
     assert lti.positive_real_margin(A, B, C, D)[0] > -1e-12
 
 
+@pytest.mark.slow  # the closed loop's linearisation compiles for ~8 s
 def test_kinematic_closed_loop_is_not_locally_passive(params):
     """Kinematic controller (ch. 4), g = 0, no friction: initial_state is an exact
     equilibrium; the flywheel decouples at linear order (its rows and columns of A are 0)

@@ -147,10 +147,11 @@ def test_outside_the_tested_jax_range_it_is_the_array_layout(monkeypatch):
     soa._WARNED.clear()
 
 
-# locked2's nested Lie derivatives are the hardest case for soa.evaluate, but its SoA
-# program compiles for a minute: slow (the slow sweeps run it in the SoA layout too)
-@pytest.mark.parametrize("kind", [pytest.param("locked2", marks=pytest.mark.slow),
-                                  "kinematic"])
+# locked2's nested Lie derivatives are the hardest case for soa.evaluate; the closed loops'
+# SoA programs compile for 15 s (kinematic) to a minute (locked2): slow (the fast tests
+# check the interpreter primitive by primitive)
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["locked2", "kinematic"])
 def test_closed_loop_soa_layout_equals_array_layout(kind):
     """The SoA side runs as a sweep runs it: vmapped over rho and sharded over a device
     mesh (``sweep.sharded``, one device), where JAX adds primitives of its own (a

@@ -122,15 +122,26 @@ def test_locked2_sweep_points_equal_single_simulations(small_design):
     _points_equal_single_simulations(LOCKED2, small_design, table)
 
 
-def test_a_repeated_sweep_reuses_its_compiled_programs(monkeypatch):
+def test_a_repeated_sweep_compiles_nothing(small_table, small_design, monkeypatch):
+    """The same sweep again, with an equal but new setup, neither traces nor compiles (JAX's
+    own compilation events, counted); the kept programs are bounded."""
+    events = []
+
+    def listen(event, duration, **kw):
+        if event.startswith("/jax/core/compile/"):
+            events.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        again = sweep.run(CTRL, small_design, T, chunk=2, passivity=True, layout=LAYOUT,
+                          setup=teleop.make_setup(CTRL))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert not events, events
+    assert again.rows == small_table.rows
     monkeypatch.setattr(sweep, "_EVALUATORS", {})  # leave the other tests' programs alone
     s = teleop.make_setup(CTRL)
     opts = (("gains.rho",), T, 10, 2, True, (0.0, 0.0), "default", jax.devices())
-    f = sweep._evaluator(CTRL, s, *opts)
-    assert sweep._evaluator(CTRL, teleop.make_setup(CTRL), *opts) is f  # equal values
-    other = sweep.apply(s, ("gains.rho",), np.array([7.0]))  # other constants compiled in
-    assert sweep._evaluator(CTRL, other, *opts) is not f
-    assert sweep._evaluator(CTRL, s, *opts[:1], 2 * T, *opts[2:]) is not f
     for k in range(sweep._KEEP + 1):  # bounded: the oldest are dropped
         sweep._evaluator(CTRL, s, *opts[:1], T * (k + 3), *opts[2:])
     assert len(sweep._EVALUATORS) == sweep._KEEP

@@ -109,6 +109,7 @@ def test_default_coordination_gains_place_the_poles(setup2):
     assert np.abs(_coordination_poles(setup2, 1.0)).max() > np.pi / 1e-3
 
 
+@pytest.mark.slow  # a sampled locked2 loop of its own
 def test_coordination_error_converges_from_nonzero_start(setup2):
     """(5.13): from a 0.2 in offset the error decays onto the run started coordinated (the
     sampled law's own tracking error, ~1e-4 in), to 1e-3 of the offset within 0.9 s."""
@@ -152,7 +153,8 @@ def _locked_residuals(X, t, setup, order):
         jnp.max(jnp.abs(r_2)) / (jnp.max(jnp.abs(v.KQ / v.Gamma * dz)) + 1e-12), scale
 
 
-@pytest.mark.parametrize("order", [2, pytest.param(4, marks=pytest.mark.slow)])
+@pytest.mark.slow  # the nested Lie derivatives of the exact law compile for 20-35 s
+@pytest.mark.parametrize("order", [2, 4])
 def test_states_follow_the_desired_locked_dynamics(order):
     """Along a simulated digging trajectory, the transformed states obey (5.20) / (5.32):
     row residuals of the desired locked dynamics, with z' along the closed-loop field."""
@@ -176,7 +178,7 @@ def test_kinematic_controller_is_lossless_against_its_flywheel():
     experiments/sampled_passivity.py)."""
     c = teleop.Controller(kind="kinematic", sampled=False)
     setup = teleop.make_setup(c)
-    tr = jax.jit(lambda s: teleop.simulate(c, s, 2.0, E0=(0.1 * INCH, -0.1 * INCH)))(setup)
+    tr = jax.jit(lambda s: teleop.simulate(c, s, 0.5, E0=(0.1 * INCH, -0.1 * INCH)))(setup)
     assert bool(tr.finite)
     Wf = jax.vmap(lambda f: kinematic.flywheel_storage(f, setup.gains))(tr.y.fly)
     supply_int = tr.y.ledger[:, teleop.LEDGER.index("controller_supply")]

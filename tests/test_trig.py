@@ -39,20 +39,27 @@ def test_nan_outside_the_tested_range_and_for_nonfinite_input():
     assert np.isfinite(s[3]) and np.isfinite(c[3])
 
 
-def test_derivatives_are_the_exact_rules(rng):
+def test_derivatives_are_the_exact_derivatives(rng):
+    """Against libm and against central differences of the functions themselves, in
+    reverse, forward and nested forward mode."""
     x = jnp.asarray(rng.uniform(-10, 10, 64))
     d_sin = jax.vmap(jax.grad(trig.sin))(x)
-    d_cos = jax.vmap(jax.grad(trig.cos))(x)
+    d_cos = jax.vmap(jax.jacfwd(trig.cos))(x)
     dd_sin = jax.vmap(jax.jacfwd(jax.jacfwd(trig.sin)))(x)  # nested forward mode
-    np.testing.assert_array_equal(d_sin, trig.cos(x))
-    np.testing.assert_array_equal(d_cos, -trig.sin(x))
-    np.testing.assert_array_equal(dd_sin, -trig.sin(x))
-    np.testing.assert_allclose(d_sin, np.cos(x), rtol=0, atol=2.3e-16)
+    xs = np.asarray(x)
+    np.testing.assert_allclose(d_sin, np.cos(xs), rtol=0, atol=2.3e-16)
+    np.testing.assert_allclose(d_cos, -np.sin(xs), rtol=0, atol=2.3e-16)
+    np.testing.assert_allclose(dd_sin, -np.sin(xs), rtol=0, atol=2.3e-16)
+    h = 1e-5
+    for f, df in ((trig.sin, d_sin), (trig.cos, d_cos)):
+        fd = (np.asarray(f(x + h)) - np.asarray(f(x - h))) / (2 * h)
+        np.testing.assert_allclose(df, fd, rtol=0, atol=1e-9)
 
 
 def test_the_models_trigonometry_is_trig(params):
     """The closed-form backhoe terms run on trig: a jaxpr of the mass matrix holds no
-    libm sine or cosine primitive (the point of the module: docs/sweep.md, round 6)."""
+    libm sine or cosine primitive (the point of the module: docs/sweep.md, "Vectorised
+    trigonometry")."""
     from hydrojax.models import backhoe, joystick
     th = jnp.array([0.3, -0.8, 1.1])
     prims = {e.primitive.name for e in jax.make_jaxpr(

@@ -1,5 +1,5 @@
 """Benchmark: libm sine/cosine against ``hydrojax.trig``, and 256- against 512-bit vectors,
-on the sweep's locked2 closed loop, in one process (``docs/sweep.md``, round 6).
+on the sweep's locked2 closed loop, in one process (``docs/sweep.md``, "Vectorised trigonometry").
 
 Variants: ``libm`` (``trig.sincos``, which the models call, swapped for ``jnp.sin``/``jnp.cos``
 while tracing), ``trig`` (as shipped) and, for the batch only, ``trig`` with 256-bit
