@@ -469,6 +469,7 @@ def test_cascade_tail_weight_makes_storage_exact():
 # --- usable by simulate, vmap, grad -------------------------------------------------------
 
 
+@pytest.mark.slow  # a vmapped and a differentiated closed loop
 def test_cascade_vmap_over_gain_equals_individual_runs():
     """A vmapped batch over the coordination damping Γ = g I (a pytree leaf) equals the
     individual runs to 1e-12, and jax.grad of the final coordination storage w.r.t. g

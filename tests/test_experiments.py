@@ -64,6 +64,7 @@ def test_haptic_torque_is_the_torque_that_drove_the_joystick():
         teleop.haptic_torque(tr, teleop.Controller(kind="locked2", derivative="fd"), s)
 
 
+@pytest.mark.slow  # three closed loops (python -m experiments runs them all)
 def test_digging_experiment_writes_its_json_and_figures(tmp_path):
     # the kinematic loop compiles ~5x faster than locked2; the plumbing is the same
     res = _digging.experiment("kinematic", (12.0, 18.0), 0.3, ("a.png", "b.png"), ("7.7", "7.8"),

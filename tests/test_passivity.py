@@ -83,6 +83,7 @@ def test_pointwise_certificate(target):
         assert c["passive"], c
 
 
+@pytest.mark.slow  # optax search (test_valve shows the unpassified valve non-passive fast)
 def test_adversary_finds_the_unpassified_valve_and_not_the_passified_one():
     bad = adversary.adversary("valve-unpassified", steps=5, restarts=4)
     good = adversary.adversary("valve", steps=5, restarts=4)

@@ -20,8 +20,9 @@ def _states(rng, params, n=N):
     )
 
 
-def test_cascade_dissipation_inequality(params, rng):
+def test_cascade_dissipation_inequality(any_params, rng):
     """The interconnected slave: dW/dt = s - D with D >= 0 at random (state, input)."""
+    params = any_params
     S = _states(rng, params)
     Fx = jnp.asarray(rng.uniform(-3000, 3000, (N, 2)))
     Fe = jnp.asarray(rng.uniform(-2000, 2000, (N, 2)))

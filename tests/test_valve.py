@@ -24,11 +24,13 @@ def _hydraulic_samples(rng, params, n=N, beyond=1.5):
     )
 
 
-def test_flow_is_the_orifice_law(params, rng):
+def test_flow_is_the_orifice_law(any_params, rng):
     """(3.3)-(3.6) equal Q1 = A1 KQ xv sqrt(1 - sgn(xv) FL/(As Ps)) inside the region."""
+    params = any_params
     p = hj.sharp(params)
     d = _hydraulic_samples(rng, p, beyond=0.95)
-    xv, FL = d["xv"], d["FL"] * 0.5  # |FL| < A2 Ps too
+    a = p.actuator
+    xv, FL = d["xv"], d["FL"] * 0.5 * jnp.minimum(1.0, a.A2 / a.A1)  # |FL| < A2 Ps too
     Q1, Q2 = valve.flows(xv, FL, p.valve, p.actuator, p.smoothing)
     As = jnp.where(xv >= 0, p.actuator.A1, p.actuator.A2)
     expect = p.actuator.A1 * p.valve.KQ * xv * jnp.sqrt(1 - jnp.sign(xv) * FL / (As * p.valve.Ps))
@@ -69,8 +71,9 @@ def _passified_valve_terms(d, p):
 
 
 @pytest.mark.parametrize("sharp", [True, False])
-def test_passified_valve_dissipation_inequality(params, rng, sharp):
+def test_passified_valve_dissipation_inequality(any_params, rng, sharp):
     """dW/dt <= s_v of (3.13) at random samples, in and beyond the operating region."""
+    params = any_params
     p = hj.sharp(params) if sharp else params
     d = _hydraulic_samples(rng, p)
     dW, s, D = jax.vmap(lambda dd: _passified_valve_terms(dd, p))(
@@ -166,7 +169,8 @@ def test_second_order_spool_dissipation_inequality(params, rng, case):
             assert (float(jnp.min(dW - s)) > 0) if worse else (float(jnp.max(dW - s)) <= 1e-9)
 
 
-def test_actuator_is_lossless(params, rng):
+def test_actuator_is_lossless(any_params, rng):
+    params = any_params
     a = params.actuator
     P1, P2 = (jnp.asarray(rng.uniform(-500, 1500, (N, 2)) * PSI) for _ in range(2))
     Q1, Q2 = (jnp.asarray(rng.uniform(-1e-3, 1e-3, (N, 2))) for _ in range(2))
