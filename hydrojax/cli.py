@@ -8,6 +8,8 @@ import os
 import sys
 import time
 
+from hydrojax import cli_checks as checks
+
 
 def _log(args, msg):
     if not getattr(args, "quiet", False):
@@ -220,7 +222,9 @@ def cmd_sweep(args):
     nd = len(devices or jax.devices())
     _log(args, f"sweep: {args.controller} ({args.model}), {len(design)} points over "
                f"{', '.join(design.names)}, {args.duration} s each, chunks of {args.chunk} "
-               f"on {nd} device(s){'' if args.no_passivity else ', with passivity verdicts'}")
+               f"on {nd} device(s){'' if args.no_passivity else ', with passivity verdicts'}"
+               f"; compiling the batched program, then {-(-len(design) // args.chunk)} "
+               "chunk(s) ...")
     table = sweep.run(ctrl, design, args.duration, setup=setup, chunk=args.chunk,
                       out=args.out, passivity=not args.no_passivity, devices=devices,
                       progress=not args.quiet, layout=args.layout)
@@ -347,15 +351,16 @@ def _rig(args):
 def build_parser():
     from hydrojax.params import DEFAULT_READING, READINGS
 
-    ap = argparse.ArgumentParser(prog="hydrojax", description=__doc__.splitlines()[0])
+    ap = checks.Parser(prog="hydrojax", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     common.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     d = sub.add_parser("demo", parents=[common], help="run the main job and write figures")
-    d.add_argument("--out", default="hydrojax-demo", help="output folder (default: %(default)s)")
-    d.add_argument("--duration", type=float, default=12.0, help="simulated seconds")
+    d.add_argument("--out", default="hydrojax-demo", type=checks.out_dir,
+                   help="output folder (default: %(default)s)")
+    d.add_argument("--duration", type=checks.seconds, default=12.0, help="simulated seconds")
     d.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
                    help="sensors and valve: ideal (default) or the rig's")
     d.set_defaults(func=cmd_demo)
@@ -363,11 +368,13 @@ def build_parser():
     s = sub.add_parser("simulate", parents=[common], help="simulate the teleoperator")
     s.add_argument("--controller", required=True, choices=["kinematic", "locked4", "locked2"])
     s.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
-    s.add_argument("--rho", type=float, default=12.0, help="power scaling (W/W)")
-    s.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
+    s.add_argument("--rho", type=checks.positive, default=12.0, help="power scaling (W/W)")
+    s.add_argument("--alpha", type=checks.positive, default=5.0,
+                   help="kinematic scaling (in/rad)")
     s.add_argument("--scenario", default="digging", choices=["digging"])
-    s.add_argument("--duration", type=float, default=12.0, help="simulated seconds")
-    s.add_argument("--out", default=None, help="write the trajectory to this .npz")
+    s.add_argument("--duration", type=checks.seconds, default=12.0, help="simulated seconds")
+    s.add_argument("--out", default=None, type=checks.out_file(".npz"),
+                   help="write the trajectory to this .npz")
     s.add_argument("--continuous", action="store_true",
                    help="the continuous-time law of the theorems (default: the 1 kHz sampled "
                         "law, as the rig ran it)")
@@ -386,10 +393,11 @@ def build_parser():
                                            "actuator", "backhoe", "slave", "closed-loop",
                                            "closed-loop-locked4", "closed-loop-locked2"])
     v.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
-    v.add_argument("--rho", type=float, nargs="+", default=[12.0],
+    v.add_argument("--rho", type=checks.positive, nargs="+", default=[12.0],
                    help="power scaling(s) (W/W), verified in one vmapped batch")
-    v.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
-    v.add_argument("--duration", type=float, default=15.0,
+    v.add_argument("--alpha", type=checks.positive, default=5.0,
+                   help="kinematic scaling (in/rad)")
+    v.add_argument("--duration", type=checks.seconds, default=15.0,
                    help="the verdict's horizon (s); the default, 2.5 digging cycles, gives "
                         "the verdicts of 30 s for every law and rho (docs/passivity.md)")
     v.add_argument("--supply", default="default", choices=["default", "2port"],
@@ -400,10 +408,12 @@ def build_parser():
     v.add_argument("--valve-feedback", type=float, default=1.0,
                    help="fraction of the valve's passifying feedback Gamma FL (1 = (3.17), "
                         "0 = unpassified (3.16): a deliberately broken controller)")
-    v.add_argument("--samples", type=int, default=4096, help="certificate samples")
-    v.add_argument("--steps", type=int, default=30, help="adversary optimiser steps")
+    v.add_argument("--samples", type=checks.count(1), default=4096, help="certificate samples")
+    v.add_argument("--steps", type=checks.count(0), default=30,
+                   help="adversary optimiser steps")
     v.add_argument("--seed", type=int, default=0)
-    v.add_argument("--plot", default=None, help="write ledger and supply figures here")
+    v.add_argument("--plot", default=None, type=checks.out_dir,
+                   help="write ledger and supply figures here")
     v.set_defaults(func=cmd_verify)
 
     w = sub.add_parser("sweep", parents=[common],
@@ -418,8 +428,10 @@ def build_parser():
     w.add_argument("--random", type=int, default=0, metavar="N",
                    help="N Latin-hypercube points over the axes' ranges instead of the grid")
     w.add_argument("--seed", type=int, default=0)
-    w.add_argument("--alpha", type=float, default=5.0, help="kinematic scaling (in/rad)")
-    w.add_argument("--duration", type=float, default=3.0, help="simulated seconds per point")
+    w.add_argument("--alpha", type=checks.positive, default=5.0,
+                   help="kinematic scaling (in/rad)")
+    w.add_argument("--duration", type=checks.seconds, default=3.0,
+                   help="simulated seconds per point")
     w.add_argument("--continuous", action="store_true",
                    help="the continuous-time law of the theorems (default: the 1 kHz sampled "
                         "law, as the rig ran it)")
@@ -427,7 +439,7 @@ def build_parser():
     w.add_argument("--layout", default="soa", choices=["soa", "array"],
                    help="batch layout: soa vectorises across points (faster for large "
                         "chunks); array compiles ~2.5x faster (small sweeps)")
-    w.add_argument("--out", default=None,
+    w.add_argument("--out", default=None, type=checks.out_dir,
                    help="folder for chunk files and sweep.csv/json; rerun to resume")
     w.add_argument("--plot", action="store_true", help="write figures into --out")
     w.add_argument("--no-passivity", action="store_true",
@@ -442,26 +454,31 @@ def build_parser():
     m = sub.add_parser("make-log", parents=[common],
                        help="write a synthetic log with its generating parameters as truth")
     m.add_argument("--scenario", required=True, choices=["valve-prbs", "poses", "digging"])
-    m.add_argument("--out", required=True, help="a .csv or .npz path")
-    m.add_argument("--noise", type=float, default=0.0,
+    m.add_argument("--out", required=True, type=checks.out_file(".csv", ".npz"),
+                   help="a .csv or .npz path")
+    m.add_argument("--noise", type=checks.nonnegative, default=0.0,
                    help="sensor noise, in units of a typical sensor's (1 = realistic)")
-    m.add_argument("--bits", type=int, default=0, help="quantisation bits (0: none)")
-    m.add_argument("--rate", type=float, default=1000.0,
+    m.add_argument("--bits", type=checks.count(0), default=0,
+                   help="quantisation bits (0: none)")
+    m.add_argument("--rate", type=checks.positive, default=1000.0,
                    help="sample rate (Hz), a divisor of 1000")
-    m.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    m.add_argument("--duration", type=checks.seconds, default=None, help="simulated seconds")
     m.add_argument("--seed", type=int, default=0)
     m.set_defaults(func=cmd_make_log)
 
     f = sub.add_parser("fit", parents=[common], help="fit model parameters to a log")
-    f.add_argument("--log", required=True, help="a .csv or .npz log (docs/identification.md)")
+    f.add_argument("--log", required=True, type=checks.in_file(".csv", ".npz"),
+                   help="a .csv or .npz log (docs/identification.md)")
     f.add_argument("--params", required=True,
                    help="comma list of valve, actuator, inertia, friction, all")
     f.add_argument("--method", default="lm", choices=["lm", "gauss-newton", "adam", "lbfgs"])
-    f.add_argument("--steps", type=int, default=50, help="iterations at most")
-    f.add_argument("--start-scale", type=float, default=1.0,
+    f.add_argument("--steps", type=checks.count(1), default=50, help="iterations at most")
+    f.add_argument("--start-scale", type=checks.positive, default=1.0,
                    help="start from the Table 3.1-3.2 values times this factor")
-    f.add_argument("--checkpoint", default=None, help="checkpoint .npz (resumes if present)")
-    f.add_argument("--plot", default=None, help="write the Bode / force figure here")
+    f.add_argument("--checkpoint", default=None, type=checks.out_file(".npz"),
+                   help="checkpoint .npz (resumes if present)")
+    f.add_argument("--plot", default=None, type=checks.out_dir,
+                   help="write the Bode / force figure here")
     f.set_defaults(func=cmd_fit)
 
     i = sub.add_parser("info", parents=[common],
@@ -472,50 +489,93 @@ def build_parser():
     return ap
 
 
+# state and logged signals per sample (TeleopState's 32 floats, the signals' ~10), and the
+# copies a run holds of them (the scan's stack, the signals, the host copy)
+_FLOATS_PER_SAMPLE, _COPIES = 42, 3
+_ROW_BYTES = 2048  # one sweep row as Python objects (a dozen named numbers and lists)
+
+
+def _axis_points(spec):
+    """The number of values of a sweep axis ``START:STOP:N`` or ``V1,V2,...`` (before
+    ``sweep.parse_axis`` allocates them)."""
+    spec = spec.split("=", 1)[-1]
+    parts = spec.split(":")
+    if len(parts) == 3:
+        try:
+            return max(int(float(parts[2])), 0)
+        except ValueError:
+            return 1  # parse_axis names the error
+    return spec.count(",") + 1
+
+
+def _check_size(args):
+    """Refuse, before any work, a run whose memory the machine does not have."""
+    samples = math.ceil(getattr(args, "duration", 0.0) / 1e-3) + 1 if getattr(
+        args, "duration", None) else 0
+    per_run = samples * _FLOATS_PER_SAMPLE * 8 * _COPIES
+    if args.command in ("simulate", "demo"):
+        runs = 2 if args.command == "demo" else 1
+        checks.check_memory("--duration", per_run * runs)
+    elif args.command == "verify" and args.controller:
+        checks.check_memory("--duration", per_run * len(args.rho) * 3)  # step and step/2
+    elif args.command == "sweep":
+        points = args.random or math.prod(_axis_points(a) for a in ["rho=" + args.rho]
+                                          + list(args.gains))
+        checks.check_memory("--rho/--gains/--random", points * _ROW_BYTES)
+        # one chunk's passivity records: time, supply and storage at two step sizes
+        checks.check_memory("--duration/--chunk",
+                            min(args.chunk, points) * samples * 8 * 6 * _COPIES)
+
+
 def main(argv=None):
-    args = build_parser().parse_args(argv)
-    duration = getattr(args, "duration", 1.0)
-    if duration is not None and duration <= 0:
-        print("hydrojax: --duration: expected a positive number of seconds", file=sys.stderr)
-        return 2
-    if args.command == "make-log":
-        if os.path.splitext(args.out)[1].lower() not in (".csv", ".npz"):
-            print("hydrojax: --out: expected a .csv or .npz path", file=sys.stderr)
-            return 2
-        for name in ("noise", "bits"):
-            if getattr(args, name) < 0:
-                print(f"hydrojax: --{name}: expected a value >= 0", file=sys.stderr)
-                return 2
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help (0) or a bad argument, reported in one line (2)
+        return e.code
     if args.command == "verify" and not 0.0 <= args.valve_feedback <= 1.0:
-        print("hydrojax: --valve-feedback: expected a number in [0, 1]", file=sys.stderr)
+        print("hydrojax verify: --valve-feedback: expected a number in [0, 1]", file=sys.stderr)
         return 2
     if args.command == "sweep":
         if args.plot and not args.out:
-            print("hydrojax: --plot: needs --out (the figures go there)", file=sys.stderr)
+            print("hydrojax sweep: --plot: needs --out (the figures go there)", file=sys.stderr)
             return 2
         if args.devices and args.coordinator:
-            print("hydrojax: --devices: a multi-process sweep uses every process's devices",
-                  file=sys.stderr)
+            print("hydrojax sweep: --devices: a multi-process sweep uses every process's "
+                  "devices", file=sys.stderr)
             return 2
         if args.chunk < 1 or args.random < 0 or args.devices < 0:
-            print("hydrojax: --chunk, --random, --devices: expected non-negative integers "
-                  "(--chunk >= 1)", file=sys.stderr)
+            print("hydrojax sweep: --chunk, --random, --devices: expected non-negative "
+                  "integers (--chunk >= 1)", file=sys.stderr)
             return 2
-    for name in ("rho", "alpha"):
-        val = getattr(args, name, 1.0)
-        if isinstance(val, str):
-            continue
-        if min(val) <= 0 if isinstance(val, list) else val <= 0:
-            print(f"hydrojax: --{name}: expected a positive number", file=sys.stderr)
-            return 2
+    try:
+        _check_size(args)
+    except ValueError as e:
+        print(f"hydrojax {args.command}: {e}", file=sys.stderr)
+        return 2
+    import jax
+
     import hydrojax
 
-    hydrojax.configure()  # float64, before any array is made
+    # float64 before any array is made; programs compiled by an earlier command are loaded
+    # from the persistent cache (unless the host program chose a cache of its own)
+    cache = None if jax.config.jax_compilation_cache_dir else checks.cache_dir()
+    hydrojax.configure(compilation_cache=cache)
     try:
         return args.func(args)
     except ValueError as e:  # bad input: our messages name the field; no traceback
         print(f"hydrojax {args.command}: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a file that could not be written or read
+        print(f"hydrojax {args.command}: {e.filename or ''}: {e.strerror or e}",
+              file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        resumable = {"sweep": getattr(args, "out", None), "fit": getattr(args, "checkpoint",
+                                                                          None)}.get(args.command)
+        print(f"hydrojax {args.command}: stopped"
+              + (f"; the work so far is in {resumable}: rerun the same command to resume"
+                 if resumable else ""), file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

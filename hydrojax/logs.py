@@ -42,6 +42,7 @@ import json
 import math
 import os
 import re
+import zipfile
 from typing import Any
 
 import numpy as np
@@ -231,6 +232,16 @@ def write(log, path):
     return path
 
 
+def _meta(text, path):
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise LogError(f"log: path {path!r}: its metadata is not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise LogError(f"log: path {path!r}: its metadata is not a JSON object")
+    return meta
+
+
 def read(path, required=()):
     """Read and validate a CSV or NPZ log (module docstring); returns a ``Log`` in SI."""
     ext = os.path.splitext(path)[1].lower()
@@ -238,17 +249,29 @@ def read(path, required=()):
         raise LogError(f"log: path {path!r}: expected a .csv or .npz file")
     if not os.path.exists(path):
         raise LogError(f"log: path {path!r}: no such file")
+    if os.path.isdir(path):
+        raise LogError(f"log: path {path!r}: a directory, expected a file")
+    if os.path.getsize(path) == 0:
+        raise LogError(f"log: path {path!r}: empty file")
     meta: Any = {}
     if ext == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            cols = {k: z[k] for k in z.files if k != "__meta__"}
-            if "__meta__" in z.files:
-                meta = json.loads(str(z["__meta__"]))
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                cols = {k: z[k] for k in z.files if k != "__meta__"}
+                meta_text = str(z["__meta__"]) if "__meta__" in z.files else None
+        except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
+            raise LogError(f"log: path {path!r}: not a readable .npz archive (truncated or "
+                           f"corrupt: {type(e).__name__}: {e})") from None
+        if meta_text is not None:
+            meta = _meta(meta_text, path)
     elif ext == ".csv":
-        with open(path, newline="") as f:
-            lines = f.read().splitlines()
+        try:
+            with open(path, newline="") as f:
+                lines = f.read().splitlines()
+        except (OSError, UnicodeDecodeError) as e:
+            raise LogError(f"log: path {path!r}: not a readable text file ({e})") from None
         if lines and lines[0].startswith("#"):
-            meta = json.loads(lines[0][1:].strip() or "{}")
+            meta = _meta(lines[0][1:].strip() or "{}", path)
             lines = lines[1:]
         rows = list(csv.reader(lines))
         if not rows:

@@ -16,7 +16,8 @@ LINKS = ("stick", "bucket")
 
 def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png"),
                     force="locked_force", figs=("7.7", "7.8")):
-    """Figs. 7.3-7.8 analogues: scaled joystick alpha q vs backhoe x per link, and a force
+    """Figs. 7.3-7.8 analogues: scaled joystick alpha q vs backhoe x per link beside the
+    coordination error alpha q - x, and a force
     per link, one row per rho. ``runs``: list of (rho, traj, signals, setup); ``force``: the
     key of ``signals`` to plot (``"locked_force"``: rho Tq - alpha Fe, Figs. 7.6/7.8;
     ``"Fq"``: the haptic torque, Fig. 7.4); ``figs``: the thesis figures named in the
@@ -24,19 +25,27 @@ def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png
     import os
 
     paths = []
-    fig, ax = _subplots(2 * len(runs), 1, figsize=(7, 2.2 * 2 * len(runs)), sharex=True)
+    # left: the displacements as the thesis plots them; right: the coordination error
+    # alpha q - x, which the curves on the left hide and which tells the controllers apart
+    fig, ax = _subplots(2 * len(runs), 2, figsize=(11, 2.2 * 2 * len(runs)), sharex=True,
+                        squeeze=False, gridspec_kw={"width_ratios": (3, 2)})
     for r, (rho, traj, _, setup) in enumerate(runs):
         t = np.asarray(traj.t)
         aq = float(setup.gains.alpha) * np.asarray(traj.y.q) / INCH
         x = np.asarray(traj.y.slave.x) / INCH
         for i, name in enumerate(LINKS):
-            a = ax[2 * r + i]
+            a, e = ax[2 * r + i]
             a.plot(t, aq[:, i], "-", label="scaled joystick αq")
             a.plot(t, x[:, i], "--", label="backhoe x")
             a.set_ylabel(f"{name} (in)\nρ = {rho:g}")
             a.grid(alpha=0.3)
-    ax[0].legend(fontsize=7)
-    ax[-1].set_xlabel("time (s)")
+            e.plot(t, aq[:, i] - x[:, i], "k-", lw=0.8)
+            e.set_ylabel(f"{name} αq − x (in)")
+            e.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=7)
+    ax[0, 1].set_title("coordination error", fontsize=9)
+    for a in ax[-1]:
+        a.set_xlabel("time (s)")
     fig.suptitle(f"Displacements during digging (cf. Fig. {figs[0]})")
     fig.tight_layout()
     p = os.path.join(out_dir, names[0])

@@ -359,9 +359,10 @@ def _write_atomic(path, obj):
 
 
 def _progress_stderr(done, total, elapsed):
+    """One line per chunk (lines, not a carriage return: readable in a log file)."""
     eta = elapsed / max(done, 1) * (total - done)
-    print(f"\rsweep: {done}/{total} points, {elapsed:.0f} s elapsed, ~{eta:.0f} s left",
-          end="\n" if done == total else "", file=sys.stderr, flush=True)
+    print(f"sweep: {done}/{total} points, {elapsed:.0f} s elapsed, ~{eta:.0f} s left",
+          file=sys.stderr, flush=True)
 
 
 def run(controller, design, duration, *, setup=None, chunk=256, out=None, passivity=True,

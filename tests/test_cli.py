@@ -4,6 +4,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hydrojax.cli import main
 
@@ -63,3 +65,86 @@ def test_console_script_help():
     r = subprocess.run([sys.executable, "-m", "hydrojax.cli", "--help"], capture_output=True,
                        text=True)
     assert r.returncode == 0 and "simulate" in r.stdout
+
+
+def _bad_npz_files(tmp_path):
+    good = tmp_path / "good.npz"
+    np.savez(good, t=np.arange(10) * 1e-3, x1_m=np.zeros(10))
+    raw = good.read_bytes()
+    (tmp_path / "truncated.npz").write_bytes(raw[: len(raw) // 2])
+    (tmp_path / "empty.npz").write_bytes(b"")
+    (tmp_path / "text.npz").write_text("t,x1_m\n0,0\n")
+    corrupt = bytearray(raw)
+    corrupt[len(raw) // 3] ^= 0xFF
+    (tmp_path / "corrupt.npz").write_bytes(bytes(corrupt))
+    return ["truncated.npz", "empty.npz", "text.npz", "corrupt.npz"]
+
+
+def _one_line_error(capsys, argv):
+    rc = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert rc == 2, (argv, rc, err)
+    assert err and "\n" not in err and "Traceback" not in err, (argv, err)
+    return err
+
+
+def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
+    """[cli]'s Done-when cases and their neighbours: exit 2, one line naming the argument
+    or the file, no traceback, nothing computed."""
+    for name in _bad_npz_files(tmp_path):
+        err = _one_line_error(capsys, ["fit", "--log", str(tmp_path / name), "--params",
+                                       "valve"])
+        assert name in err
+    sim = ["simulate", "--controller", "kinematic"]
+    assert "--out" in _one_line_error(capsys, sim + ["--out", str(tmp_path / "no/dir/r.npz")])
+    for bad in ("inf", "nan", "-1", "0", "abc"):
+        assert "--duration" in _one_line_error(capsys, sim + ["--duration", bad])
+    assert "GiB" in _one_line_error(capsys, sim + ["--duration", "1e7"])
+    assert "GiB" in _one_line_error(capsys, ["sweep", "--controller", "kinematic", "--rho",
+                                             "1:20:1000000000"])
+    (tmp_path / "afile").write_text("x")
+    assert "--out" in _one_line_error(capsys, ["sweep", "--controller", "kinematic", "--out",
+                                               str(tmp_path / "afile")])
+    assert "--steps" in _one_line_error(capsys, ["fit", "--log", str(tmp_path / "good.npz"),
+                                                 "--params", "valve", "--steps", "0"])
+    assert "--checkpoint" in _one_line_error(capsys, [
+        "fit", "--log", str(tmp_path / "good.npz"), "--params", "valve", "--checkpoint",
+        str(tmp_path / "no" / "ck.npz")])
+    assert "--out" in _one_line_error(capsys, ["make-log", "--scenario", "poses", "--out",
+                                               str(tmp_path / "no" / "log.csv")])
+
+
+def test_interrupt_is_one_line_and_exit_130(monkeypatch, capsys, tmp_path):
+    from hydrojax import cli
+
+    real = cli.build_parser
+
+    def parser():
+        ap = real()
+        sweep = ap._subparsers._group_actions[0].choices["sweep"]
+        sweep.set_defaults(func=lambda args: (_ for _ in ()).throw(KeyboardInterrupt))
+        return ap
+
+    monkeypatch.setattr(cli, "build_parser", parser)
+    assert main(["sweep", "--controller", "kinematic", "--out", str(tmp_path / "sw")]) == 130
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "rerun the same command to resume" in err
+
+
+@given(st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
+                 st.text(min_size=1, max_size=8).filter(lambda t: not t.startswith("-"))))
+@settings(max_examples=60, deadline=None)
+def test_fuzzed_numbers_are_refused_or_accepted_cleanly(text):
+    """Every numeric option's validator either accepts a finite value in range or raises
+    argparse's error: never an exception of its own."""
+    import argparse
+
+    from hydrojax import cli_checks as checks
+
+    for check in (checks.seconds, checks.positive, checks.nonnegative, checks.count(0)):
+        try:
+            v = check(text)
+        except argparse.ArgumentTypeError as e:
+            assert str(e)
+            continue
+        assert np.isfinite(v)

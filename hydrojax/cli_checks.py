@@ -1,0 +1,146 @@
+"""The command line's checks, made before any computation: argparse types for numbers and
+paths, one-line errors (``Parser``), the memory a run will hold against what the machine
+has, and the compilation cache's folder."""
+
+import argparse
+import math
+import os
+import sys
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, with a bad argument reported in one line on stderr (exit 2)."""
+
+    def error(self, message):
+        print(f"{self.prog}: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _number(text, what):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return v
+
+
+def seconds(text):
+    """A finite duration > 0 (s)."""
+    v = _number(text, "a finite number of seconds > 0")
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text!r}")
+    return v
+
+
+def positive(text):
+    v = _number(text, "a finite number > 0")
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def nonnegative(text):
+    v = _number(text, "a finite number >= 0")
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
+
+
+def count(low):
+    """An integer >= ``low``."""
+    def check(text):
+        what = f"expected an integer >= {low}, got {text!r}"
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(what) from None
+        if v < low:
+            raise argparse.ArgumentTypeError(what)
+        return v
+    return check
+
+
+def _writable_parent(path):
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise argparse.ArgumentTypeError(f"{path!r}: the folder {parent!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{path!r}: the folder {parent!r} is not writable")
+
+
+def out_file(*exts):
+    """A file to write: its folder exists and is writable, it is not a folder, and its
+    extension is one of ``exts`` (any if none)."""
+    def check(text):
+        if exts and os.path.splitext(text)[1].lower() not in exts:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a {' or '.join(exts)} path")
+        if os.path.isdir(text):
+            raise argparse.ArgumentTypeError(f"{text!r}: a folder, expected a file path")
+        _writable_parent(text)
+        return text
+    return check
+
+
+def out_dir(text):
+    """A folder to write into: an existing writable folder, or one that can be made."""
+    if os.path.exists(text):
+        if not os.path.isdir(text):
+            raise argparse.ArgumentTypeError(f"{text!r}: a file, expected a folder")
+        if not os.access(text, os.W_OK):
+            raise argparse.ArgumentTypeError(f"{text!r}: the folder is not writable")
+        return text
+    _writable_parent(text)
+    return text
+
+
+def in_file(*exts):
+    """A file to read: it exists, is a file, is not empty, has one of ``exts``."""
+    def check(text):
+        if exts and os.path.splitext(text)[1].lower() not in exts:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a {' or '.join(exts)} file")
+        if not os.path.exists(text):
+            raise argparse.ArgumentTypeError(f"{text!r}: no such file")
+        if not os.path.isfile(text):
+            raise argparse.ArgumentTypeError(f"{text!r}: not a file")
+        if os.path.getsize(text) == 0:
+            raise argparse.ArgumentTypeError(f"{text!r}: empty file")
+        return text
+    return check
+
+
+def available_memory():
+    """Bytes of memory available to a new allocation (``MemAvailable``; else the physical
+    memory; None if unknown)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(what, nbytes, fraction=0.8):
+    """Refuse (``ValueError``, naming ``what``) a run whose estimated memory exceeds
+    ``fraction`` of the available memory."""
+    avail = available_memory()
+    if avail is not None and nbytes > fraction * avail:
+        raise ValueError(f"{what}: the run would hold about {nbytes / 2**30:.3g} GiB, and "
+                         f"{avail / 2**30:.3g} GiB are available; shorten it")
+
+
+def cache_dir():
+    """The folder of JAX's persistent compilation cache for the command line:
+    ``$HYDROJAX_CACHE_DIR`` (empty or ``off``: no cache), else
+    ``$XDG_CACHE_HOME/hydrojax``, else ``~/.cache/hydrojax``."""
+    env = os.environ.get("HYDROJAX_CACHE_DIR")
+    if env is not None:
+        return None if env.strip().lower() in ("", "off", "0", "none") else env
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "hydrojax")
