@@ -169,7 +169,9 @@ def test_chunked_sweep_resumes_to_the_same_table(tmp_path, small_design, small_t
 _SHARDED = textwrap.dedent("""
     import json, sys
     import jax
+    import hydrojax
     from hydrojax import sweep, teleop
+    hydrojax.configure()
     if len(sys.argv) > 1:
         sweep.initialize_distributed(sys.argv[1], 2, int(sys.argv[2]))
     c = teleop.Controller(kind="locked2")
