@@ -29,6 +29,24 @@ def _finite_json(obj):
     return obj
 
 
+def _plain(v):
+    """A value for people: floats to 4 significant digits, arrays and lists element-wise,
+    nested tables one level deep."""
+    v = _finite_json(v)
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_plain(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k}: {_plain(x)}" for k, x in v.items()) + "}"
+    return "n/a" if v is None else str(v)
+
+
+def _lines(obj):
+    """``key: value`` lines of a result (``_plain`` values)."""
+    return "\n".join(f"{k}: {_plain(v)}" for k, v in obj.items())
+
+
 def _emit(args, obj, human):
     if args.json:
         print(json.dumps(_finite_json(obj)))
@@ -41,8 +59,7 @@ def cmd_info(args):
     from hydrojax.plant_report import report
 
     rep = {"reading": args.reading, **report(default_params(args.reading))}
-    lines = [f"{k}: {v}" for k, v in rep.items()]
-    _emit(args, rep, "\n".join(lines))
+    _emit(args, rep, _lines(rep))
     return 0
 
 
@@ -99,7 +116,7 @@ def cmd_simulate(args):
                  Tq=np.asarray(sig["Tq"]), Fe=np.asarray(sig["Fe"]),
                  E=np.asarray(sig["E"]), ledger=np.asarray(traj.y.ledger))
         summary["out"] = args.out
-    _emit(args, summary, "\n".join(f"{k}: {v}" for k, v in summary.items()))
+    _emit(args, summary, _lines(summary))
     return 0 if summary["finite"] else 1
 
 
@@ -124,7 +141,7 @@ def cmd_demo(args):
                "finite": all(r["finite"] for r in rows), "wall_s": time.perf_counter() - t0}
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(_finite_json(summary), f, indent=2)
-    _emit(args, summary, "\n".join(f"{k}: {v}" for k, v in summary.items()))
+    _emit(args, summary, _lines(summary))
     return 0 if summary["finite"] else 1
 
 
@@ -192,7 +209,7 @@ def cmd_verify(args):
     t0 = time.perf_counter()
     out = _verify_subsystem(args) if args.subsystem else _verify_controller(args)
     out["wall_s"] = time.perf_counter() - t0
-    human = "\n".join(f"{k}: {v}" for k, v in out.items() if k not in ("runs", "certificate"))
+    human = _lines({k: v for k, v in out.items() if k not in ("runs", "certificate")})
     _emit(args, out, human)
     return 0 if out["verdict"] in ("passive", "nearly-passive") else 1
 
@@ -244,7 +261,7 @@ def cmd_sweep(args):
     if not args.json:
         cols = list(design.names) + ["max_abs_coordination_error_in", "margin",
                                             "verdict"]
-        human += "\n" + "\n".join("  ".join(f"{k}={r.get(k)}" for k in cols if k in r)
+        human += "\n" + "\n".join("  ".join(f"{k}={_plain(r.get(k))}" for k in cols if k in r)
                                    for r in table.rows[:50])
     _emit(args, out, human)
     return 0 if not bad else 1
@@ -262,7 +279,7 @@ def cmd_make_log(args):
     out = {"out": args.out, "scenario": args.scenario, "rows": int(log.t.shape[0]),
            "columns": ["t"] + sorted(log.signals), "rate_hz": args.rate,
            "truth": sorted(log.meta["truth"]), "wall_s": time.perf_counter() - t0}
-    _emit(args, out, "\n".join(f"{k}: {v}" for k, v in out.items()))
+    _emit(args, out, _lines(out))
     return 0
 
 
@@ -335,7 +352,7 @@ def cmd_fit(args):
             out["figures"] = [plots.forces_figure(np.arange(len(FL)) * log.dt, FL,
                                                   np.asarray(model),
                                                   os.path.join(args.plot, "forces.png"))]
-    _emit(args, out, "\n".join(f"{k}: {v}" for k, v in out.items()))
+    _emit(args, out, _lines(out))
     return 0
 
 

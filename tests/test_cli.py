@@ -148,3 +148,11 @@ def test_fuzzed_numbers_are_refused_or_accepted_cleanly(text):
             assert str(e)
             continue
         assert np.isfinite(v)
+
+
+def test_plain_text_is_for_people(capsys):
+    """Without --json: rounded numbers, no array reprs."""
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    assert "holding_pressure_psi: [18.19, 4.941]" in out
+    assert "Array(" not in out and "dtype" not in out
