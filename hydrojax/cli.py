@@ -244,7 +244,7 @@ def cmd_sweep(args):
                "chunk(s) ...")
     table = sweep.run(ctrl, design, args.duration, setup=setup, chunk=args.chunk,
                       out=args.out, passivity=not args.no_passivity, devices=devices,
-                      progress=not args.quiet, layout=args.layout)
+                      progress=_counted(args, len(design)), layout=args.layout)
     out = {"controller": args.controller, "model": args.model, "law": ctrl.law,
            "axes": list(design.names), "points": len(design), "batch": args.chunk,
            "layout": args.layout,
@@ -265,6 +265,21 @@ def cmd_sweep(args):
                                    for r in table.rows[:50])
     _emit(args, out, human)
     return 0 if not bad else 1
+
+
+def _counted(args, total):
+    """The sweep's progress callback: a line per chunk (unless --quiet), and the count kept
+    for the message of an interrupted run."""
+    from hydrojax import sweep
+
+    args.points_done = (0, total)
+
+    def progress(done, total, elapsed):
+        args.points_done = (done, total)
+        if not args.quiet:
+            sweep._progress_stderr(done, total, elapsed)
+
+    return progress
 
 
 def cmd_make_log(args):
@@ -589,7 +604,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         resumable = {"sweep": getattr(args, "out", None), "fit": getattr(args, "checkpoint",
                                                                           None)}.get(args.command)
+        done = getattr(args, "points_done", None)
         print(f"hydrojax {args.command}: stopped"
+              + (f" after {done[0]} of {done[1]} points" if done else "")
               + (f"; the work so far is in {resumable}: rerun the same command to resume"
                  if resumable else ""), file=sys.stderr)
         return 130

@@ -122,13 +122,18 @@ def test_interrupt_is_one_line_and_exit_130(monkeypatch, capsys, tmp_path):
     def parser():
         ap = real()
         sweep = ap._subparsers._group_actions[0].choices["sweep"]
-        sweep.set_defaults(func=lambda args: (_ for _ in ()).throw(KeyboardInterrupt))
+        def interrupted(args):
+            args.points_done = (3, 8)  # as the sweep's progress callback keeps it
+            raise KeyboardInterrupt
+
+        sweep.set_defaults(func=interrupted)
         return ap
 
     monkeypatch.setattr(cli, "build_parser", parser)
     assert main(["sweep", "--controller", "kinematic", "--out", str(tmp_path / "sw")]) == 130
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "rerun the same command to resume" in err
+    assert "stopped after 3 of 8 points" in err
 
 
 @given(st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
