@@ -192,8 +192,13 @@ def _bwd(field, cfg, control, res, ct_ys):
         if control is None:
             uc = uin
         else:  # u_k = control(y_k), and G_k = du_k/dy_k at each sample start
-            uc = [jax.vmap(held, (0, 0, 0, None))(st, uin, kc, a_f)]
-            G = jax.vmap(jax.jacfwd(held), (0, 0, 0, None))(st, uin, kc, a_f)  # (C, nu, N)
+            def held_twice(yf, ul, k, af):  # the output as jacfwd's aux: one evaluation
+                u = held(yf, ul, k, af)
+                return u, u
+
+            G, u_flat = jax.vmap(jax.jacfwd(held_twice, has_aux=True), (0, 0, 0, None))(
+                st, uin, kc, a_f)  # (C, nu, N), (C, nu)
+            uc = [u_flat]
 
         def sample_stages(y, uk, t):  # the S sub-steps' stage times and points, one sample
             def sub(yy, i):

@@ -9,6 +9,7 @@ import sys
 import time
 
 from hydrojax import cli_checks as checks
+from hydrojax.integrate import SAMPLE_DT
 
 
 def _log(args, msg):
@@ -542,8 +543,8 @@ def _axis_points(spec):
 
 def _check_size(args):
     """Refuse, before any work, a run whose memory the machine does not have."""
-    samples = math.ceil(getattr(args, "duration", 0.0) / 1e-3) + 1 if getattr(
-        args, "duration", None) else 0
+    duration = getattr(args, "duration", None) or 0.0
+    samples = math.ceil(duration / SAMPLE_DT) + 1
     per_run = samples * _FLOATS_PER_SAMPLE * 8 * _COPIES
     if args.command in ("simulate", "demo"):
         runs = 2 if args.command == "demo" else 1
