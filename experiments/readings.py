@@ -78,8 +78,8 @@ def main(out_dir=OUT, scales=SCALES, duration=DURATION):
                 "finite": finite,
                 "max_abs_coordination_error_in":
                     np.asarray(m["max_abs_coordination_error_in"]).tolist() if finite else None,
-                "locked_force_range_N":
-                    np.asarray(m["locked_force_range_N"]).tolist() if finite else None,
+                "locked_force_range_Nm":
+                    np.asarray(m["locked_force_range_Nm"]).tolist() if finite else None,
                 "haptic_torque_Nm": [np.asarray(lo).tolist(), np.asarray(hi).tolist()]
                 if finite else None}
     out = {"duration_s": duration, "rho": 12.0, "model": "imperfect", "law": "sampled",

@@ -5,19 +5,9 @@ Importing it changes no global state. Simulation runs in float64: call
 ``hydrojax.configure()`` (or ``jax.config.update("jax_enable_x64", True)``) once at the
 start of a program (``hydrojax.runtime``)."""
 
-from hydrojax import (
-    compiler,
-    controllers,
-    environment,
-    integrate,
-    models,
-    passivity,
-    smooth,
-    soa,
-    sweep,
-    teleop,
-    trig,
-)
+import importlib
+
+from hydrojax import compiler, integrate, smooth, trig
 from hydrojax.integrate import SimulationError, Trajectory, check_finite, simulate
 from hydrojax.models.slave import SlaveState
 from hydrojax.params import (
@@ -35,6 +25,20 @@ from hydrojax.params import (
 from hydrojax.runtime import configure
 
 __version__ = "0.1.0"
+
+# the heavier subpackages load on first use, so `import hydrojax` (and every CLI command)
+# pays only for what it touches
+_LAZY = ("controllers", "environment", "models", "passivity", "soa", "sweep", "teleop")
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return importlib.import_module(f"hydrojax.{name}")
+    raise AttributeError(f"module 'hydrojax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
 
 __all__ = [
     "ActuatorParams", "BackhoeParams", "JoystickParams", "Params", "SimulationError",

@@ -48,6 +48,45 @@ def _lines(obj):
     return "\n".join(f"{k}: {_plain(v)}" for k, v in obj.items())
 
 
+class _Progress:
+    """Progress on stderr: a tqdm bar on a terminal; elsewhere (a log file, a pipe) plain
+    lines, at most one per ``every`` seconds and always the last, with the ETA."""
+
+    def __init__(self, args, what, total, unit, every=5.0):
+        self.what, self.total, self.unit, self.every = what, total, unit, every
+        self.quiet = getattr(args, "quiet", False)
+        self.t0, self.last, self.bar, self.first = time.perf_counter(), -math.inf, None, None
+        if not self.quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=what, unit=unit, file=sys.stderr,
+                            dynamic_ncols=True)
+
+    def __call__(self, done, note=""):
+        if self.bar is not None:
+            self.bar.update(done - self.bar.n)
+            if note:
+                self.bar.set_postfix_str(note, refresh=False)
+            if done >= self.total:
+                self.bar.close()
+            return
+        now = time.perf_counter()
+        if self.first is None:  # the first update includes compiling: rates start after it
+            self.first = (done, now)
+        if self.quiet or (now - self.last < self.every and done < self.total):
+            return
+        self.last, elapsed = now, now - self.t0
+        d0, t0 = self.first
+        left = (f"~{(now - t0) / (done - d0) * (self.total - done):.0f} s left" if done > d0
+                else "compiling included")
+        print(f"{self.what}: {done}/{self.total} {self.unit}, {elapsed:.0f} s elapsed, {left}"
+              + (f", {note}" if note else ""), file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
 def _emit(args, obj, human):
     if args.json:
         print(json.dumps(_finite_json(obj)))
@@ -65,31 +104,40 @@ def cmd_info(args):
 
 
 def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampled=True,
-                reading=None, rig=None):
-    """Simulate the digging task for each rho in one vmapped, jitted call."""
-    import dataclasses
-
+                reading=None, rig="ideal", log=None):
+    """Simulate the digging task for each rho in one vmapped, jitted call, stored between
+    runs (``cli_programs``). Returns the controller and, per rho, (rho, trajectory,
+    signals, metrics, setup)."""
     import jax
     import jax.numpy as jnp
 
-    from hydrojax import compiler, teleop
-    from hydrojax.params import DEFAULT_READING, INCH, default_params
+    from hydrojax import cli_programs, teleop
 
     ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative, sampled=sampled)
-    base = teleop.make_setup(ctrl, params=default_params(reading or DEFAULT_READING),
-                             alpha=alpha_in * INCH, rig=rig)
+    config = dict(kind=kind, model=model, derivative=derivative, sampled=sampled,
+                  reading=reading, rig=rig, alpha_in=float(alpha_in), duration=float(duration))
 
-    def one(rho):
-        s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
-        return teleop.simulate(ctrl, s, duration)
+    def build():
+        import dataclasses
 
-    trajs = compiler.jit(jax.vmap(one))(jnp.asarray(rhos, dtype=float))
-    out = []
-    for i, rho in enumerate(rhos):
-        tr = jax.tree_util.tree_map(lambda a, i=i: a[i], trajs)
-        s = base._replace(gains=dataclasses.replace(base.gains, rho=jnp.asarray(float(rho))))
-        out.append((rho, tr, s))
-    return ctrl, out
+        from hydrojax.params import DEFAULT_READING, INCH, default_params
+
+        base = teleop.make_setup(ctrl, params=default_params(reading or DEFAULT_READING),
+                                 alpha=alpha_in * INCH,
+                                 rig=_rig(rig))
+
+        def one(rho):
+            s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
+            traj = teleop.simulate(ctrl, s, duration)
+            return traj, teleop.signals(traj, s), teleop.metrics(traj, s), s
+
+        return jax.vmap(one)
+
+    out = cli_programs.stored("digging", build, config, log=log)(
+        jnp.asarray(rhos, dtype=float))
+    out = jax.device_get(out)  # NumPy from here: slicing jax arrays would compile each slice
+    return ctrl, [(rho, *jax.tree_util.tree_map(lambda a, i=i: a[i], out))
+                  for i, rho in enumerate(rhos)]
 
 
 def cmd_simulate(args):
@@ -103,14 +151,14 @@ def cmd_simulate(args):
                f"{args.rho}, {args.duration} s of the {args.scenario} task ...")
     ctrl, runs = _run_teleop(args.controller, args.model, [args.rho], args.alpha,
                              args.duration, sampled=not args.continuous,
-                             reading=args.reading, rig=_rig(args))
-    rho, traj, setup = runs[0]
+                             reading=args.reading, rig=args.rig,
+                             log=lambda m: _log(args, "  " + m))
+    rho, traj, sig, met, _ = runs[0]
     summary = {"controller": args.controller, "model": args.model, "rho": rho,
                "law": ctrl.law, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
                "reading": args.reading, "rig": args.rig,
-               **teleop.summary(traj, setup), "wall_s": time.perf_counter() - t0}
+               **teleop.summary(traj, metrics_=met), "wall_s": time.perf_counter() - t0}
     if args.out:
-        sig = teleop.signals(traj, setup)
         np.savez(args.out, t=np.asarray(traj.t), q=np.asarray(traj.y.q),
                  x=np.asarray(traj.y.slave.x), P1=np.asarray(traj.y.slave.P1),
                  P2=np.asarray(traj.y.slave.P2), xv=np.asarray(traj.y.slave.xv),
@@ -129,11 +177,10 @@ def cmd_demo(args):
                "(perfect model), alpha = 5 in/rad, rho = 12 and 18 ...")
     t0 = time.perf_counter()
     _, runs = _run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration,
-                          rig=_rig(args))
+                          rig=args.rig, log=lambda m: _log(args, "  " + m))
     rows, figs_in = [], []
-    for rho, traj, setup in runs:
-        sig = teleop.signals(traj, setup)
-        rows.append({"rho": rho, **teleop.summary(traj, setup)})
+    for rho, traj, sig, met, setup in runs:
+        rows.append({"rho": rho, **teleop.summary(traj, metrics_=met)})
         figs_in.append((rho, traj, sig, setup))
     figs = plots.digging_figures(figs_in, args.out)
     summary = {"scenario": "digging", "controller": "locked2", "model": "perfect",
@@ -269,16 +316,14 @@ def cmd_sweep(args):
 
 
 def _counted(args, total):
-    """The sweep's progress callback: a line per chunk (unless --quiet), and the count kept
-    for the message of an interrupted run."""
-    from hydrojax import sweep
-
+    """The sweep's progress callback: a bar or a line per chunk (unless --quiet), and the
+    count kept for the message of an interrupted run."""
     args.points_done = (0, total)
+    shown = _Progress(args, "sweep", total, "points", every=0.0)
 
     def progress(done, total, elapsed):
         args.points_done = (done, total)
-        if not args.quiet:
-            sweep._progress_stderr(done, total, elapsed)
+        shown(done)
 
     return progress
 
@@ -336,13 +381,16 @@ def cmd_fit(args):
             start = parameters.put(start, path, np.asarray(parameters.get(start, path))
                                    * args.start_scale)
 
+    shown = _Progress(args, "fit", args.steps, "iterations")
+
     def progress(it, loss):
-        _log(args, f"  iteration {it}: loss {loss:.6g}")
+        shown(it, f"loss {loss:.6g}")
 
     _log(args, f"fitting {', '.join(groups)} to {args.log} ({scenario}, {len(log.t)} "
                f"samples) by {args.method} ...")
     res = module.fit(log, nominal, start=start, groups=groups, method=args.method,
                      steps=args.steps, checkpoint=args.checkpoint, progress=progress)
+    shown.close()
     out = res.to_json()
     out["wall_s"] = time.perf_counter() - t0
     truth = log.meta.get("truth")
@@ -368,13 +416,14 @@ def cmd_fit(args):
             out["figures"] = [plots.forces_figure(np.arange(len(FL)) * log.dt, FL,
                                                   np.asarray(model),
                                                   os.path.join(args.plot, "forces.png"))]
+    _log(args, f"fit: {res.status}: {res.message}")
     _emit(args, out, _lines(out))
     return 0
 
 
-def _rig(args):
+def _rig(name):
     """The ``--rig`` choice as a ``hydrojax.rig.Rig`` (None: ideal sensors)."""
-    if getattr(args, "rig", "ideal") == "ideal":
+    if name == "ideal":
         return None
     from hydrojax import rig
 
@@ -468,10 +517,13 @@ def build_parser():
     w.add_argument("--continuous", action="store_true",
                    help="the continuous-time law of the theorems (default: the 1 kHz sampled "
                         "law, as the rig ran it)")
-    w.add_argument("--chunk", type=int, default=256, help="points per batched call")
-    w.add_argument("--layout", default="soa", choices=["soa", "array"],
-                   help="batch layout: soa vectorises across points (faster for large "
-                        "chunks); array compiles ~2.5x faster (small sweeps)")
+    w.add_argument("--chunk", type=int, default=0,
+                   help="points per batched call (default: a quarter of the points, at most "
+                        f"{_CHUNK_MAX}, so that progress shows)")
+    w.add_argument("--layout", default="auto", choices=["auto", "soa", "array"],
+                   help="batch layout: soa vectorises across points (faster for chunks of "
+                        f"{_SOA_FROM}+); array compiles ~2.5x faster (small sweeps); auto "
+                        "(default) picks by the chunk")
     w.add_argument("--out", default=None, type=checks.out_dir,
                    help="folder for chunk files and sweep.csv/json; rerun to resume")
     w.add_argument("--plot", action="store_true", help="write figures into --out")
@@ -541,6 +593,10 @@ def _axis_points(spec):
     return spec.count(",") + 1
 
 
+_CHUNK_MAX = 256  # the batch at which the SoA sweep reaches its per-point speed
+_SOA_FROM = 64  # below this chunk, the array layout's faster compile outweighs SoA's speed
+
+
 def _check_size(args):
     """Refuse, before any work, a run whose memory the machine does not have."""
     duration = getattr(args, "duration", None) or 0.0
@@ -554,6 +610,9 @@ def _check_size(args):
     elif args.command == "sweep":
         points = args.random or math.prod(_axis_points(a) for a in ["rho=" + args.rho]
                                           + list(args.gains))
+        args.chunk = args.chunk or min(_CHUNK_MAX, max(1, math.ceil(points / 4)))
+        if args.layout == "auto":
+            args.layout = "soa" if args.chunk >= _SOA_FROM else "array"
         checks.check_memory("--rho/--gains/--random", points * _ROW_BYTES)
         # one chunk's passivity records: time, supply and storage at two step sizes
         checks.check_memory("--duration/--chunk",
@@ -576,9 +635,9 @@ def main(argv=None):
             print("hydrojax sweep: --devices: a multi-process sweep uses every process's "
                   "devices", file=sys.stderr)
             return 2
-        if args.chunk < 1 or args.random < 0 or args.devices < 0:
+        if args.chunk < 0 or args.random < 0 or args.devices < 0:
             print("hydrojax sweep: --chunk, --random, --devices: expected non-negative "
-                  "integers (--chunk >= 1)", file=sys.stderr)
+                  "integers", file=sys.stderr)
             return 2
     try:
         _check_size(args)

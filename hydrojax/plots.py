@@ -162,7 +162,7 @@ def sweep_figures(table, design, out_dir, prefix="sweep"):
     names = list(design.names)
     x = design.values[:, 0]
     metrics = [("max_abs_coordination_error_in", "max |E| (in)", True),
-               ("locked_force_range_N", "locked-force range (N)", True),
+               ("locked_force_range_Nm", "locked-force range (N m)", True),
                ("peak_pressure_psi", "peak pressure (psi)", True),
                ("margin", "passivity margin (J)", False)]
     metrics = [m for m in metrics if m[0] in table.rows[0]]

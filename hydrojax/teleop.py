@@ -543,8 +543,9 @@ def haptic_torque(traj, controller, setup):
 def metrics(traj, setup):
     """Per-run scalars and per-link arrays (jittable, vmappable; the sweep's table and
     ``hydrojax simulate``'s JSON): coordination error E = alpha q - x (in) max |E| and RMS,
-    the locked-system force ``rho Tq - alpha Fe`` (N) min/max/range, the peak chamber
-    pressure (psi), min over t of the supply integral (J), the initial storage (J)."""
+    the locked-system force ``rho Tq - alpha Fe`` min/max/range (N m: alpha is in m/rad, so
+    it is a torque on the joystick's axes), the peak chamber pressure (psi), min over t of
+    the supply integral (J), the initial storage (J)."""
     from hydrojax.params import INCH, PSI
 
     sig = signals(traj, setup)
@@ -554,9 +555,9 @@ def metrics(traj, setup):
     return {
         "max_abs_coordination_error_in": jnp.max(jnp.abs(E), axis=0),
         "rms_coordination_error_in": jnp.sqrt(jnp.mean(E**2, axis=0)),
-        "locked_force_min_N": jnp.min(lf, axis=0),
-        "locked_force_max_N": jnp.max(lf, axis=0),
-        "locked_force_range_N": jnp.max(lf, axis=0) - jnp.min(lf, axis=0),
+        "locked_force_min_Nm": jnp.min(lf, axis=0),
+        "locked_force_max_Nm": jnp.max(lf, axis=0),
+        "locked_force_range_Nm": jnp.max(lf, axis=0) - jnp.min(lf, axis=0),
         "peak_pressure_psi": jnp.max(P, axis=0),
         "supply_integral_min": jnp.min(sig["supply_integral"]),
         "initial_storage": sig["W"][0],
@@ -564,9 +565,9 @@ def metrics(traj, setup):
     }
 
 
-def summary(traj, setup):
+def summary(traj, setup=None, *, metrics_=None):
     """The JSON fields of ``hydrojax simulate`` (DESIGN.md; ``metrics`` as lists), without
-    wall_s."""
-    m = {k: v.tolist() for k, v in metrics(traj, setup).items()}
+    wall_s. ``metrics_``: ``metrics(traj, setup)`` when it is already computed."""
+    m = metrics(traj, setup) if metrics_ is None else metrics_
     return {"duration_s": float(traj.t[-1] - traj.t[0]), "steps": int(traj.t.shape[0] - 1),
-            **m}
+            **{k: v.tolist() for k, v in m.items()}}

@@ -161,3 +161,33 @@ def test_plain_text_is_for_people(capsys):
     out = capsys.readouterr().out
     assert "holding_pressure_psi: [18.19, 4.941]" in out
     assert "Array(" not in out and "dtype" not in out
+
+
+def test_progress_lines_in_a_log_file_show_count_and_eta(capsys):
+    from types import SimpleNamespace
+
+    from hydrojax.cli import _Progress
+
+    shown = _Progress(SimpleNamespace(quiet=False), "sweep", 4, "points", every=0.0)
+    for done in range(1, 5):
+        shown(done)
+    lines = capsys.readouterr().err.splitlines()  # stderr is not a terminal here: lines
+    assert len(lines) == 4 and lines[0].startswith("sweep: 1/4 points")
+    assert "compiling included" in lines[0] and "s left" in lines[1]
+    quiet = _Progress(SimpleNamespace(quiet=True), "fit", 3, "iterations")
+    quiet(3)
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("argv, chunk, layout", [
+    (["--rho", "6:18:4", "--gains", "mismatch.inertia=0.8:1:3"], 3, "array"),
+    (["--rho", "1:20:1000"], 250, "soa"),
+    (["--rho", "1:20:4000"], 256, "soa"),
+    (["--rho", "1:20:1000", "--chunk", "7", "--layout", "soa"], 7, "soa"),
+])
+def test_sweep_chunks_and_layout_default_by_size(argv, chunk, layout):
+    from hydrojax.cli import _check_size, build_parser
+
+    args = build_parser().parse_args(["sweep", "--controller", "locked2", *argv])
+    _check_size(args)
+    assert (args.chunk, args.layout) == (chunk, layout)

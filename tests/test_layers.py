@@ -21,7 +21,7 @@ LAYERS = (
     ("hydrojax.teleop", "hydrojax.plant_report", "hydrojax.slave_demo"),
     ("hydrojax.passivity", "hydrojax.synthetic_logs"),
     ("hydrojax.sweep", "identification", "hydrojax.plots"),
-    ("hydrojax.cli", "hydrojax.cli_checks"),
+    ("hydrojax.cli", "hydrojax.cli_checks", "hydrojax.cli_programs"),
 )
 
 

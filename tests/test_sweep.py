@@ -105,7 +105,7 @@ def _points_equal_single_simulations(ctrl, design, table):
         s = sweep.apply(s0, design.names, design.values[i])
         m = sim(s)
         row = table.rows[i]
-        for k in ("max_abs_coordination_error_in", "locked_force_range_N",
+        for k in ("max_abs_coordination_error_in", "locked_force_range_Nm",
                   "peak_pressure_psi", "supply_integral_min"):
             np.testing.assert_allclose(row[k], np.asarray(m[k]), rtol=1e-12, atol=0)
     assert all(r["verdict"] == "passive" and r["margin"] >= 0 for r in table.rows)
