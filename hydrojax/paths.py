@@ -1,6 +1,8 @@
 """Dotted paths into parameter pytrees: ``"valve.KQ"`` in a ``Params``,
 ``"gains.rho"`` or ``"estimate.backhoe.phi[1]"`` in a ``teleop.Setup``. One addressing
 scheme for everything that moves a leaf: identification's parameter spaces and the sweeps.
+The nodes may be dataclasses (registered as pytrees or not), NamedTuples or dicts with
+string keys, so a user's own parameter pytree works as it is.
 
 A trailing ``[i]`` addresses one entry of a per-link array (``valve.KQ[0]``: the stick's).
 """
@@ -16,9 +18,15 @@ _INDEX = re.compile(r"^(?P<path>[A-Za-z_][\w.]*?)(\[(?P<i>\d+)\])?$")
 
 
 def _fields(obj):
+    if isinstance(obj, dict):
+        return [k for k in obj if isinstance(k, str)]
     if dataclasses.is_dataclass(obj):
         return [f.name for f in dataclasses.fields(obj)]
     return list(getattr(obj, "_fields", ()))  # NamedTuple
+
+
+def _child(obj, name):
+    return obj[name] if isinstance(obj, dict) else getattr(obj, name)
 
 
 def split(path):
@@ -39,7 +47,7 @@ def get(tree, path):
         if part not in names:
             raise ValueError(f"parameter path {path!r}: no field {part!r} in "
                              f"{type(obj).__name__} (fields: {', '.join(names) or 'none'})")
-        obj = getattr(obj, part)
+        obj = _child(obj, part)
     if i is None:
         return obj
     n = np.size(obj)
@@ -50,6 +58,8 @@ def get(tree, path):
 
 
 def _replace(obj, **kw):
+    if isinstance(obj, dict):
+        return {**obj, **kw}
     return dataclasses.replace(obj, **kw) if dataclasses.is_dataclass(obj) else obj._replace(**kw)
 
 
@@ -63,7 +73,7 @@ def put(tree, path, value):
     head, _, rest = base.partition(".")
     if not rest:
         return _replace(tree, **{head: value})
-    return _replace(tree, **{head: put(getattr(tree, head), rest, value)})
+    return _replace(tree, **{head: put(_child(tree, head), rest, value)})
 
 
 def put_traced(tree, path, value):
@@ -77,8 +87,10 @@ def put_traced(tree, path, value):
 
 
 def _put_unvalidated(node, parts, value):
+    child = _child(node, parts[0])
+    new = value if len(parts) == 1 else _put_unvalidated(child, parts[1:], value)
     children, treedef = jax.tree_util.tree_flatten(node, is_leaf=lambda x: x is not node)
-    k = _fields(node).index(parts[0])
-    children[k] = value if len(parts) == 1 else _put_unvalidated(children[k], parts[1:],
-                                                                value)
+    if isinstance(node, dict) or treedef.num_leaves == 1 and children[0] is node:
+        return _replace(node, **{parts[0]: new})  # a dict, or a dataclass JAX doesn't know
+    children[_fields(node).index(parts[0])] = new
     return jax.tree_util.tree_unflatten(treedef, children)

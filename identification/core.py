@@ -8,17 +8,38 @@ progress through a callback, and checkpoint to an ``.npz`` (z, iteration, histor
 optimiser's state) every ``checkpoint_every`` iterations; calling ``fit`` again with the same
 checkpoint resumes where it stopped.
 
-At the optimum: standard errors from the Gauss–Newton approximation of the Fisher
-information, ``cov_z = s²(JᵀJ)⁺`` with ``s² = |r|²/(m − n)``, mapped to the parameters by
-the delta method; and an identifiability report: singular values of J (z is nominally
-scaled, so they compare across units), numerical rank with the tolerance
-``σ_max·max(m, n)·ε``, condition number, and the parameters that load on the directions
-the data do not determine.
+Every fit says why it stopped (``FitResult.status``: ``converged``, with the criterion in
+``message``; ``max_steps``; ``line_search_failed``; ``diverged``; ``not_fitted``). A
+checkpoint carries a fingerprint of its problem (parameter names, residual size, a hash of
+the residual at the nominal, so of the data) and is refused by a different one. Passing
+the data as ``data=`` (``residual(params, data)``) compiles each problem once: a second fit
+of the same residual function and space on new data, or from a new start, reuses the
+compiled programs (docs/identification.md has the numbers).
+
+At the optimum:
+- standard errors from the Gauss–Newton approximation of the Fisher information,
+  ``cov_z = s²(JᵀJ)⁺`` with ``s² = |r|²/(m − n)``, mapped to the parameters by the delta
+  method. They are right when the residuals are independent with a common variance;
+- ``std_err_robust``: the heteroscedasticity- and autocorrelation-consistent (Newey–West)
+  sandwich ``(JᵀJ)⁺ S (JᵀJ)⁺ · m/(m − n)``, with ``S`` the Bartlett-weighted sum of the
+  residual-weighted Jacobian's autocovariances along the residual vector's order (time, for
+  a time series), its bandwidth by Andrews' AR(1) plug-in. Measured residuals are
+  coloured (unmodelled dynamics, filtered sensors): quote these;
+- ``whiteness``: the Ljung–Box statistic of the residuals over ``lags`` lags, its p-value
+  (small: the residuals are correlated, and ``std_err`` is too optimistic) and the lag-1
+  autocorrelation;
+- an identifiability report: singular values of J (z is nominally scaled, so they compare
+  across units), numerical rank with the tolerance ``σ_max·max(m, n)·ε``, condition
+  number, and the parameters that load on the directions the data do not determine.
 """
 
 import dataclasses
+import hashlib
+import numbers
 import os
 import time
+import weakref
+from types import SimpleNamespace
 from typing import Any
 
 import jax
@@ -30,6 +51,7 @@ from hydrojax import runtime
 from identification.parameters import get
 
 METHODS = ("lm", "gauss-newton", "adam", "lbfgs")
+STATUSES = ("converged", "max_steps", "line_search_failed", "diverged", "not_fitted")
 EPS = float(np.finfo(np.float64).eps)
 
 
@@ -47,98 +69,196 @@ class FitResult:
     wall_s: float
     resumed_from: int = 0
     extra: Any = None
+    status: str = "converged"
+    message: str = ""
+    std_err_robust: dict = None
+    whiteness: dict = None
 
     def to_json(self):
-        return {"params": self.values, "std_err": self.std_err, "loss": self.loss,
+        return {"params": self.values, "std_err": self.std_err,
+                "std_err_robust": self.std_err_robust, "loss": self.loss,
                 "iterations": self.iterations, "method": self.method,
+                "status": self.status, "message": self.message,
+                "whiteness": self.whiteness,
+                "whiteness_p": (self.whiteness or {}).get("p_value"),
                 "identifiability": self.identifiability, "wall_s": self.wall_s,
                 "resumed_from": self.resumed_from}
 
 
-def _save(path, z, it, history, extra):
+def _save(path, z, it, history, extra, fingerprint):
     tmp = path + ".tmp.npz"
     np.savez(tmp, z=np.asarray(z), iteration=it, history=np.asarray(history, dtype=float),
+             fingerprint=np.asarray(fingerprint),
              **{f"state_{i}": np.asarray(v) for i, v in enumerate(extra)})
     os.replace(tmp, path)  # never a half-written checkpoint
 
 
-def _load(path):
-    with np.load(path, allow_pickle=False) as f:
-        extra = [f[k] for k in sorted((k for k in f.files if k.startswith("state_")),
-                                      key=lambda k: int(k.split("_")[1]))]
-        return jnp.asarray(f["z"]), int(f["iteration"]), f["history"].tolist(), extra
+def _load(path, fingerprint, n):
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            got = str(f["fingerprint"]) if "fingerprint" in f.files else None
+            extra = [f[k] for k in sorted((k for k in f.files if k.startswith("state_")),
+                                          key=lambda k: int(k.split("_")[1]))]
+            z, it, history = jnp.asarray(f["z"]), int(f["iteration"]), f["history"].tolist()
+    except Exception as e:  # truncated, not an npz, missing fields
+        raise ValueError(f"fit: checkpoint {path}: not a readable fit checkpoint "
+                         f"({type(e).__name__}); delete it to start afresh") from None
+    if got != fingerprint or z.shape != (n,):
+        raise ValueError(f"fit: checkpoint {path}: written by a different problem (its "
+                         "parameters, residual or data differ); delete it or give another "
+                         "path")
+    return z, it, history, extra
 
 
-def fit(residual, space, *, base=None, z0=None, method="lm", steps=100, lr=1e-2,
-        tol=1e-12, checkpoint=None, checkpoint_every=1, progress=None, n_extra=0,
-        extra0=None, raw=False, jacobian=None):
+def _fingerprint(space, n_extra, r0):
+    """Names, sizes and the residual at the nominal (so the data): what a checkpoint must
+    match to be resumed."""
+    r0 = np.asarray(r0, dtype=float)
+    scale = float(np.max(np.abs(r0))) if r0.size and np.all(np.isfinite(r0)) else 1.0
+    h = hashlib.sha256(np.round(r0 / (scale or 1.0), 9).tobytes()).hexdigest()[:16]
+    return f"{','.join(space.names())}|{n_extra}|{r0.size}|{h}"
+
+
+_COMPILED = weakref.WeakKeyDictionary()  # residual -> {structure: (space, programs)}
+
+
+def _programs(residual, space, base, n_extra, raw, jacobian, with_data):
+    """The jitted residual, Jacobian and loss of one problem, built once per residual
+    function, space and base: a later fit on new data or from a new start reuses them."""
+    key = (id(space), id(base), n_extra, raw, jacobian, with_data)
+    try:
+        per = _COMPILED.setdefault(residual, {})
+    except TypeError:  # not weak-referenceable: build afresh each time
+        per = {}
+    if key in per and per[key][0][0] is space and per[key][0][1] is base:
+        return per[key][1]
+    n = space.size
+
+    def r_of(z, data):
+        args = () if data is None else (data,)
+        if raw:
+            return jnp.ravel(residual(z, *args))
+        p = space.to_params(z[:n], base)
+        return jnp.ravel(residual(p, z[n:], *args) if n_extra else residual(p, *args))
+
+    if jacobian is None:
+        jac_of = jax.jacfwd(r_of)
+    else:
+        def jac_of(z, data):
+            return jacobian(z) if data is None else jacobian(z, data)
+
+    def loss_of(z, data):
+        r = r_of(z, data)
+        return 0.5 * r @ r
+
+    progs = SimpleNamespace(r=jax.jit(r_of), jac=jax.jit(jac_of), loss=jax.jit(loss_of),
+                            rj=jax.jit(lambda z, d: (r_of(z, d), jac_of(z, d))),
+                            loss_of=loss_of, G=jax.jit(_leaves_jacobian(space)), steps={})
+    per[key] = ((space, base), progs)
+    return progs
+
+
+def _leaves_jacobian(space):
+    """z -> d(fitted leaves)/dz, for the delta method (zero on any extra unknowns)."""
+    n = space.size
+
+    def flat(z):
+        p = space.to_params(z[:n])
+        return jnp.concatenate([jnp.ravel(jnp.asarray(get(p, q), dtype=float))
+                                for q in space.paths])
+
+    return jax.jacfwd(flat)
+
+
+def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="lm",
+        steps=100, lr=1e-2, tol=1e-12, checkpoint=None, checkpoint_every=1, progress=None,
+        n_extra=0, extra0=None, raw=False, jacobian=None):
     """Minimise ``½|residual(params)|²`` over ``space`` (module docstring); ``base``: the
-    pytree the frozen parameters come from (default: the space's nominal). With
-    ``n_extra > 0`` the residual is ``residual(params, extra)`` and ``extra`` (a vector,
-    from ``extra0`` or zeros) is fitted too — multiple shooting's segment states; the
-    standard errors of the parameters then account for them. ``raw=True``: ``residual``
-    takes the whole vector z = [z_params, extra] instead; ``jacobian(z)``: a structured
+    pytree the frozen parameters come from (default: the space's nominal). The start:
+    ``start`` (a parameter pytree) or ``z0`` (the unconstrained vector, ``space.to_z``),
+    default the nominal. ``data``: a pytree of arrays given to the residual as its last
+    argument, so the compiled programs are reused across data sets. With ``n_extra > 0``
+    the residual is ``residual(params, extra[, data])`` and ``extra`` (a vector, from
+    ``extra0`` or zeros) is fitted too — multiple shooting's segment states; the standard
+    errors of the parameters then account for them. ``raw=True``: ``residual`` takes the
+    whole vector z = [z_params, extra] instead; ``jacobian(z[, data])``: a structured
     Jacobian to use instead of ``jax.jacfwd`` (multiple shooting's block structure)."""
     runtime.require_x64("identification.core.fit")
     if method not in METHODS:
         raise ValueError(f"fit: method: expected one of {METHODS}, got {method!r}")
-    if not (isinstance(steps, int) and steps >= 0):
+    if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 0:
         raise ValueError(f"fit: steps: expected a non-negative integer, got {steps!r}")
+    steps = int(steps)
     base = space.nominal if base is None else base
     n = space.size
-
-    def r_of(z):
-        if raw:
-            return jnp.ravel(residual(z))
-        p = space.to_params(z[:n], base)
-        return jnp.ravel(residual(p, z[n:]) if n_extra else residual(p))
-
-    jac_of = jacobian or jax.jacfwd(r_of)
-
-    def loss_of(z):
-        r = r_of(z)
-        return 0.5 * r @ r
-
-    z = jnp.zeros(n) if z0 is None else jnp.asarray(z0, dtype=float)
+    z = _start(space, z0, start)
     e = jnp.zeros(n_extra) if extra0 is None else jnp.asarray(extra0, dtype=float)
+    if e.shape != (n_extra,):
+        raise ValueError(f"fit: extra0: expected {n_extra} numbers, got shape {e.shape}")
     z = jnp.concatenate([z, e])
+    progs = _programs(residual, space, base, n_extra, raw, jacobian, data is not None)
+    r0 = np.asarray(progs.r(z, data))
+    if not np.all(np.isfinite(r0)):
+        raise ValueError(f"fit: the residual is not finite at the start "
+                         f"({int(np.sum(~np.isfinite(r0)))} of {r0.size} entries NaN or inf)")
+    fingerprint = checkpoint and _fingerprint(space, n_extra, progs.r(
+        jnp.zeros(n + n_extra), data))
     it, history, extra = 0, [], None
     if checkpoint and os.path.exists(checkpoint):
-        z, it, history, extra = _load(checkpoint)
+        z, it, history, extra = _load(checkpoint, fingerprint, n + n_extra)
     resumed_from = it
     t0 = time.perf_counter()
-    if method in ("lm", "gauss-newton"):
-        z, it, history = _least_squares(r_of, jac_of, z, it, history, extra, method, steps,
-                                        tol, checkpoint, checkpoint_every, progress)
-    else:
-        z, it, history = _optax(loss_of, z, it, history, extra, method, steps, lr, tol,
-                                checkpoint, checkpoint_every, progress)
-    r = r_of(z)
-    J = jax.jit(jac_of)(z)
-    std, ident = _uncertainty(space, z, np.asarray(r), np.asarray(J))
-    loss = float(0.5 * r @ r)
-    return FitResult(space.values(z[:n]), std, loss, it, history, z[:n],
+    run = _least_squares if method in ("lm", "gauss-newton") else _optax
+    z, it, history, status, message = run(progs, z, data, it, history, extra, method,
+                                          steps, lr, tol, checkpoint, checkpoint_every,
+                                          progress, fingerprint)
+    r, J = (np.asarray(a) for a in progs.rj(z, data))
+    G = np.asarray(progs.G(z))
+    std, robust, ident, white = _uncertainty(space, r, J, G)
+    return FitResult(space.values(z[:n]), std, float(0.5 * r @ r), it, history, z[:n],
                      space.to_params(z[:n], base), ident, method, time.perf_counter() - t0,
-                     resumed_from, z[n:])
+                     resumed_from, z[n:], status, message, robust, white)
 
 
-def _least_squares(r_of, jac_of, z, it, history, extra, method, steps, tol, ckpt, every,
-                   progress):
+def _start(space, z0, start):
+    n = space.size
+    if z0 is not None and start is not None:
+        raise ValueError("fit: give the start as start= (parameters) or z0= (the vector), "
+                         "not both")
+    if start is not None:
+        return space.to_z(start)
+    if z0 is None:
+        return jnp.zeros(n)
+    if not isinstance(z0, (np.ndarray, jax.Array, list, tuple)) or isinstance(z0, tuple) \
+            and hasattr(z0, "_fields"):
+        raise ValueError(f"fit: z0: expected the unconstrained vector of {n} numbers "
+                         f"(space.to_z(params)), got a {type(z0).__name__}; give a parameter "
+                         "pytree as start=")
+    v = np.asarray(z0, dtype=float)
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"fit: z0: expected {n} finite numbers (one per name in "
+                         f"space.names()), got shape {v.shape}")
+    return jnp.asarray(v)
+
+
+def _least_squares(progs, z, data, it, history, extra, method, steps, lr, tol, ckpt,
+                   every, progress, fingerprint):
     lm = method == "lm"
     lam = float(extra[0]) if extra else 1e-3
-    rj = jax.jit(lambda z: (r_of(z), jac_of(z)))
-    loss_j = jax.jit(lambda z: 0.5 * jnp.sum(r_of(z) ** 2))
-    r, J = rj(z)
+    r, J = progs.rj(z, data)
     loss = float(0.5 * r @ r)
     if not history:
         history = [loss]
+    status, message = ("not_fitted", "steps=0: the start, not fitted") if steps == 0 else \
+        ("max_steps", f"stopped at the step limit ({steps}) before the tolerance")
     while it < steps:
         g, H = J.T @ r, J.T @ J
-        accepted = False
+        accepted, first = False, None
         for _ in range(30):
             A = H + lam * jnp.diag(jnp.diag(H) + 1e-12) if lm else H
             dz = -jnp.linalg.lstsq(A, g)[0]
-            new = float(loss_j(z + dz))
+            first = float(jnp.abs(g @ dz)) if first is None else first
+            new = float(progs.loss(z + dz, data))
             if np.isfinite(new) and new <= loss:
                 accepted = True
                 break
@@ -147,6 +267,11 @@ def _least_squares(r_of, jac_of, z, it, history, extra, method, steps, tol, ckpt
             else:
                 g = g * 0.5  # Gauss-Newton: halve the step
         if not accepted:
+            if first <= 1e3 * EPS * max(loss, EPS):  # the first step's predicted decrease
+                status, message = "converged", "no step lowers the loss: at its rounding floor"
+            else:
+                status, message = "line_search_failed", ("no step lowered the loss in 30 "
+                                                         f"tries (damping {lam:.3g})")
             break
         z = z + dz
         it += 1
@@ -154,85 +279,156 @@ def _least_squares(r_of, jac_of, z, it, history, extra, method, steps, tol, ckpt
         loss = new
         history.append(loss)
         lam = max(lam / 3.0, 1e-12)
-        r, J = rj(z)
+        r, J = progs.rj(z, data)
         if progress:
             progress(it, loss)
         if ckpt and it % every == 0:
-            _save(ckpt, z, it, history, [lam])
+            _save(ckpt, z, it, history, [lam], fingerprint)
         if rel < tol:
+            status, message = "converged", f"relative loss decrease {rel:.3g} < tol {tol:g}"
             break
     if ckpt:
-        _save(ckpt, z, it, history, [lam])
-    return z, it, history
+        _save(ckpt, z, it, history, [lam], fingerprint)
+    return z, it, history, status, message
 
 
-def _optax(loss_of, z, it, history, extra, method, steps, lr, tol, ckpt, every, progress):
+def _optax(progs, z, data, it, history, extra, method, steps, lr, tol, ckpt, every,
+           progress, fingerprint):
     opt = optax.adam(lr) if method == "adam" else optax.lbfgs()
     state = opt.init(z)
     if extra:
         leaves, tree = jax.tree_util.tree_flatten(state)
         state = jax.tree_util.tree_unflatten(tree, [jnp.asarray(v) for v in extra])
-    vg = optax.value_and_grad_from_state(loss_of) if method == "lbfgs" else \
-        jax.value_and_grad(loss_of)
+    step = progs.steps.get((method, lr))
+    if step is None:
+        loss_of = progs.loss_of
+        vg = optax.value_and_grad_from_state(loss_of) if method == "lbfgs" else \
+            jax.value_and_grad(loss_of)
 
-    @jax.jit
-    def step(z, state):
-        if method == "lbfgs":
-            val, g = vg(z, state=state)
-            upd, state = opt.update(g, state, z, value=val, grad=g, value_fn=loss_of)
-        else:
-            val, g = vg(z)
-            upd, state = opt.update(g, state, z)
-        return optax.apply_updates(z, upd), state, val
+        @jax.jit
+        def step(z, state, data):
+            if method == "lbfgs":
+                val, g = vg(z, data, state=state)
+                upd, state = opt.update(g, state, z, value=val, grad=g,
+                                        value_fn=lambda z: loss_of(z, data))
+            else:
+                val, g = vg(z, data)
+                upd, state = opt.update(g, state, z)
+            return optax.apply_updates(z, upd), state, val
 
+        progs.steps[(method, lr)] = step
+    status, message = ("not_fitted", "steps=0: the start, not fitted") if steps == 0 else \
+        ("max_steps", f"stopped at the step limit ({steps}) before the tolerance")
     prev = history[-1] if history else np.inf
     while it < steps:
-        z, state, val = step(z, state)
-        it += 1
+        new_z, state, val = step(z, state, data)
         val = float(val)
+        if not np.isfinite(val):
+            status, message = "diverged", f"the loss became {val} at iteration {it + 1}"
+            break
+        z = new_z
+        it += 1
         history.append(val)
         if progress:
             progress(it, val)
         if ckpt and it % every == 0:
-            _save(ckpt, z, it, history, jax.tree_util.tree_leaves(state))
+            _save(ckpt, z, it, history, jax.tree_util.tree_leaves(state), fingerprint)
         if abs(prev - val) <= tol * max(abs(val), EPS):
+            status, message = "converged", f"relative loss change <= tol {tol:g}"
             break
         prev = val
     if ckpt:
-        _save(ckpt, z, it, history, jax.tree_util.tree_leaves(state))
-    return z, it, history
+        _save(ckpt, z, it, history, jax.tree_util.tree_leaves(state), fingerprint)
+    return z, it, history, status, message
 
 
-def _uncertainty(space, z, r, J, s2=None):
+def ljung_box(r, lags=None):
+    """Whiteness of a residual sequence: the Ljung–Box statistic
+    ``Q = m(m+2) Σ_{k≤h} ρ_k²/(m−k)`` over ``h = lags`` (default ``min(20, m // 5)``), its
+    p-value under white residuals (χ² with h degrees of freedom) and ρ_1."""
+    r = np.asarray(r, dtype=float).ravel()
+    m = r.size
+    h = int(lags or max(1, min(20, m // 5)))
+    d = r - r.mean()
+    c0 = float(d @ d)
+    if m < 3 or c0 == 0.0:
+        return {"statistic": 0.0, "lags": h, "p_value": 1.0, "lag1_autocorrelation": 0.0}
+    rho = np.array([float(d[:-k] @ d[k:]) / c0 for k in range(1, h + 1)])
+    q = m * (m + 2) * float(np.sum(rho**2 / (m - np.arange(1, h + 1))))
+    p = float(jax.scipy.special.gammaincc(h / 2.0, q / 2.0))
+    return {"statistic": q, "lags": h, "p_value": p, "lag1_autocorrelation": float(rho[0])}
+
+
+def newey_west_bandwidth(r):
+    """Andrews' (1991) AR(1) plug-in bandwidth for the Bartlett kernel:
+    ``1.1447 (α m)^(1/3)``, ``α = 4ρ²/((1−ρ)²(1+ρ)²)``, at most m/4."""
+    r = np.asarray(r, dtype=float).ravel()
+    m = r.size
+    if m < 4:
+        return 0
+    rho = float(np.clip(r[:-1] @ r[1:] / max(float(r[:-1] @ r[:-1]), 1e-300), -0.97, 0.97))
+    alpha = 4 * rho**2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
+    return int(min(m // 4, np.ceil(1.1447 * (alpha * m) ** (1 / 3))))
+
+
+def long_run_covariance(v):
+    """``Σ_l E[v_t v_{t−l}ᵀ]`` of the score series ``v`` (rows in time order): Andrews and
+    Monahan's (1992) prewhitened Newey–West estimator. A VAR(1) ``v_t = A v_{t−1} + u_t``
+    takes out most of the correlation, the Bartlett-weighted sum of u's autocovariances
+    (bandwidth ``newey_west_bandwidth``) estimates the rest, and ``(I − A)⁻¹`` recolours
+    it. Without the prewhitening, Newey–West undercovers badly on strongly coloured
+    residuals (docs/identification.md)."""
+    m, n = v.shape
+    A = np.zeros((n, n))
+    if m > 2 * n + 2:
+        A = np.linalg.lstsq(v[:-1], v[1:], rcond=None)[0].T
+        # a near-unit root would blow the recolouring up: shrink A inside the unit circle
+        rad = np.max(np.abs(np.linalg.eigvals(A))) if n else 0.0
+        A = A * (0.97 / rad) if rad > 0.97 else A
+    u = v[1:] - v[:-1] @ A.T if np.any(A) else v
+    L = newey_west_bandwidth(np.mean(u, axis=1) if n > 1 else u[:, 0])
+    S = u.T @ u
+    for lag in range(1, L + 1):
+        C = u[lag:].T @ u[:-lag]
+        S += (1.0 - lag / (L + 1.0)) * (C + C.T)
+    S *= m / u.shape[0]
+    B = np.linalg.inv(np.eye(n) - A)
+    return B @ S @ B.T
+
+
+def _uncertainty(space, r, J, G, s2=None):
     m, n = J.shape
     names = space.names()
     npar = space.size
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
     tol = (sv[0] if sv.size else 0.0) * max(m, n) * EPS
     rank = int(np.sum(sv > tol))
+    white = s2 is None
     s2 = float(r @ r) / max(m - n, 1) if s2 is None else s2
     inv = np.zeros((n, n))
     for i in range(rank):
         inv += np.outer(Vt[i], Vt[i]) / sv[i] ** 2
     cov_z = s2 * inv
-
-    def flat(z):
-        p = space.to_params(z[:npar])
-        return jnp.concatenate([jnp.ravel(jnp.asarray(get(p, q), dtype=float))
-                                for q in space.paths])
-
-    G = np.asarray(jax.jacfwd(flat)(jnp.asarray(z)))  # zero on the extra variables
     std = np.sqrt(np.maximum(np.diag(G @ cov_z @ G.T), 0.0))
     null = Vt[rank:]
     weak = [names[j] for j in range(npar)
             if null.size and np.max(np.abs(null[:, j])) > 0.5]
+    robust = None
+    if white:  # the sandwich, for residuals that are not white
+        cov_r = inv @ long_run_covariance(J * r[:, None]) @ inv * (m / max(m - n, 1))
+        robust = np.sqrt(np.maximum(np.diag(G @ cov_r @ G.T), 0.0))
     if weak:
-        std[[names.index(w) for w in weak]] = np.inf  # not determined by these data
+        idx = [names.index(w) for w in weak]
+        std[idx] = np.inf  # not determined by these data
+        if robust is not None:
+            robust[idx] = np.inf
     ident = {"rank": rank, "parameters": npar, "unknowns": n, "residuals": m,
              "singular_values": sv.tolist(),
              "condition": float(sv[0] / sv[rank - 1]) if rank else float("inf"),
              "rank_tolerance": float(tol), "unidentifiable": weak}
-    return dict(zip(names, std.tolist())), ident
+    return (dict(zip(names, std.tolist())),
+            None if robust is None else dict(zip(names, robust.tolist())), ident,
+            ljung_box(r) if white else None)
 
 
 def cramer_rao(jacobian, space, z=None, *, n_extra=0, target=0.01):
@@ -244,7 +440,8 @@ def cramer_rao(jacobian, space, z=None, *, n_extra=0, target=0.01):
     these data; ``unidentifiable``: those on the Jacobian's null space."""
     z = jnp.zeros(space.size + n_extra) if z is None else jnp.asarray(z)
     J = np.asarray(jax.jit(jacobian)(z))
-    std, ident = _uncertainty(space, z, np.zeros(J.shape[0]), J, s2=1.0)
+    G = np.asarray(_leaves_jacobian(space)(z))
+    std, _, ident, _ = _uncertainty(space, np.zeros(J.shape[0]), J, G, s2=1.0)
     vals = space.values(z[:space.size])
     rel = {k: (std[k] / abs(vals[k]) if vals[k] else float("inf")) for k in std}
     return {"relative_std": rel, "target": target,

@@ -1,11 +1,18 @@
 """Which parameters a fit moves, and how: dotted paths into a parameter pytree, grouped as
 the thesis groups them, mapped to an unconstrained, nominally scaled vector.
 
-Transforms (per path): ``"positive"`` ``p = p0·exp(z)`` (the default: flow gains, poles,
-inertias, frictions, volumes and β are positive), ``"box"`` ``p = lo + (hi − lo)·σ(z)``
-with bounds, ``"free"`` ``p = p0·(1 + z)``. ``z = 0`` is the nominal ``p0``, so every entry
-of z is O(1) whatever the parameter's unit — the scaling Gauss–Newton and Adam need.
-Paths not listed are frozen at their values in the base pytree.
+The pytree may be hydrojax's ``Params``, or a user's own: a dict with string keys, a
+NamedTuple or a dataclass, nested as deep as it likes (``hydrojax.paths``).
+
+Transforms (per path): ``"positive"`` ``p = p0·exp(z)`` (flow gains, poles, inertias,
+frictions, volumes and β are positive), ``"box"`` ``p = lo + (hi − lo)·σ(z)`` with bounds,
+``"signed"`` ``p = p0 + s·z`` for a parameter of either sign (an offset, a bias), with the
+scale ``s`` = ``|p0|``, or 1 where ``p0 = 0``, unless given (``scales``). ``"free"`` is
+another name for ``"signed"``. The default, ``"auto"``, is ``"positive"`` where every entry
+of the nominal is > 0 and ``"signed"`` elsewhere, so a nominal of zero never freezes a
+parameter. ``z = 0`` is the nominal ``p0``, so every entry of z is O(1) whatever the
+parameter's unit — the scaling Gauss–Newton and Adam need. Paths not listed are frozen at
+their values in the base pytree.
 """
 
 import dataclasses
@@ -24,7 +31,7 @@ GROUPS = {
     "friction": ("backhoe.coulomb", "backhoe.viscous"),
 }
 GROUPS["all"] = sum(GROUPS.values(), ())
-TRANSFORMS = ("positive", "box", "free")
+TRANSFORMS = ("auto", "positive", "box", "signed", "free")
 
 
 def paths_of(groups):
@@ -39,14 +46,16 @@ def paths_of(groups):
 
 @dataclasses.dataclass(frozen=True)
 class Space:
-    """The free parameters: ``paths``, per-path ``transform`` and ``bounds`` (for "box"),
-    and the nominal values ``nominal`` (a pytree like the base). Build with ``space``."""
+    """The free parameters: ``paths``, per-path ``transform`` (resolved: positive, box or
+    signed), ``bounds`` (for "box"), ``scales`` (for "signed"), and the nominal values
+    ``nominal`` (a pytree like the base). Build with ``space``."""
 
     paths: tuple
     transforms: tuple
     bounds: tuple
     nominal: Any
     sizes: tuple
+    scales: tuple = ()
 
     @property
     def size(self):
@@ -70,8 +79,8 @@ class Space:
             k += n
             if tf == "positive":
                 v = p0 * jnp.exp(zi)
-            elif tf == "free":
-                v = p0 * (1.0 + zi)
+            elif tf == "signed":
+                v = p0 + self._scale(p) * zi
             else:
                 lo, hi = b
                 v = lo + (hi - lo) * jax.nn.sigmoid(zi)
@@ -88,8 +97,8 @@ class Space:
                 if np.any(v <= 0):
                     raise ValueError(f"{p}: a positive parameter, got {v.tolist()}")
                 out.append(np.log(v / p0).ravel())
-            elif tf == "free":
-                out.append((v / p0 - 1.0).ravel())
+            elif tf == "signed":
+                out.append(((v - p0) / self._scale(p)).ravel())
             else:
                 lo, hi = b
                 if np.any((v <= lo) | (v >= hi)):
@@ -99,6 +108,9 @@ class Space:
                 out.append(np.log(u / (1 - u)).ravel())
         return jnp.asarray(np.concatenate(out))
 
+    def _scale(self, path):
+        return np.asarray(self.scales[self.paths.index(path)], dtype=float)
+
     def values(self, z):
         """``name -> value`` for each entry of z."""
         params = self.to_params(z)
@@ -107,24 +119,45 @@ class Space:
         return dict(zip(self.names(), vals.tolist()))
 
 
-def space(nominal, groups, transforms=None, bounds=None):
+def space(nominal, groups, transforms=None, bounds=None, scales=None):
     """A ``Space`` over ``groups`` (names in ``GROUPS`` or dotted paths) around the
-    ``nominal`` pytree; ``transforms``/``bounds``: dicts path -> transform / (lo, hi)."""
+    ``nominal`` pytree; ``transforms``/``bounds``/``scales``: dicts path -> transform
+    (default ``"auto"``) / (lo, hi) / the scale of a ``"signed"`` one (module docstring)."""
     paths = paths_of(groups)
     transforms = transforms or {}
     bounds = bounds or {}
-    tfs, bds, sizes = [], [], []
+    scales = scales or {}
+    for name, given in (("transforms", transforms), ("bounds", bounds), ("scales", scales)):
+        if not isinstance(given, dict):
+            raise ValueError(f"space: {name}: expected a dict path -> value, got "
+                             f"{type(given).__name__}")
+        extra = [p for p in given if p not in paths]
+        if extra:
+            raise ValueError(f"space: {name}: {extra[0]!r} is not one of the fitted paths "
+                             f"{list(paths)}")
+    tfs, bds, scs, sizes = [], [], [], []
     for p in paths:
         v = np.asarray(get(nominal, p), dtype=float)
-        tf = transforms.get(p, "positive")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{p}: the nominal value must be finite, got {v.tolist()}")
+        tf = transforms.get(p, "auto")
         if tf not in TRANSFORMS:
             raise ValueError(f"transform for {p!r}: expected one of {TRANSFORMS}, got {tf!r}")
+        if tf == "auto":
+            tf = "positive" if np.all(v > 0) else "signed"
+        tf = "signed" if tf == "free" else tf
         if tf == "positive" and np.any(v <= 0):
             raise ValueError(f"{p}: the nominal value must be > 0 for a 'positive' "
-                             f"transform, got {v.tolist()}; give it 'free' or 'box'")
+                             f"transform, got {v.tolist()}; give it 'signed' or 'box'")
         if tf == "box" and p not in bounds:
             raise ValueError(f"{p}: a 'box' transform needs bounds (lo, hi)")
+        sc = np.asarray(scales[p], dtype=float) if p in scales else \
+            np.where(v != 0, np.abs(v), 1.0)
+        if np.any(~(sc > 0)) or not np.all(np.isfinite(sc)):
+            raise ValueError(f"{p}: scale: expected positive finite numbers, got "
+                             f"{np.asarray(sc).tolist()}")
         tfs.append(tf)
         bds.append(tuple(bounds.get(p, (None, None))))
+        scs.append(np.broadcast_to(sc, v.shape).copy())
         sizes.append(int(v.size))
-    return Space(paths, tuple(tfs), tuple(bds), nominal, tuple(sizes))
+    return Space(paths, tuple(tfs), tuple(bds), nominal, tuple(sizes), tuple(scs))

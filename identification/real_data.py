@@ -68,13 +68,14 @@ def simulate(m, u, p0):
 
 
 def fit_grey_box(u, p, steps=200):
-    """LM output-error fit of ``GreyBox`` (positive coefficients, free offset)."""
+    """LM output-error fit of ``GreyBox`` (positive coefficients, signed offset)."""
     names = ("Omega", "kl", "ka", "kp", "b", "w2")
-    nominal = GreyBox(offset=1e-3)
+    nominal = GreyBox()
     # the start: a hydraulic resonance near the ARX model's (0.23 rad/sample, zeta 0.2);
     # the flow gain's sign follows the data's unknown scaling, so kq is not sign-bound
     sp = parameters.space(nominal, names + ("kq", "offset"),
-                          transforms={"offset": "free", "kq": "free"})
+                          transforms={"offset": "signed", "kq": "signed"},
+                          scales={"offset": 0.1})
     scale = float(np.std(p))
 
     def residual(m):

@@ -160,7 +160,9 @@ def test_cli_fit_reports_truth_errors_and_figures(tmp_path, capsys):
                    "1.3", "--plot", str(tmp_path), "--json", "--quiet"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
-    assert {"params", "std_err", "loss", "iterations", "wall_s", "truth_rel_error"} <= set(out)
+    assert {"params", "std_err", "std_err_robust", "loss", "iterations", "wall_s",
+            "truth_rel_error", "status", "message", "whiteness_p"} <= set(out)
+    assert out["status"] in ("converged", "max_steps") and out["message"]
     assert out["truth_rel_error"]["backhoe.psi[1]"] < 0.05
     assert out["truth_rel_error"]["backhoe.psi[2]"] == pytest.approx(0.3)  # locked boom
     assert (tmp_path / "forces.png").stat().st_size > 0

@@ -1,0 +1,200 @@
+"""The fitting core on a user's own model: any parameter pytree, signed parameters, checked
+inputs, why a fit stopped, checkpoints that know their problem, compile once, and
+uncertainty that is honest about coloured residuals (``identification.core``)."""
+
+import dataclasses
+import typing
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from identification import core, parameters
+
+T = np.linspace(0.0, 1.0, 200)
+
+
+def line(p, data):
+    """A straight line a + b t against measured y: the textbook linear problem."""
+    return p["a"] + p["b"] * data["t"] - data["y"]
+
+
+def _data(a=0.3, b=-1.2, noise=None, seed=0, t=T):
+    rng = np.random.default_rng(seed)
+    e = rng.normal(0, 0.05, t.size) if noise is None else noise(rng, t.size)
+    return {"t": jnp.asarray(t), "y": jnp.asarray(a + b * t + e)}
+
+
+NOMINAL = {"a": 0.0, "b": 0.0}  # both nominals zero: the signed transform serves them
+SPACE = parameters.space(NOMINAL, ["a", "b"])
+
+
+class Stage(typing.NamedTuple):
+    M: float
+    offset: float
+
+
+@dataclasses.dataclass
+class StageDC:
+    M: float = 2.0
+    offset: float = -0.5
+
+
+@pytest.mark.parametrize("nominal", [Stage(2.0, -0.5), StageDC(), {"M": 2.0, "offset": -0.5}])
+def test_any_parameter_pytree_and_a_negative_offset_are_fitted(nominal):
+    t = jnp.asarray(T)
+    y = 3.0 * t**2 + 0.7  # M = 3, offset = +0.7: the offset changes sign from its nominal
+
+    def residual(p):
+        get = (lambda k: p[k]) if isinstance(p, dict) else (lambda k: getattr(p, k))
+        return get("M") * t**2 + get("offset") - y
+
+    sp = parameters.space(nominal, ["M", "offset"])
+    assert sp.transforms == ("positive", "signed")
+    res = core.fit(residual, sp, steps=50)
+    assert res.status == "converged", res.message
+    assert res.values["M"] == pytest.approx(3.0, rel=1e-9)
+    assert res.values["offset"] == pytest.approx(0.7, rel=1e-9)
+    assert res.identifiability["unidentifiable"] == []
+
+
+def test_a_zero_nominal_is_not_frozen_and_scales_are_used():
+    sp = parameters.space(NOMINAL, ["a", "b"], scales={"b": 10.0})
+    z = jnp.array([0.5, 0.5])
+    assert sp.values(z) == {"a": 0.5, "b": 5.0}
+    np.testing.assert_allclose(sp.to_z({"a": 0.5, "b": 5.0}), z)
+    with pytest.raises(ValueError, match="'c' is not one of the fitted paths"):
+        parameters.space(NOMINAL, ["a", "b"], scales={"c": 1.0})
+    with pytest.raises(ValueError, match="'positive'"):
+        parameters.space(NOMINAL, ["a"], transforms={"a": "positive"})
+
+
+def test_fit_checks_its_inputs():
+    data = _data()
+    with pytest.raises(ValueError, match="z0: expected the unconstrained vector"):
+        core.fit(line, SPACE, data=data, z0={"a": 1.0, "b": 1.0})
+    with pytest.raises(ValueError, match="z0: expected the unconstrained vector"):
+        core.fit(lambda p: p.M * jnp.asarray(T) + p.offset - 1.0,
+                 parameters.space(Stage(2.0, -0.5), ["M", "offset"]), z0=Stage(2.0, 0.0))
+    with pytest.raises(ValueError, match="z0: expected 2 finite numbers"):
+        core.fit(line, SPACE, data=data, z0=[1.0, np.nan])
+    with pytest.raises(ValueError, match="steps"):
+        core.fit(line, SPACE, data=data, steps=2.5)
+    with pytest.raises(ValueError, match="residual is not finite at the start"):
+        core.fit(lambda p, d: jnp.log(p["a"] - 1.0) + d["y"], SPACE, data=data)
+    res = core.fit(line, SPACE, data=data, steps=np.int64(20), start={"a": 0.1, "b": 0.1})
+    assert res.status == "converged"
+    zero = core.fit(line, SPACE, data=data, steps=0)
+    assert zero.status == "not_fitted" and zero.iterations == 0
+    assert zero.to_json()["status"] == "not_fitted"
+
+
+def test_status_says_why_the_fit_stopped():
+    t = jnp.asarray(T)
+
+    def curve(p):  # nonlinear in k: LM needs several steps
+        return jnp.exp(-p["k"] * t) - jnp.exp(-4.0 * t)
+
+    sp = parameters.space({"k": 1.0}, ["k"])
+    short = core.fit(curve, sp, steps=1)
+    assert short.status == "max_steps" and "step limit" in short.message
+    done = core.fit(curve, sp, steps=100)
+    assert done.status == "converged" and done.values["k"] == pytest.approx(4.0, rel=1e-8)
+
+    def wrong_way(z):  # a Jacobian of the wrong sign: no step can lower the loss
+        return -jnp.atleast_2d(jnp.ravel(
+            -t * jnp.exp(-jnp.exp(z[0]) * t) * jnp.exp(z[0]))).T
+
+    stuck = core.fit(curve, sp, steps=10, jacobian=wrong_way, method="gauss-newton")
+    assert stuck.status == "line_search_failed" and stuck.iterations == 0
+
+
+def test_a_checkpoint_resumes_its_own_problem_and_refuses_another(tmp_path):
+    ck = str(tmp_path / "fit.npz")
+    data = _data()
+    first = core.fit(line, SPACE, data=data, steps=1, checkpoint=ck)
+    again = core.fit(line, SPACE, data=data, steps=20, checkpoint=ck)
+    assert again.resumed_from == first.iterations == 1
+    with pytest.raises(ValueError, match="written by a different problem"):
+        core.fit(line, SPACE, data=_data(seed=1), steps=20, checkpoint=ck)
+    other = parameters.space({"a": 0.0, "b": 0.0, "c": 0.0}, ["a", "b", "c"])
+    with pytest.raises(ValueError, match="written by a different problem"):
+        core.fit(lambda p, d: line(p, d) + p["c"], other, data=data, steps=5, checkpoint=ck)
+    (tmp_path / "bad.npz").write_bytes(b"not an npz")
+    with pytest.raises(ValueError, match="not a readable fit checkpoint"):
+        core.fit(line, SPACE, data=data, checkpoint=str(tmp_path / "bad.npz"))
+
+
+def test_a_problem_is_compiled_once_across_data_and_starts():
+    traces = []
+
+    def counted(p, data):
+        traces.append(1)  # runs only while JAX traces
+        return line(p, data)
+
+    core.fit(counted, SPACE, data=_data(seed=0))
+    n = len(traces)
+    for seed in (1, 2, 3):
+        core.fit(counted, SPACE, data=_data(seed=seed), start={"a": 1.0, "b": seed * 1.0})
+    assert len(traces) == n
+
+
+def test_standard_errors_are_the_textbook_formula_and_scale_free():
+    data = _data()
+    res = core.fit(line, SPACE, data=data)
+    X = np.stack([np.ones_like(T), T], axis=1)
+    beta, *_ = np.linalg.lstsq(X, np.asarray(data["y"]), rcond=None)
+    e = np.asarray(data["y"]) - X @ beta
+    cov = e @ e / (T.size - 2) * np.linalg.inv(X.T @ X)
+    np.testing.assert_allclose([res.values["a"], res.values["b"]], beta, rtol=1e-10)
+    np.testing.assert_allclose([res.std_err["a"], res.std_err["b"]], np.sqrt(np.diag(cov)),
+                               rtol=1e-8)
+    # the same problem in other units of the residual: the same standard errors
+    scaled = core.fit(lambda p, d: 1e3 * line(p, d), SPACE, data=data)
+    for k in ("a", "b"):
+        assert scaled.std_err[k] == pytest.approx(res.std_err[k], rel=1e-8)
+        assert scaled.std_err_robust[k] == pytest.approx(res.std_err_robust[k], rel=1e-8)
+
+
+def _ar1(phi, sigma=0.05):
+    def noise(rng, m):
+        w = rng.normal(0, sigma * np.sqrt(1 - phi**2), m)
+        e = np.empty(m)
+        e[0] = rng.normal(0, sigma)
+        for k in range(1, m):
+            e[k] = phi * e[k - 1] + w[k]
+        return e
+    return noise
+
+
+def test_robust_intervals_cover_the_truth_under_ar1_noise_and_white_ones_do_not():
+    """200 records of 200 samples with AR(1) noise (phi = 0.8): the 95 % intervals of the
+    prewhitened Newey-West standard errors cover the true slope near their rate (0.905);
+    the white formula's, which assume independent residuals, cover it about half the time
+    (0.49). On white noise both cover (0.93, 0.92)."""
+    t = T
+    cover = {"white": [], "robust": []}
+    white_noise = {"white": [], "robust": []}
+    p_values = []
+    for seed in range(200):
+        for noise, out in ((_ar1(0.8), cover), (_ar1(0.0), white_noise)):
+            res = core.fit(line, SPACE, data=_data(noise=noise, seed=seed, t=t), steps=5)
+            err = abs(res.values["b"] + 1.2)
+            out["white"].append(err <= 1.96 * res.std_err["b"])
+            out["robust"].append(err <= 1.96 * res.std_err_robust["b"])
+            if out is cover:
+                p_values.append(res.to_json()["whiteness_p"])
+    rate = {k: float(np.mean(v)) for k, v in cover.items()}
+    rate_white = {k: float(np.mean(v)) for k, v in white_noise.items()}
+    assert rate["white"] < 0.7, rate  # s^2 (J^T J)^-1 is invalid here
+    assert 0.85 <= rate["robust"] <= 0.99, rate
+    assert 0.9 <= rate_white["white"] <= 0.99 and 0.88 <= rate_white["robust"] <= 0.99
+    assert max(p_values) < 1e-3  # the whiteness test flags every coloured record
+
+
+def test_ljung_box_accepts_white_and_flags_coloured_residuals():
+    rng = np.random.default_rng(3)
+    white = core.ljung_box(rng.normal(size=1000))
+    assert white["p_value"] > 0.01 and white["lags"] == 20
+    coloured = core.ljung_box(_ar1(0.5)(np.random.default_rng(4), 1000))
+    assert coloured["p_value"] < 1e-6 and coloured["lag1_autocorrelation"] > 0.3
