@@ -1,9 +1,11 @@
 """Parameter identification on top of hydrojax (docs/identification.md): ``parameters``
-(which leaves move, transforms, scaling), ``core`` (LM / Gauss-Newton / optax fits,
-checkpoints, standard errors, identifiability), ``valve`` (Fig. 3.5), ``inertia``
-(Fig. 3.7)."""
+(which leaves of any pytree move, transforms, scaling), ``core`` (LM / Gauss-Newton /
+optax fits, status, checkpoints, standard errors white and robust, whiteness,
+identifiability), ``shooting`` (multiple shooting for any model), ``filters``
+(Savitzky-Golay derivatives), ``valve`` (Fig. 3.5), ``inertia`` (Fig. 3.7)."""
 
-from identification import core, inertia, parameters, valve
+from identification import core, filters, inertia, parameters, shooting, valve
 from identification.core import FitResult, fit
 
-__all__ = ["FitResult", "core", "fit", "inertia", "parameters", "valve"]
+__all__ = ["FitResult", "core", "filters", "fit", "inertia", "parameters", "shooting",
+           "valve"]

@@ -73,6 +73,7 @@ class FitResult:
     message: str = ""
     std_err_robust: dict = None
     whiteness: dict = None
+    shooting: dict = None  # multiple shooting's continuation record (identification.shooting)
 
     def to_json(self):
         return {"params": self.values, "std_err": self.std_err,
@@ -82,7 +83,8 @@ class FitResult:
                 "whiteness": self.whiteness,
                 "whiteness_p": (self.whiteness or {}).get("p_value"),
                 "identifiability": self.identifiability, "wall_s": self.wall_s,
-                "resumed_from": self.resumed_from}
+                "resumed_from": self.resumed_from,
+                **({"shooting": self.shooting} if self.shooting else {})}
 
 
 def _save(path, z, it, history, extra, fingerprint):

@@ -6,17 +6,15 @@ the log records at its ports, the valve input Fx the controller held over each s
 the environment force Fe. (The controller and joystick need not be re-simulated: their
 effect on the slave is Fx, which is logged; the plant parameters are what is sought.)
 
-Multiple shooting. The log is cut into K segments of L samples. Each segment starts from
+Multiple shooting (``identification.shooting``, the generic machinery; this module is its
+user for the slave). The log is cut into K segments of L samples. Each segment starts from
 the measured state (strokes, pressures, spool; stroke rates by a Savitzky–Golay
-derivative) plus a fitted correction ``scale ⊙ e_k``, and is simulated in ``lax.scan``
-(vmapped over segments). Residuals: every segment's outputs (x, P1, P2, xv) against the
-log, each channel in units of its sensor noise, and the continuity defects
-``s_k(L) − s_{k+1}(0)`` (in units of ``scale``, weight ``continuity``). The Jacobian has
-the block structure of multiple shooting — shared parameters, each segment's own
-correction, −I on the next segment's — and is assembled from per-segment forward-mode
-Jacobians (``jax.jacfwd`` over the parameters and one segment's correction only), so its
-cost grows with the parameter count, not with K. Levenberg–Marquardt (``core.fit``) uses
-it, and so do the standard errors.
+derivative) plus a fitted correction ``STATE_SCALE ⊙ e_k``, and is simulated in
+``lax.scan`` (vmapped over segments). Residuals: every segment's outputs (x, P1, P2, xv)
+against the log, each channel in units of its sensor noise, and the continuity defects
+``s_k(L) − s_{k+1}(0)`` (in units of ``STATE_SCALE``, weight ``continuity``), with the
+block-structured Jacobian ``shooting.segments`` assembles. Levenberg–Marquardt
+(``core.fit``) uses it, and so do the standard errors.
 
 Identifiable from a digging run: the valves' KQ, Ω1, Ω12, the fluid's stiffness β/V (β and
 the volumes enter only as that ratio: fit one of them), the stick and bucket inertias and
@@ -30,7 +28,7 @@ import numpy as np
 from hydrojax import integrate
 from hydrojax.logs import SENSOR_NOISE
 from hydrojax.models import slave
-from identification import core, parameters
+from identification import core, parameters, shooting
 from identification.filters import savgol
 
 GROUPS = ("valve", "actuator.beta", "inertia", "friction")
@@ -93,71 +91,41 @@ def _segment(params, s0, Fx, Fe, dt):
     return jax.vmap(_vec)(tr.y)
 
 
-def _blocks(space, data, continuity):
-    """Per-segment residual blocks r_k(z_params, e_k) -> (outputs, end state)."""
-    scale = jnp.asarray(STATE_SCALE)
-
-    def block(zp, e_k, s0_k, Fx_k, Fe_k, y_k):
-        p = space.to_params(zp)
-        traj = _segment(p, s0_k + scale * e_k, Fx_k, Fe_k, data["dt"])
+def _simulate_segment(data):
+    """Segment k's output residuals (in sensor-noise units) and end state, from s0."""
+    def simulate_segment(p, s0, d):
+        Fx_k, Fe_k, y_k = d
+        traj = _segment(p, s0, Fx_k, Fe_k, data["dt"])
         out = jnp.concatenate([traj[:-1, 0:2], traj[:-1, 4:6], traj[:-1, 6:8],
                                traj[:-1, 8:10]], axis=1)
-        return jnp.ravel((out - y_k) / data["sigma"]), continuity * traj[-1] / scale
+        return (out - y_k) / data["sigma"], traj[-1]
 
-    return block
+    return simulate_segment
 
 
 def residual_and_jacobian(space, data, continuity=1.0):
-    """``(residual(z), jacobian(z))`` over ``z = [z_params, e_0 … e_{K−1}]``."""
-    K, n = data["K"], space.size
-    block = _blocks(space, data, continuity)
-    scale = jnp.asarray(STATE_SCALE)
+    """``(residual(z), jacobian(z))`` over ``z = [z_params, e_0 … e_{K−1}]``, continuity
+    weight ``continuity`` (``identification.shooting.segments``)."""
+    res, jac = _problem(space, data)
+    return (lambda z: res(z, continuity)), (lambda z: jac(z, continuity))
 
-    def split(z):
-        return z[:n], z[n:].reshape(K, N_STATE)
 
-    def parts(zp, e):
-        return jax.vmap(block, in_axes=(None, 0, 0, 0, 0, 0))(
-            zp, e, data["s0"], data["Fx"], data["Fe"], data["y"])
-
-    def residual(z):
-        zp, e = split(z)
-        out, end = parts(zp, e)
-        start_next = continuity * (data["s0"][1:] + scale * e[1:]) / scale
-        return jnp.concatenate([jnp.ravel(out), jnp.ravel(end[:-1] - start_next)])
-
-    def jacobian(z):
-        zp, e = split(z)
-        jb = jax.vmap(jax.jacfwd(block, argnums=(0, 1)), in_axes=(None, 0, 0, 0, 0, 0))
-        (dout_p, dout_e), (dend_p, dend_e) = jb(zp, e, data["s0"], data["Fx"], data["Fe"],
-                                                data["y"])
-        m_out = dout_p.shape[1]
-        J = jnp.zeros((K * m_out + (K - 1) * N_STATE, n + K * N_STATE))
-        for k in range(K):
-            r0, c0 = k * m_out, n + k * N_STATE
-            J = J.at[r0:r0 + m_out, :n].set(dout_p[k])
-            J = J.at[r0:r0 + m_out, c0:c0 + N_STATE].set(dout_e[k])
-            if k < K - 1:
-                d0 = K * m_out + k * N_STATE
-                J = J.at[d0:d0 + N_STATE, :n].set(dend_p[k])
-                J = J.at[d0:d0 + N_STATE, c0:c0 + N_STATE].set(dend_e[k])
-                J = J.at[d0:d0 + N_STATE, c0 + N_STATE:c0 + 2 * N_STATE].set(
-                    -continuity * jnp.eye(N_STATE))
-        return J
-
-    return residual, jacobian
+def _problem(space, data):
+    return shooting.segments(space, _simulate_segment(data), data["s0"],
+                             (data["Fx"], data["Fe"], data["y"]), STATE_SCALE)
 
 
 def fit(log, nominal, start=None, groups=GROUPS, segment=0.25, continuity=1.0, steps=30,
         method="lm", **kw):
     """Multiple-shooting fit of the slave's parameters to a digging log
-    (``core.FitResult``; ``extra`` holds the segment-state corrections)."""
+    (``core.FitResult``; ``extra`` holds the segment-state corrections). ``continuity``: a
+    fixed weight (default 1: the defects in units of ``STATE_SCALE``), or ``"enforce"``
+    (``identification.shooting``)."""
     data = prepare(log, segment)
     sp = parameters.space(nominal, groups)
-    res, jac = residual_and_jacobian(sp, data, continuity)
-    z0 = None if start is None else sp.to_z(start)
-    return core.fit(res, sp, z0=z0, method=method, steps=steps, n_extra=data["K"] * N_STATE,
-                    raw=True, jacobian=jac, **kw)
+    res, jac = _problem(sp, data)
+    return shooting.solve(sp, res, jac, data["K"], N_STATE, continuity=continuity,
+                          start=start, method=method, steps=steps, **kw)
 
 
 def cramer_rao(log, nominal, groups=GROUPS, segment=0.25, continuity=1.0, target=0.01):

@@ -5,6 +5,7 @@ uncertainty that is honest about coloured residuals (``identification.core``).""
 import dataclasses
 import typing
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -198,3 +199,58 @@ def test_ljung_box_accepts_white_and_flags_coloured_residuals():
     assert white["p_value"] > 0.01 and white["lags"] == 20
     coloured = core.ljung_box(_ar1(0.5)(np.random.default_rng(4), 1000))
     assert coloured["p_value"] < 1e-6 and coloured["lag1_autocorrelation"] > 0.3
+
+
+def _first_order(t, x, u, p):
+    """A user's tank-like model: x' = -a sqrt(x) + b u."""
+    return -p["a"] * jnp.sqrt(jnp.maximum(x, 1e-9)) + p["b"] * u
+
+
+def _shooting_log(seed=0, n=120, dt=0.1):
+    from hydrojax import integrate
+
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(0.5, 1.5, n // 10), 10)[:, None]
+    x = integrate.simulate(lambda t, x, u, p: _first_order(t, x, u[0], p),
+                           jnp.array([1.0]), {"a": 0.8, "b": 0.6}, jnp.asarray(u), dt=dt,
+                           substeps=2).y
+    return u, np.asarray(x[:-1]) + rng.normal(0, 1e-3, (n, 1))
+
+
+def test_multiple_shooting_enforces_continuity_and_recovers_a_users_model():
+    from identification import shooting
+
+    u, y = _shooting_log()
+    space = parameters.space({"a": 0.5, "b": 1.0}, ["a", "b"])
+    kw = dict(segment=20, x0=y, dt=0.1, substeps=2, noise=1e-3, state_scale=1e-2)
+    field = lambda t, x, u, p: _first_order(t, x, u[0], p)  # noqa: E731
+    res = shooting.fit(field, space, u, y, lambda x, p: x, **kw)
+    assert res.status == "converged" and res.shooting["enforced"]
+    assert res.shooting["max_defect"] <= 1e-8 and res.shooting["segments"] == 6
+    assert res.values["a"] == pytest.approx(0.8, rel=0.02)
+    assert res.values["b"] == pytest.approx(0.6, rel=0.02)
+    weak = shooting.fit(field, space, u, y, lambda x, p: x, continuity=1.0, **kw)
+    assert weak.shooting["max_defect"] > 1e3 * res.shooting["max_defect"]
+    with pytest.raises(ValueError, match="x0: expected"):
+        shooting.fit(field, space, u, y, lambda x, p: x, **{**kw, "x0": y[:7]})
+
+
+@pytest.mark.slow  # a second compile of the segment program; the fit above uses it
+def test_multiple_shooting_jacobian_is_the_residuals_jacobian():
+    from hydrojax import integrate
+    from identification import shooting
+
+    u, y = _shooting_log(n=40)
+    space = parameters.space({"a": 0.5, "b": 1.0}, ["a", "b"])
+
+    def seg(p, s0, d):
+        u_k, y_k = d
+        tr = integrate.simulate(lambda t, x, u, p: _first_order(t, x, u[0], p), s0, p, u_k,
+                                dt=0.1, substeps=2)
+        return (tr.y[:-1] - y_k) / 1e-3, tr.y[-1]
+
+    K, L = 4, 10
+    data = (jnp.asarray(u).reshape(K, L, 1), jnp.asarray(y).reshape(K, L, 1))
+    res, jac = shooting.segments(space, seg, y[::L][:K], data, 1e-2)
+    z = 0.1 * jnp.sin(jnp.arange(space.size + K, dtype=float))
+    np.testing.assert_allclose(jac(z, 3.0), jax.jacfwd(res)(z, 3.0), rtol=1e-9, atol=1e-9)

@@ -1,0 +1,136 @@
+"""A user's own model, fitted by multiple shooting: a 1-DOF positioning stage.
+
+The model is not part of hydrojax. A carriage of mass M on a guide with viscous friction
+c, Coulomb friction Fc and a force offset F0 (the drive's bias: either sign, nominal 0),
+driven by a measured force F:
+
+    M x'' = F − c x' − Fc·tanh(x'/v_s) − F0,     v_s = 1 mm/s (a smooth sign, so the
+                                                   vector field has derivatives)
+
+The "log" is simulated here, with its truth known: 20 s at 100 Hz of a random force
+(a held PRBS-like sequence of levels, so the stage reverses often and the friction is
+seen), position measured with 2 µm noise, velocity not measured. The first 14 s estimate,
+the last 6 s validate (free run from the fitted model, started from the state the
+estimation record ends in).
+
+Multiple shooting (``identification.shooting.fit``): 0.5 s segments, each started from the
+measured position and a finite-difference velocity plus a fitted correction, continuity
+enforced to 1e-8 of the state scale by penalty continuation. The script also fits with a
+fixed continuity weight of 1 and prints how far those estimates are from the enforced
+ones: the trade-off docs/identification.md quotes.
+
+Run: ``python examples/positioning_stage.py [--json]``.
+"""
+
+import argparse
+import json
+import time
+import typing
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hydrojax import integrate
+from identification import parameters, shooting
+
+DT, SUBSTEPS = 0.01, 4
+V_S = 1e-3  # m/s: the smooth Coulomb sign's velocity scale
+NOISE = 2e-6  # m: the position sensor's noise
+
+
+class Stage(typing.NamedTuple):
+    """The user's parameters: SI units."""
+
+    M: float  # kg
+    c: float  # N s/m
+    Fc: float  # N
+    F0: float  # N, the force offset (either sign)
+
+
+TRUTH = Stage(M=4.0, c=12.0, Fc=3.0, F0=-0.8)
+NOMINAL = Stage(M=3.0, c=8.0, Fc=2.0, F0=0.0)  # a rough guess: 25-100 % off, offset 0
+
+
+def field(t, s, F, p):
+    """The stage's state s = (x, x'): its equation of motion."""
+    x, v = s
+    return jnp.stack([v, (F - p.c * v - p.Fc * jnp.tanh(v / V_S) - p.F0) / p.M])
+
+
+def output(s, p):
+    return s[:1]  # the position only
+
+
+def simulate(p, s0, F):
+    return integrate.simulate(field, jnp.asarray(s0, dtype=float), p, jnp.asarray(F),
+                              dt=DT, substeps=SUBSTEPS).y
+
+
+def make_log(seed=0, seconds=20.0):
+    """A force of random levels held for 0.1-0.5 s (N), and the noisy positions (m)."""
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds / DT))
+    F, k = np.empty(n), 0
+    while k < n:
+        hold = rng.integers(10, 50)
+        F[k:k + hold] = rng.uniform(-25.0, 25.0)
+        k += hold
+    x = np.asarray(simulate(TRUTH, [0.0, 0.0], F))
+    return F, x[:-1, 0] + rng.normal(0.0, NOISE, n), x[:-1]
+
+
+def fit(F, y, continuity="enforce", segment=0.5):
+    v = np.gradient(y, DT)  # a rough velocity guess for the segment starts
+    space = parameters.space(NOMINAL, ["M", "c", "Fc", "F0"])
+    return shooting.fit(field, space, F, y[:, None], output, segment=int(round(segment / DT)),
+                        x0=np.stack([y, v], axis=1), dt=DT, substeps=SUBSTEPS, noise=NOISE,
+                        state_scale=np.array([1e-4, 1e-2]), continuity=continuity,
+                        steps=60)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    F, y, _ = make_log()
+    n_est = int(round(14.0 / DT))
+    t0 = time.perf_counter()
+    res = fit(F[:n_est], y[:n_est])
+    wall = time.perf_counter() - t0
+    fixed = fit(F[:n_est], y[:n_est], continuity=1.0)
+    # validation: run free over the held-out 6 s from the fitted trajectory's end state
+    end = simulate(res.params, res.shooting["starts"][-1], F[n_est - 50:n_est])[-1]
+    y_val = np.asarray(simulate(res.params, end, F[n_est:]))[:-1, 0]
+    rms_val = float(np.sqrt(np.mean((y_val - y[n_est:]) ** 2)))
+    truth = TRUTH._asdict()
+    out = {"model": "1-DOF stage: M x'' = F - c x' - Fc tanh(x'/v_s) - F0",
+           "route": "multiple shooting, continuity enforced",
+           "params": res.values, "truth": truth,
+           "rel_error": {k: abs(v - truth[k]) / abs(truth[k]) for k, v in res.values.items()},
+           "std_err": res.std_err, "std_err_robust": res.std_err_robust,
+           "whiteness_p": res.whiteness["p_value"], "status": res.status,
+           "message": res.message, "shooting": {k: v for k, v in res.shooting.items()
+                                                if k != "starts"},
+           "validation_rms_um": rms_val * 1e6, "sensor_noise_um": NOISE * 1e6,
+           "penalty_w1": {"params": fixed.values, "max_defect": fixed.shooting["max_defect"],
+                          "rel_change_vs_enforced": {
+                              k: abs(fixed.values[k] - v) / abs(v)
+                              for k, v in res.values.items()}},
+           "wall_s": wall}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"{out['model']}\nfitted by {out['route']} ({res.status}: {res.message}), "
+          f"{res.shooting['segments']} segments, weights {res.shooting['weights']}")
+    for k, v in res.values.items():
+        print(f"  {k:3s} {v:10.5g}  ± {res.std_err_robust[k]:.2g} (robust)  truth "
+              f"{truth[k]:g}  penalty w=1: {fixed.values[k]:.5g}")
+    print(f"validation (last 6 s, free run): RMS {out['validation_rms_um']:.2f} µm "
+          f"(sensor noise {out['sensor_noise_um']:.1f} µm); {wall:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
