@@ -9,12 +9,18 @@ driven by a measured force F:
 
 The "log" is simulated here, with its truth known: 20 s at 100 Hz of a random force
 (a held PRBS-like sequence of levels, so the stage reverses often and the friction is
-seen), position measured with 2 µm noise, velocity not measured. The first 14 s estimate,
-the last 6 s validate (free run from the fitted model, started from the state the
-estimation record ends in).
+seen), position measured with 5 µm noise, velocity not measured. The simulated rig has
+what the model lacks, as a real one would: a Stribeck peak in its friction (1.5 N above
+Coulomb, 5 mm/s wide), so the fit is of an imperfect model. The first 14 s estimate, the
+last 6 s validate (free run from the fitted model, started from the state the estimation
+record ends in). The stage is an integrator (no spring), so a free run over seconds drifts
+with any force error; the validation is therefore the held-out record's 0.5 s-ahead
+simulations, each from the measured position and a central-difference velocity, beside the
+same simulations of the true rig from the same starts (their floor: the start velocity's
+noise).
 
 Multiple shooting (``identification.shooting.fit``): 0.5 s segments, each started from the
-measured position and a finite-difference velocity plus a fitted correction, continuity
+measured position and a central-difference velocity plus a fitted correction, continuity
 enforced to 1e-8 of the state scale by penalty continuation. The script also fits with a
 fixed continuity weight of 1 and prints how far those estimates are from the enforced
 ones: the trade-off docs/identification.md quotes.
@@ -36,7 +42,8 @@ from identification import parameters, shooting
 
 DT, SUBSTEPS = 0.01, 4
 V_S = 1e-3  # m/s: the smooth Coulomb sign's velocity scale
-NOISE = 2e-6  # m: the position sensor's noise
+NOISE = 5e-6  # m: the position sensor's noise
+STRIBECK = (1.5, 5e-3)  # N above Coulomb, m/s: the rig's friction peak, not in the model
 
 
 class Stage(typing.NamedTuple):
@@ -58,12 +65,18 @@ def field(t, s, F, p):
     return jnp.stack([v, (F - p.c * v - p.Fc * jnp.tanh(v / V_S) - p.F0) / p.M])
 
 
+def rig_field(t, s, F, p):
+    """The simulated rig: the model plus the Stribeck peak it does not have."""
+    peak = STRIBECK[0] * jnp.exp(-(s[1] / STRIBECK[1]) ** 2) * jnp.tanh(s[1] / V_S)
+    return field(t, s, F, p) - jnp.stack([0.0, peak / p.M])
+
+
 def output(s, p):
     return s[:1]  # the position only
 
 
-def simulate(p, s0, F):
-    return integrate.simulate(field, jnp.asarray(s0, dtype=float), p, jnp.asarray(F),
+def simulate(p, s0, F, f=field):
+    return integrate.simulate(f, jnp.asarray(s0, dtype=float), p, jnp.asarray(F),
                               dt=DT, substeps=SUBSTEPS).y
 
 
@@ -74,19 +87,41 @@ def make_log(seed=0, seconds=20.0):
     F, k = np.empty(n), 0
     while k < n:
         hold = rng.integers(10, 50)
-        F[k:k + hold] = rng.uniform(-25.0, 25.0)
+        F[k:k + hold] = rng.uniform(-10.0, 10.0)
         k += hold
-    x = np.asarray(simulate(TRUTH, [0.0, 0.0], F))
+    x = np.asarray(simulate(TRUTH, [0.0, 0.0], F, rig_field))
     return F, x[:-1, 0] + rng.normal(0.0, NOISE, n), x[:-1]
 
 
+def velocity(y):
+    """The stage's velocity from its positions: a central difference. (A wider smoother,
+    ``identification.filters.savgol``, is biased here: the force steps make the
+    acceleration jump, and a 0.1 s window triples the error.)"""
+    return np.gradient(y, DT)
+
+
 def fit(F, y, continuity="enforce", segment=0.5):
-    v = np.gradient(y, DT)  # a rough velocity guess for the segment starts
+    v = velocity(y)  # the segment starts' velocity guesses
     space = parameters.space(NOMINAL, ["M", "c", "Fc", "F0"])
     return shooting.fit(field, space, F, y[:, None], output, segment=int(round(segment / DT)),
                         x0=np.stack([y, v], axis=1), dt=DT, substeps=SUBSTEPS, noise=NOISE,
                         state_scale=np.array([1e-4, 1e-2]), continuity=continuity,
                         steps=60)
+
+
+def validate(p, F, y, horizon=0.5):
+    """RMS error (m) of the model's ``horizon``-ahead simulations over a held-out record,
+    each from the measured position and its central-difference velocity, and the same for
+    the true rig from the same starts."""
+    L = int(round(horizon / DT))
+    v = velocity(y)
+    err = {"model": [], "rig": []}
+    for k in range(0, len(y) - L + 1, L):
+        s0 = [y[k], v[k]]
+        for name, pp, f in (("model", p, field), ("rig", TRUTH, rig_field)):
+            x = np.asarray(simulate(pp, s0, F[k:k + L], f))[:-1, 0]
+            err[name].append(x - y[k:k + L])
+    return tuple(float(np.sqrt(np.mean(np.concatenate(err[n]) ** 2))) for n in ("model", "rig"))
 
 
 def main(argv=None):
@@ -100,10 +135,7 @@ def main(argv=None):
     res = fit(F[:n_est], y[:n_est])
     wall = time.perf_counter() - t0
     fixed = fit(F[:n_est], y[:n_est], continuity=1.0)
-    # validation: run free over the held-out 6 s from the fitted trajectory's end state
-    end = simulate(res.params, res.shooting["starts"][-1], F[n_est - 50:n_est])[-1]
-    y_val = np.asarray(simulate(res.params, end, F[n_est:]))[:-1, 0]
-    rms_val = float(np.sqrt(np.mean((y_val - y[n_est:]) ** 2)))
+    rms_val, rms_floor = validate(res.params, F[n_est:], y[n_est:])
     truth = TRUTH._asdict()
     out = {"model": "1-DOF stage: M x'' = F - c x' - Fc tanh(x'/v_s) - F0",
            "route": "multiple shooting, continuity enforced",
@@ -113,7 +145,8 @@ def main(argv=None):
            "whiteness_p": res.whiteness["p_value"], "status": res.status,
            "message": res.message, "shooting": {k: v for k, v in res.shooting.items()
                                                 if k != "starts"},
-           "validation_rms_um": rms_val * 1e6, "sensor_noise_um": NOISE * 1e6,
+           "validation_rms_um": rms_val * 1e6, "validation_rms_true_rig_um": rms_floor * 1e6,
+           "sensor_noise_um": NOISE * 1e6,
            "penalty_w1": {"params": fixed.values, "max_defect": fixed.shooting["max_defect"],
                           "rel_change_vs_enforced": {
                               k: abs(fixed.values[k] - v) / abs(v)
@@ -127,8 +160,9 @@ def main(argv=None):
     for k, v in res.values.items():
         print(f"  {k:3s} {v:10.5g}  ± {res.std_err_robust[k]:.2g} (robust)  truth "
               f"{truth[k]:g}  penalty w=1: {fixed.values[k]:.5g}")
-    print(f"validation (last 6 s, free run): RMS {out['validation_rms_um']:.2f} µm "
-          f"(sensor noise {out['sensor_noise_um']:.1f} µm); {wall:.1f} s")
+    print(f"validation (last 6 s, 0.5 s ahead): RMS {out['validation_rms_um']:.2f} µm; the "
+          f"true rig's {out['validation_rms_true_rig_um']:.2f} µm (sensor noise "
+          f"{out['sensor_noise_um']:.1f} µm); fit {wall:.1f} s")
     return 0
 
 

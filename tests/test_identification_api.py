@@ -254,3 +254,21 @@ def test_multiple_shooting_jacobian_is_the_residuals_jacobian():
     res, jac = shooting.segments(space, seg, y[::L][:K], data, 1e-2)
     z = 0.1 * jnp.sin(jnp.arange(space.size + K, dtype=float))
     np.testing.assert_allclose(jac(z, 3.0), jax.jacfwd(res)(z, 3.0), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.slow  # a minute: the worked example of a user's model by multiple shooting
+def test_positioning_stage_example_enforces_continuity_and_finds_the_stage(capsys):
+    import json
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
+    import positioning_stage
+
+    assert positioning_stage.main(["--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "converged" and out["shooting"]["enforced"]
+    assert max(out["rel_error"].values()) < 0.03  # the model lacks the rig's Stribeck peak
+    assert max(out["penalty_w1"]["rel_change_vs_enforced"].values()) > 0.05
+    assert out["whiteness_p"] < 0.01 and out["validation_rms_um"] > out[
+        "validation_rms_true_rig_um"]
