@@ -272,3 +272,20 @@ def test_positioning_stage_example_enforces_continuity_and_finds_the_stage(capsy
     assert max(out["penalty_w1"]["rel_change_vs_enforced"].values()) > 0.05
     assert out["whiteness_p"] < 0.01 and out["validation_rms_um"] > out[
         "validation_rms_true_rig_um"]
+
+
+@pytest.mark.slow  # 20-30 s: the real-data worked example, as a newcomer runs it
+def test_cascaded_tanks_example_beats_the_published_nlss_on_validation():
+    import json
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.join(os.path.dirname(__file__), "..")
+    r = subprocess.run([sys.executable, os.path.join(root, "examples", "cascaded_tanks.py"),
+                        "--json"], capture_output=True, text=True, timeout=600, cwd=root)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["validation_rms_v"] <= 0.34 and out["status"] == "converged"
+    assert set(out["params"]) == set(out["std_err"]) == set(out["std_err_robust"])
+    assert 0.0 <= out["whiteness_p"] <= 1.0
