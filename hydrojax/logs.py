@@ -279,11 +279,12 @@ def read(path, required=()):
         header = [h.strip() for h in rows[0]]
         dup = sorted({h for h in header if header.count(h) > 1})
         if dup:
-            raise LogError(f"log: column {dup[0]!r}: duplicate column")
+            raise LogError(f"log: path {path!r}: column {dup[0]!r}: duplicate column")
         body = rows[1:]
         for i, r in enumerate(body):
             if len(r) != len(header):
-                raise LogError(f"log: row {i + 1}: {len(r)} values for {len(header)} columns")
+                raise LogError(f"log: path {path!r}: row {i + 1}: {len(r)} values for "
+                               f"{len(header)} columns")
         try:
             data = np.array(body, dtype=float).reshape(len(body), len(header))
         except ValueError as e:
@@ -291,7 +292,10 @@ def read(path, required=()):
         cols = {h: data[:, j] for j, h in enumerate(header)}
     else:
         raise LogError(f"log: path {path!r}: expected a .csv or .npz file")
-    log = validate(cols, required)
+    try:
+        log = validate(cols, required)
+    except LogError as e:  # the schema's message, with the file it is about
+        raise LogError(f"log: path {path!r}: {str(e).removeprefix('log: ')}") from None
     log.meta = meta
     return log
 

@@ -21,7 +21,7 @@ ARGS = (jnp.linspace(0.0, 1.0, 5), {"a": jnp.asarray(2.0)})
 def test_a_stored_program_is_loaded_not_rebuilt_and_gives_the_same_numbers(tmp_path):
     calls = []
     first = cli_programs.stored("f", _build(calls), {"k": 1}, folder=str(tmp_path))(*ARGS)
-    assert calls == [1] and len(list(tmp_path.glob("*.jaxexport"))) == 1
+    assert calls == [1] and len(list(tmp_path.glob("*.xla"))) == 1
 
     def refuse():
         raise AssertionError("rebuilt although stored")
@@ -48,13 +48,13 @@ def test_another_key_name_or_shape_is_another_program(tmp_path, change):
     else:
         args = (jnp.zeros(6), ARGS[1])
     cli_programs.stored(name, _build(calls), key, folder=str(tmp_path))(*args)
-    assert calls == [1, 1] and len(list(tmp_path.glob("*.jaxexport"))) == 2
+    assert calls == [1, 1] and len(list(tmp_path.glob("*.xla"))) == 2
 
 
 def test_a_corrupt_stored_program_is_rebuilt(tmp_path):
     calls = []
     cli_programs.stored("f", _build(calls), 0, folder=str(tmp_path))(*ARGS)
-    (path,) = tmp_path.glob("*.jaxexport")
+    (path,) = tmp_path.glob("*.xla")
     path.write_bytes(path.read_bytes()[:100])
     out = cli_programs.stored("f", _build(calls), 0, folder=str(tmp_path))(*ARGS)
     assert calls == [1, 1] and float(out["n"][1]) == 3.0

@@ -139,3 +139,38 @@ def test_cli_make_log(tmp_path, capsys):
     log = logs.read(str(out))
     assert log.meta["scenario"] == "valve-prbs" and log.meta["noise"] == 0.01
     assert cli.main(["make-log", "--scenario", "poses", "--out", str(tmp_path / "x.txt")]) == 2
+
+
+@pytest.fixture(scope="module")
+def log_bytes(tmp_path_factory):
+    d = tmp_path_factory.mktemp("logs")
+    return {ext: open(logs.write(_log(), str(d / f"log{ext}")), "rb").read()
+            for ext in (".csv", ".npz")}
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@given(ext=st.sampled_from([".csv", ".npz"]), cut=st.floats(0.0, 1.0),
+       flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(1, 255)), max_size=4))
+@settings(max_examples=80, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_fuzzed_corrupt_logs_are_read_or_refused_naming_the_file(tmp_path, log_bytes, ext,
+                                                                 cut, flips):
+    """A log truncated anywhere or with bytes flipped is either still a valid log or
+    refused with a LogError naming the file: never another exception, never silent NaN."""
+    data = bytearray(log_bytes[ext])
+    for where, xor in flips:
+        i = min(int(where * len(data)), len(data) - 1)
+        data[i] ^= xor
+    data = data[:max(0, int(round(cut * len(data))))] if cut < 1.0 else data
+    path = tmp_path / f"fuzz{ext}"
+    path.write_bytes(bytes(data))
+    try:
+        log = logs.read(str(path))
+    except logs.LogError as e:
+        assert str(path) in str(e) or repr(str(path)) in str(e)
+        return
+    assert np.all(np.isfinite(log.t)) and all(np.all(np.isfinite(v))
+                                              for v in log.signals.values())
