@@ -23,6 +23,16 @@ Sections (each a function below returning a JSON-ready dict):
              reverse mode (the default); the forward-mode Jacobian of the residuals; XLA's
              buffer sizes (arguments + outputs + temporaries) for the adjoint, with and
              without the scan's checkpointing.
+``grad_closed_loop``  gradient of a 30 s closed-loop output-error loss (the kinematic
+             controller's 1 kHz sampled law on the calibrated plant: strokes and chamber
+             pressures against a log) w.r.t. every plant parameter leaf, by
+             ``teleop.simulate(checkpoint="adjoint")`` (the discrete adjoint through the
+             held law), over the forward run alone, alternating rounds; XLA's buffer sizes
+             of the gradient program.
+``cold_start``  ``hydrojax demo`` from a fresh process with an empty cache folder, then
+             the identical command again (the compiled program loaded): per round, in
+             alternating processes (``experiments.perf.cli_rerun``; quick: a 0.1 s
+             ``simulate``).
 ``fit``      wall time of the identification fits (``bench_fit.fit_section``).
 ``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop (the
              controller plus each RK4 sub-step: XLA counts a loop body once) times the
@@ -58,7 +68,8 @@ from experiments import bench_fit, bench_sweep
 from experiments._common import OUT, alternating, best_of, log
 from hydrojax import compiler, integrate, slave_demo, teleop
 
-SECTIONS = ("forward", "batch", "devices", "grad", "fit", "flops")
+SECTIONS = ("forward", "batch", "devices", "grad", "grad_closed_loop", "fit", "flops",
+            "cold_start")
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 QUICK_RTOLS = (1e-7,)  # --quick: one try per scipy method, no pilot run
 
@@ -332,6 +343,59 @@ def grad_section(seconds=30.0, quick=False):
                                         for x in jax.tree_util.tree_leaves(g)))}
 
 
+def grad_closed_loop_section(seconds=30.0, quick=False):
+    ctrl = teleop.Controller(kind="kinematic")
+    setup = teleop.make_setup(ctrl)
+    p = setup.params
+    scale = jnp.array([hj.params.INCH, hj.params.PSI, hj.params.PSI])
+
+    def outputs(params, ck=True):
+        y = teleop.simulate(ctrl, setup._replace(params=params), seconds, checkpoint=ck).y
+        return jnp.concatenate([y.slave.x / scale[0], y.slave.P1 / scale[1],
+                                y.slave.P2 / scale[2]], axis=1)
+
+    data = compiler.jit(outputs)(p) * 1.01  # any log: the cost does not depend on it
+
+    def loss(params, ck=True):
+        return 0.5 * jnp.mean((outputs(params, ck) - data) ** 2)
+
+    n_params = int(sum(np.size(x) for x in jax.tree_util.tree_leaves(p)
+                       if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)))
+    log(f"grad_closed_loop: {seconds:g} s closed loop, {n_params} plant parameters ...")
+    progs = {"forward": compiler.jit(loss).lower(p).compile(),
+             "adjoint": compiler.jit(jax.grad(lambda q: loss(q, "adjoint"))).lower(p).compile()}
+    times = alternating(progs, p, rounds=1 if quick else 3)
+    ratios = [a / f for a, f in zip(times["adjoint"], times["forward"])]
+    g = progs["adjoint"](p)
+    return {"seconds": seconds, "controller": "kinematic (1 kHz sampled law)",
+            "parameters": n_params, "reverse_mode": "teleop.simulate(checkpoint='adjoint')",
+            "rounds_s": times, "forward_s": min(times["forward"]),
+            "reverse_s": min(times["adjoint"]),
+            "reverse_over_forward": min(times["adjoint"]) / min(times["forward"]),
+            "reverse_over_forward_per_round": ratios,
+            "peak_mem_gib": _buffers_gib(progs["adjoint"]),
+            "peak_mem_gib_forward": _buffers_gib(progs["forward"]),
+            "gradient_finite": bool(all(np.all(np.isfinite(x))
+                                        for x in jax.tree_util.tree_leaves(g)))}
+
+
+def cold_start_section(quick=False):
+    import tempfile
+
+    from experiments.perf import cli_rerun
+
+    with tempfile.TemporaryDirectory() as d:
+        # quick: a 0.1 s simulate, whose program compiles in seconds, not the demo's
+        argv = (["simulate", "--controller", "kinematic", "--duration", "0.1", "--json"]
+                if quick else ["demo", "--out", d, "--json", "--quiet"])
+        res = cli_rerun.measure(1 if quick else 3, argv)
+    return {"command": "hydrojax " + " ".join(a if a != d else "DIR" for a in argv),
+            "rounds": res["rounds"], "rerun_over_first": res["ratio_median"],
+            "rerun_over_first_max": res["ratio_max"],
+            "how": "per round: an empty HYDROJAX_CACHE_DIR, the first run, the rerun; "
+                   "each a fresh process"}
+
+
 # --- flops -------------------------------------------------------------------------------------
 
 
@@ -449,6 +513,8 @@ def _section(name, T, quick):
             t1, 64 if quick else 256, kind, layout, weak=not quick,
             rounds=1 if quick else 2, repeats=2000 if quick else 8000),
         "grad": lambda: grad_section(0.5 if quick else 30.0, quick),
+        "grad_closed_loop": lambda: grad_closed_loop_section(0.5 if quick else 30.0, quick),
+        "cold_start": lambda: cold_start_section(quick),
         "fit": lambda: bench_fit.fit_section(quick),
         "flops": lambda: flops_section(t1, kind=kind, quick=quick, layout=layout),
     }[name]()
@@ -456,7 +522,10 @@ def _section(name, T, quick):
 
 GOALS = [("forward", "speedup_vs_scipy", ">=", 50), ("forward", "ratio_vs_diffrax", "<=", 1.0),
          ("batch", "per_traj_speedup_at_256", ">=", 30), ("devices", "scaling_1_to_2", ">=", 1.7),
-         ("grad", "reverse_over_forward", "<=", 4), ("grad", "peak_mem_gib_adjoint", "<=", 1)]
+         ("grad", "reverse_over_forward", "<=", 4), ("grad", "peak_mem_gib_adjoint", "<=", 1),
+         ("grad_closed_loop", "reverse_over_forward", "<=", 3),
+         ("grad_closed_loop", "peak_mem_gib", "<=", 1),
+         ("cold_start", "rerun_over_first", "<=", 0.2)]
 
 
 def goals(out):
@@ -470,16 +539,16 @@ def goals(out):
 
 
 def table(out):
-    lines = [f"{'section':<9}{'quantity':<28}{'value':>12}  goal      met"]
+    lines = [f"{'section':<17}{'quantity':<28}{'value':>12}  goal      met"]
     for r in goals(out):
         v = "—" if r["value"] is None else f"{r['value']:.3g}"
-        lines.append(f"{r['section']:<9}{r['quantity']:<28}{v:>12}  {r['goal']:<9} "
+        lines.append(f"{r['section']:<17}{r['quantity']:<28}{v:>12}  {r['goal']:<9} "
                      f"{'—' if r['met'] is None else 'yes' if r['met'] else 'NO'}")
     if "fit" in out:
-        lines.append(f"{'fit':<9}{'total_wall_s':<28}{out['fit']['total_wall_s']:>12.3g}")
+        lines.append(f"{'fit':<17}{'total_wall_s':<28}{out['fit']['total_wall_s']:>12.3g}")
     if "flops" in out:
         f = out["flops"]
-        lines.append(f"{'flops':<9}{'achieved_gflops':<28}{f['achieved_gflops']:>12.3g}  "
+        lines.append(f"{'flops':<17}{'achieved_gflops':<28}{f['achieved_gflops']:>12.3g}  "
                      f"of {f['peak_gflops']:.0f} peak ({100 * f['fraction_of_peak']:.2f} %)")
     return "\n".join(lines)
 

@@ -26,7 +26,8 @@ def _timed(argv, env):
     return time.perf_counter() - t0
 
 
-def main(rounds=3, argv=DEFAULT):
+def measure(rounds=3, argv=DEFAULT):
+    """Per round, first run and rerun (s) and their ratio; the median and largest ratio."""
     rows = []
     for _ in range(rounds):
         with tempfile.TemporaryDirectory() as cache:
@@ -38,6 +39,12 @@ def main(rounds=3, argv=DEFAULT):
     out = {"command": "hydrojax " + " ".join(argv), "rounds": rows,
            "ratio_median": statistics.median(ratios), "ratio_max": max(ratios),
            "goal": "rerun <= 0.3 x first"}
+    return out
+
+
+def main(rounds=3, argv=DEFAULT):
+    out = measure(rounds, argv)
+    rows = out["rounds"]
     print(f"{'round':>5} {'first s':>8} {'rerun s':>8} {'ratio':>6}")
     for i, r in enumerate(rows):
         print(f"{i:>5} {r['first_s']:8.2f} {r['rerun_s']:8.2f} {r['ratio']:6.3f}")
