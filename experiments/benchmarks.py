@@ -557,7 +557,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~1.5 min on 2 cores)")
+    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~3 min on 2 cores)")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     a = ap.parse_args(argv)
