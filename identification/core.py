@@ -153,7 +153,7 @@ def _programs(residual, space, base, n_extra, raw, jacobian, with_data):
         r = r_of(z, data)
         return 0.5 * r @ r
 
-    progs = SimpleNamespace(r=jax.jit(r_of), jac=jax.jit(jac_of), loss=jax.jit(loss_of),
+    progs = SimpleNamespace(r=jax.jit(r_of), loss=jax.jit(loss_of),
                             rj=jax.jit(lambda z, d: (r_of(z, d), jac_of(z, d))),
                             loss_of=loss_of, G=jax.jit(_leaves_jacobian(space)), steps={})
     per[key] = ((space, base), progs)
