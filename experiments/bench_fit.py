@@ -1,5 +1,6 @@
 """Wall time of the identification fits (docs/identification.md), one process, from 30 %
-off with realistic sensor noise. Prints a table (stderr) and one JSON object (stdout).
+off with realistic sensor noise, beside the time to simulate the same logs; the worst
+identifiable parameter's error (goal: within 1 %). Prints a table (stderr) and one JSON object (stdout).
 
 Run: ``python experiments/bench_fit.py [--quick]`` (``--quick``: shorter logs).
 """
@@ -42,16 +43,25 @@ def fit_section(quick=False):
     # for ~30 s, the digging log's closed loop for ~1 min)
     rows = []
     for label, scenario, T, module, groups, start in cases:
+        t0 = time.perf_counter()
         log = synthetic_logs.make(scenario, duration=T, noise=1.0, seed=1)
+        forward = time.perf_counter() - t0  # simulating the log, compile included
         t0 = time.perf_counter()
         r = module.fit(log, p, start=start, groups=groups, steps=30)
         wall = time.perf_counter() - t0
         rows.append({"case": label, "log_s": T, "parameters": len(r.values),
                      "unknowns": r.identifiability.get("unknowns", len(r.values)),
-                     "iterations": r.iterations, "wall_s": wall,
+                     "iterations": r.iterations, "status": r.status, "wall_s": wall,
+                     "forward_s": forward, "wall_over_forward": wall / forward,
                      "wall_per_iteration_s": wall / max(r.iterations, 1),
                      "worst_identifiable_rel_error": _worst(r, log)})
-    return {"rows": rows, "total_wall_s": sum(r["wall_s"] for r in rows)}
+    return {"rows": rows, "total_wall_s": sum(r["wall_s"] for r in rows),
+            "total_forward_s": sum(r["forward_s"] for r in rows),
+            "worst_identifiable_rel_error": max(r["worst_identifiable_rel_error"]
+                                                for r in rows),
+            "how": "synthetic logs of the default (calibrated) plant, realistic sensor noise "
+                   "(noise=1), every fit from 30 % off; forward_s: simulating the log "
+                   "(synthetic_logs.make), wall_s: the fit, each with its compile"}
 
 
 def main(quick=False):

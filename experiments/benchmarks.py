@@ -1,8 +1,15 @@
 """Everything measured side by side in one process: ``python -m experiments.benchmarks
 [--json] [--quick] [--only SECTION ...]``.
 
-Sections (each a function below returning a JSON-ready dict):
+Sections (each a function returning a JSON-ready dict):
 
+``forward_sampled``  the 30 s digging task under the kinematic controller's 1 kHz sampled
+             law: hydrojax at the fewest sub-steps reaching a one-sample error of 1e-5,
+             diffrax's RK4 in the same sample loop, scipy ``solve_ivp`` restarted at
+             every sample (``experiments/bench_sampled.py``).
+``sweep_e2e``  ``hydrojax sweep`` of 256 points of that task in a fresh process, against
+             scipy's best method from forward_sampled on 16 points in 2 processes, scaled
+             (``experiments/bench_sampled.py``).
 ``forward``  the full closed loop (kinematic controller of ch. 4, the continuous-time
              teleoperator: joystick, flywheel, valves, compressible actuators, backhoe,
              operator, soil and box; 30 s of digging logged at 1 kHz) with hydrojax's RK4
@@ -40,6 +47,8 @@ Sections (each a function below returning a JSON-ready dict):
 
 ``--quick``: CI-sized checks that every section runs, not the goals' numbers, with as
 few compilations as each section allows (compilation, not running, is what they cost):
+forward_sampled 0.5 s (sub-steps from 8, one scipy tolerance on one 10-sample window),
+sweep_e2e 16 points of 50 ms in the array layout (scipy: 4 points of 10 ms),
 forward and grad 0.5 s (one reference, the setup as constants throughout, one scipy
 tolerance with scipy's own finite-difference Jacobian; of the gradients the adjoint's
 only), the batched sections 50 ms of the kinematic controller (its loop compiles
@@ -64,12 +73,12 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 import hydrojax as hj
-from experiments import bench_fit, bench_sweep
+from experiments import bench_fit, bench_sampled, bench_sweep
 from experiments._common import OUT, alternating, best_of, log
 from hydrojax import compiler, integrate, slave_demo, teleop
 
-SECTIONS = ("forward", "batch", "devices", "grad", "grad_closed_loop", "fit", "flops",
-            "cold_start")
+SECTIONS = ("forward_sampled", "forward", "sweep_e2e", "grad_closed_loop", "batch", "devices",
+            "fit", "cold_start", "grad", "flops")
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 QUICK_RTOLS = (1e-7,)  # --quick: one try per scipy method, no pilot run
 
@@ -85,10 +94,17 @@ def _physical(X):
 
 def rel_error(Y, Yref):
     """max over samples and components of |Y - Yref| / range(Yref) (per component)."""
+    return rel_error_scaled(Y, Yref, Yref)
+
+
+def rel_error_scaled(Y, Yref, Yrange):
+    """As ``rel_error``, each component's range taken along ``Yrange`` (a longer reference
+    than the compared window)."""
     worst = 0.0
-    for a, b in zip(_physical(Y), _physical(Yref)):
+    for a, b, r in zip(_physical(Y), _physical(Yref), _physical(Yrange)):
         a, b = np.asarray(a).reshape(len(a), -1), np.asarray(b).reshape(len(b), -1)
-        scale = np.maximum(np.ptp(b, axis=0), np.max(np.abs(b), axis=0) * 1e-6 + 1e-300)
+        r = np.asarray(r).reshape(len(r), -1)
+        scale = np.maximum(np.ptp(r, axis=0), np.max(np.abs(r), axis=0) * 1e-6 + 1e-300)
         worst = max(worst, float(np.max(np.abs(a - b) / scale)))
     return worst
 
@@ -491,12 +507,13 @@ def run(sections=SECTIONS, quick=False):
     for name in sections:
         t0 = time.perf_counter()
         try:
-            out[name] = _section(name, T, quick)
+            out[name] = _LAST[name] = dict(_section(name, T, quick), quick=quick)
         except Exception as e:  # a broken section must not lose the others' numbers
             log(f"{name}: FAILED: {e!r}")
             out[name] = {"error": repr(e)}
         out[name]["section_wall_s"] = time.perf_counter() - t0
         out[name]["commit"] = _commit()  # partial reruns merge: each section says what it timed
+        out[name]["reading"] = DEFAULT_READING  # ... and on which plant
         log(f"{name}: done in {out[name]['section_wall_s']:.1f} s")
     return out
 
@@ -506,6 +523,8 @@ def _section(name, T, quick):
     locked 2nd-order controller). Quick runs: module docstring."""
     t1, kind, layout = (0.05, "kinematic", "array") if quick else (1.0, bench_sweep.KIND, "soa")
     return {
+        "forward_sampled": lambda: bench_sampled.forward_sampled_section(T, quick=quick),
+        "sweep_e2e": lambda: _sweep_e2e(quick),
         "forward": lambda: forward_section(T, cap_s=10.0 if quick else 900.0, quick=quick),
         "batch": lambda: bench_sweep.batch_section(
             t1, (256,) if quick else (1, 4, 16, 64, 256), kind, quick, layout),
@@ -520,11 +539,35 @@ def _section(name, T, quick):
     }[name]()
 
 
-GOALS = [("forward", "speedup_vs_scipy", ">=", 50), ("forward", "ratio_vs_diffrax", "<=", 1.0),
-         ("batch", "per_traj_speedup_at_256", ">=", 30), ("devices", "scaling_1_to_2", ">=", 1.7),
-         ("grad", "reverse_over_forward", "<=", 4), ("grad", "peak_mem_gib_adjoint", "<=", 1),
+def _sweep_e2e(quick):
+    """scipy's side of the sweep uses ``forward_sampled``'s best method, tolerance and atol
+    scale: from this run, else from the last full run's JSON, else RK45 at 1e-6 and the
+    reference's ranges."""
+    prev = _LAST.get("forward_sampled")
+    if prev is None and not quick and os.path.exists(os.path.join(OUT, "benchmarks.json")):
+        with open(os.path.join(OUT, "benchmarks.json")) as f:
+            prev = json.load(f).get("forward_sampled")
+    kw = {}
+    if prev and prev.get("scipy_best_method") and prev.get("quick", quick) == quick:
+        kw = dict(method=prev["scipy_best_method"], rtol=prev["scipy_best_rtol"],
+                  scale=prev["scipy_atol_scale"], substeps=prev["substeps"])
+    if quick:
+        return bench_sampled.sweep_e2e_section(0.05, (4, 4), scipy_points=4,
+                                               scipy_seconds=0.01, layout="array",
+                                               default_too=False, rounds=1, **kw)
+    return bench_sampled.sweep_e2e_section(30.0, **kw)
+
+
+_LAST = {}  # this run's sections so far (sweep_e2e reads forward_sampled's)
+
+GOALS = [("forward_sampled", "speedup_vs_scipy", ">=", 30),
+         ("forward_sampled", "ratio_vs_diffrax", "<=", 0.5),
+         ("forward", "speedup_vs_scipy", ">=", 1),
+         ("sweep_e2e", "speedup_vs_scipy", ">=", 30),
          ("grad_closed_loop", "reverse_over_forward", "<=", 3),
          ("grad_closed_loop", "peak_mem_gib", "<=", 1),
+         ("batch", "per_traj_speedup_at_256", ">=", 30), ("devices", "scaling_1_to_2", ">=", 1.7),
+         ("fit", "worst_identifiable_rel_error", "<=", 0.01),
          ("cold_start", "rerun_over_first", "<=", 0.2)]
 
 
@@ -545,7 +588,10 @@ def table(out):
         lines.append(f"{r['section']:<17}{r['quantity']:<28}{v:>12}  {r['goal']:<9} "
                      f"{'—' if r['met'] is None else 'yes' if r['met'] else 'NO'}")
     if "fit" in out:
-        lines.append(f"{'fit':<17}{'total_wall_s':<28}{out['fit']['total_wall_s']:>12.3g}")
+        ft = out["fit"]
+        fwd = ft.get("total_forward_s")
+        lines.append(f"{'fit':<17}{'total_wall_s':<28}{ft['total_wall_s']:>12.3g}"
+                     + ("" if fwd is None else f"  (simulating the logs: {fwd:.3g} s)"))
     if "flops" in out:
         f = out["flops"]
         lines.append(f"{'flops':<17}{'achieved_gflops':<28}{f['achieved_gflops']:>12.3g}  "

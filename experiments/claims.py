@@ -218,15 +218,49 @@ def _bench(out_dir):
     from experiments import benchmarks
 
     devices = f", {len(b['jax_devices'])} device(s)" if "jax_devices" in b else ""
-    # runs that predate the named readings ran the literal one
-    plant = f", the {b.get('reading', 'literal')} reading of Table 3.2"
-    mode = ("quick mode" if quick else "full mode") + f", jax {b.get('jax')}" + devices + plant
+    mode = ("quick mode" if quick else "full mode") + f", jax {b.get('jax')}" + devices
     return benchmarks.goals(b), mode, b
 
 
 def _details(b):
     """Generated notes on the benchmark numbers (what each ratio is made of)."""
     out = []
+    fs = b.get("forward_sampled", {})
+    if "hydrojax_s" in fs:
+        sp = "; ".join(f"{k} {_g(v['s'])} s (rtol {_g(v['rtol'])})" if v["s"] is not None
+                       else f"{k}: accuracy not reached" for k, v in fs["scipy"].items())
+        t = fs["scipy_timed"]
+        out.append(f"forward_sampled: {fs['seconds']:g} s of the {fs['controller']} at a "
+                   f"one-sample error of {fs['stated_accuracy']:g} of each state's range "
+                   f"(reached with {fs['substeps']} RK4 sub-steps, "
+                   f"{fs['hydrojax_local_error']:.1e}): hydrojax {fs['hydrojax_s']:.3g} s, "
+                   f"diffrax {fs['diffrax_s']:.3g} s (ratio per round "
+                   + ", ".join(f"{r:.2f}" for r in fs["ratio_vs_diffrax_per_round"])
+                   + f"), scipy restarted each sample: {sp}; scipy timed on "
+                   f"{len(t['windows_start_sample'])} windows of {t['window_samples']} "
+                   f"samples and scaled by {t['scaled_by']:g} (commit {fs.get('commit')}).")
+    se = b.get("sweep_e2e", {})
+    if "hydrojax_s" in se:
+        out.append(f"sweep_e2e: `{se['command']}` ({se['points']} points, "
+                   f"{se['hydrojax_substeps']} sub-steps) {se['hydrojax_s']:.3g} s wall, "
+                   f"{se['hydrojax_includes']}; scipy {se['scipy_method']} (rtol "
+                   f"{_g(se['scipy_rtol'])}) {se['scipy_wall_s']:.3g} s for "
+                   f"{se['scipy_points_timed']} points × {se['scipy_seconds_timed']:g} s "
+                   f"in 2 processes, scaled by {se['scipy_scaled_by']:g} to "
+                   f"{se['scipy_s']:.3g} s (commit {se.get('commit')}).")
+    gc = b.get("grad_closed_loop", {})
+    if "reverse_s" in gc:
+        out.append(f"grad_closed_loop: {gc['seconds']:g} s, {gc['controller']}, "
+                   f"{gc['parameters']} plant parameters, {gc['reverse_mode']}: forward "
+                   f"{gc['forward_s']:.3g} s, gradient {gc['reverse_s']:.3g} s (per round "
+                   + ", ".join(f"{r:.2f}" for r in gc["reverse_over_forward_per_round"])
+                   + f"×), XLA buffers {gc['peak_mem_gib']:.2g} GiB "
+                   f"(commit {gc.get('commit')}).")
+    cs = b.get("cold_start", {})
+    if "rounds" in cs:
+        out.append(f"cold_start: `{cs['command']}`, first run / rerun per round: "
+                   + ", ".join(f"{r['first_s']:.3g} / {r['rerun_s']:.3g} s"
+                               for r in cs["rounds"]) + f" (commit {cs.get('commit')}).")
     f = b.get("forward", {})
     if "hydrojax_s" in f:
         sp = "; ".join(f"{k} {_g(v['s'])} s" + ("" if v["reached_accuracy"] else
@@ -280,9 +314,11 @@ def _details(b):
                    f"{100 * fl['fraction_of_peak']:.2g} %.")
     ft = b.get("fit", {})
     if "rows" in ft:
-        out.append("fit: " + "; ".join(f"{r['case']} {r['wall_s']:.3g} s "
-                                       f"({r['iterations']} iterations)" for r in ft["rows"])
-                   + ".")
+        out.append("fit: " + "; ".join(
+            f"{r['case']} {r['wall_s']:.3g} s ({r['iterations']} iterations"
+            + (f", simulating its log {r['forward_s']:.3g} s" if "forward_s" in r else "")
+            + f", worst error {100 * r['worst_identifiable_rel_error']:.2g} %)"
+            for r in ft["rows"]) + f" (commit {ft.get('commit')}).")
     return out
 
 
@@ -293,12 +329,16 @@ def markdown(out_dir=OUT):
         lines.append(f"| {claim} ({src}) | {thesis} | {sim} | {verdict} | {why} |")
     goals, how, b = _bench(out_dir)
     if goals:
-        lines += ["", f"Benchmarks (`python -m experiments.benchmarks`, {how}; ratios):", "",
-                  "| section | quantity | value | goal | met |", "| --- | --- | --- | --- | --- |"]
+        lines += ["", f"Benchmarks (`python -m experiments.benchmarks`, {how}; ratios; each "
+                      "section's commit and reading of Table 3.2):", "",
+                  "| section | quantity | value | goal | met | run |",
+                  "| --- | --- | --- | --- | --- | --- |"]
         for r in goals:
             met = "—" if r["met"] is None else "yes" if r["met"] else "**no**"
+            sec = b.get(r["section"], {})
+            run = (f"{sec.get('commit', '?')}, {sec.get('reading', '?')}" if sec else "—")
             lines.append(f"| {r['section']} | `{r['quantity']}` | {_g(r['value'])} | "
-                         f"{r['goal']} | {met} |")
+                         f"{r['goal']} | {met} | {run} |")
         lines += [""] + [f"* {d}" for d in _details(b)]
     return "\n".join(lines)
 

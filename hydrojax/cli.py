@@ -9,7 +9,7 @@ import sys
 import time
 
 from hydrojax import cli_checks as checks
-from hydrojax.integrate import SAMPLE_DT
+from hydrojax.integrate import SAMPLE_DT, SUBSTEPS
 
 
 def _log(args, msg):
@@ -104,7 +104,7 @@ def cmd_info(args):
 
 
 def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampled=True,
-                reading=None, rig="ideal", log=None):
+                reading=None, rig="ideal", log=None, substeps=SUBSTEPS):
     """Simulate the digging task for each rho in one vmapped, jitted call, stored between
     runs (``cli_programs``). Returns the controller and, per rho, (rho, trajectory,
     signals, metrics, setup)."""
@@ -115,7 +115,8 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampl
 
     ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative, sampled=sampled)
     config = dict(kind=kind, model=model, derivative=derivative, sampled=sampled,
-                  reading=reading, rig=rig, alpha_in=float(alpha_in), duration=float(duration))
+                  reading=reading, rig=rig, alpha_in=float(alpha_in), duration=float(duration),
+                  substeps=int(substeps))
 
     def build():
         import dataclasses
@@ -128,7 +129,7 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampl
 
         def one(rho):
             s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
-            traj = teleop.simulate(ctrl, s, duration)
+            traj = teleop.simulate(ctrl, s, duration, substeps=substeps)
             return traj, teleop.signals(traj, s), teleop.metrics(traj, s), s
 
         return jax.vmap(one)
@@ -152,10 +153,11 @@ def cmd_simulate(args):
     ctrl, runs = _run_teleop(args.controller, args.model, [args.rho], args.alpha,
                              args.duration, sampled=not args.continuous,
                              reading=args.reading, rig=args.rig,
-                             log=lambda m: _log(args, "  " + m))
+                             log=lambda m: _log(args, "  " + m), substeps=args.substeps)
     rho, traj, sig, met, _ = runs[0]
     summary = {"controller": args.controller, "model": args.model, "rho": rho,
                "law": ctrl.law, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
+               "substeps": args.substeps,
                "reading": args.reading, "rig": args.rig,
                **teleop.summary(traj, metrics_=met), "wall_s": time.perf_counter() - t0}
     if args.out:
@@ -292,10 +294,11 @@ def cmd_sweep(args):
                "chunk(s) ...")
     table = sweep.run(ctrl, design, args.duration, setup=setup, chunk=args.chunk,
                       out=args.out, passivity=not args.no_passivity, devices=devices,
-                      progress=_counted(args, len(design)), layout=args.layout)
+                      progress=_counted(args, len(design)), layout=args.layout,
+                      substeps=args.substeps)
     out = {"controller": args.controller, "model": args.model, "law": ctrl.law,
            "axes": list(design.names), "points": len(design), "batch": args.chunk,
-           "layout": args.layout,
+           "layout": args.layout, "substeps": args.substeps,
            "devices": nd, "processes": jax.process_count(), "rows": table.rows}
     if args.out:
         out["files"] = [os.path.join(args.out, f) for f in ("sweep.csv", "sweep.json")]
@@ -439,6 +442,10 @@ def build_parser():
     common.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     common.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
+    substeps_help = ("RK4 sub-steps per 1 ms sample (default %(default)s). The kinematic "
+                     "loop's one-sample error is 3e-7 of each state's range at 10, 6e-6 at "
+                     "3, 2e-5 at 2 (docs/results.md, forward_sampled)")
+
     d = sub.add_parser("demo", parents=[common], help="run the main job and write figures")
     d.add_argument("--out", default="hydrojax-demo", type=checks.out_dir,
                    help="output folder (default: %(default)s)")
@@ -465,6 +472,7 @@ def build_parser():
     s.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
                    help="sensors and valve: ideal (default), or the rig's noise, "
                         "quantisation and valve deadband (hydrojax.rig.thesis_rig)")
+    s.add_argument("--substeps", type=checks.count(1), default=SUBSTEPS, help=substeps_help)
     s.set_defaults(func=cmd_simulate)
 
     v = sub.add_parser("verify", parents=[common],
@@ -524,6 +532,7 @@ def build_parser():
                    help="batch layout: soa vectorises across points (faster for chunks of "
                         f"{_SOA_FROM}+); array compiles ~2.5x faster (small sweeps); auto "
                         "(default) picks by the chunk")
+    w.add_argument("--substeps", type=checks.count(1), default=SUBSTEPS, help=substeps_help)
     w.add_argument("--out", default=None, type=checks.out_dir,
                    help="folder for chunk files and sweep.csv/json; rerun to resume")
     w.add_argument("--plot", action="store_true", help="write figures into --out")

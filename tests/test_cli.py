@@ -25,7 +25,7 @@ def test_demo_json_and_files(tmp_path, capsys):
 def test_simulate_json_contract(tmp_path, capsys):
     npz = tmp_path / "run.npz"
     rc = main(["simulate", "--controller", "kinematic", "--rho", "12", "--duration", "0.5",
-               "--json", "--quiet", "--out", str(npz)])
+               "--substeps", "4", "--json", "--quiet", "--out", str(npz)])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     for key in ("controller", "model", "rho", "duration_s", "steps", "finite",
@@ -35,7 +35,7 @@ def test_simulate_json_contract(tmp_path, capsys):
         assert key in out, key
     assert out["steps"] == 500 and len(out["max_abs_coordination_error_in"]) == 2
     assert out["law"] == "sampled" and out["sample_hz"] == 1000.0
-    assert out["reading"] == "calibrated" and out["rig"] == "ideal"
+    assert out["reading"] == "calibrated" and out["rig"] == "ideal" and out["substeps"] == 4
     data = np.load(npz, allow_pickle=False)
     assert data["x"].shape == (501, 2)
 
@@ -100,6 +100,10 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
     for bad in ("inf", "nan", "-1", "0", "abc"):
         assert "--duration" in _one_line_error(capsys, sim + ["--duration", bad])
     assert "GiB" in _one_line_error(capsys, sim + ["--duration", "1e7"])
+    for bad in ("0", "2.5", "x"):
+        assert "--substeps" in _one_line_error(capsys, sim + ["--substeps", bad])
+        assert "--substeps" in _one_line_error(capsys, ["sweep", "--controller", "kinematic",
+                                                        "--substeps", bad])
     assert "GiB" in _one_line_error(capsys, ["sweep", "--controller", "kinematic", "--rho",
                                              "1:20:1000000000"])
     (tmp_path / "afile").write_text("x")

@@ -127,12 +127,14 @@ def test_readme_and_docs_results_are_generated_from_the_committed_json():
 
 
 def test_benchmark_goal_rows():
-    out = {"forward": {"speedup_vs_scipy": 80.0, "ratio_vs_diffrax": 1.2},
-           "grad": {"reverse_over_forward": 3.0}}
+    out = {"forward_sampled": {"speedup_vs_scipy": 80.0, "ratio_vs_diffrax": 0.6},
+           "forward": {"speedup_vs_scipy": 0.5},
+           "grad_closed_loop": {"reverse_over_forward": 3.0}}
     g = {(r["section"], r["quantity"]): r["met"] for r in benchmarks.goals(out)}
-    assert g[("forward", "speedup_vs_scipy")] is True
-    assert g[("forward", "ratio_vs_diffrax")] is False
-    assert g[("grad", "reverse_over_forward")] is True
+    assert g[("forward_sampled", "speedup_vs_scipy")] is True
+    assert g[("forward_sampled", "ratio_vs_diffrax")] is False
+    assert g[("forward", "speedup_vs_scipy")] is False
+    assert g[("grad_closed_loop", "reverse_over_forward")] is True
     assert g[("batch", "per_traj_speedup_at_256")] is None
     assert "NO" in benchmarks.table(out)
 
@@ -233,3 +235,32 @@ def test_contact_rings_the_kinematic_haptics_only():
     assert n >= claims.RINGING and hz > 400.0, (n, hz)
     assert count("kinematic", False, "Fq", 3.9)[0] < claims.RINGING
     assert count("locked2", True, "locked_force", 5.4)[0] < claims.RINGING
+
+
+@pytest.mark.slow
+def test_sampled_benchmark_engines_integrate_the_same_held_law():
+    """experiments/bench_sampled: one_sample from each state of a trajectory reproduces the
+    trajectory's next state (the local error's test is the simulation's own step), and
+    scipy restarted at every sample with the held output, at tight tolerances, follows
+    the same trajectory (the baseline integrates the same system)."""
+    from jax.flatten_util import ravel_pytree
+
+    from experiments import bench_sampled
+    from hydrojax import compiler
+
+    ctrl, setup = bench_sampled._problem()
+    n, S = 10, 20
+    ref = compiler.jit(lambda: teleop.simulate(ctrl, setup, n * 1e-3, substeps=S).y)()
+    ks = np.arange(n)
+    starts = jax.tree_util.tree_map(lambda a: a[:-1], ref)
+    ends = bench_sampled.one_sample(ctrl, S)(setup, starts, ks)
+    assert bench_sampled.local_error(ends, ref, ks) < 1e-12
+    loop = bench_sampled.ScipyLoop(ctrl, setup)
+    scale = bench_sampled._scale(ref)
+    ys, calls = loop.run(loop.y0, 0, n, "RK45", 1e-10, 1e-10 * scale)
+    flat = np.asarray(jax.vmap(lambda X: ravel_pytree(X)[0])(ref))[1:]
+    worst = np.max(np.abs(ys - flat) / scale)
+    assert worst < 1e-6 and calls > 6 * n
+    # and with each sample restarted from the trajectory's states: the local error
+    err, _, _ = bench_sampled._local_error(loop, ref, [0], n, "RK45", 1e-10, 1e-10 * scale)
+    assert err < 1e-6
