@@ -1,6 +1,7 @@
 """Wall time of the identification fits (docs/identification.md), one process, from 30 %
 off with realistic sensor noise, beside the time to simulate the same logs; the worst
-identifiable parameter's error (goal: within 1 %). Prints a table (stderr) and one JSON object (stdout).
+identifiable parameter's error (goal: within 1 %). Prints a table (stderr) and one JSON
+object (stdout).
 
 Run: ``python experiments/bench_fit.py [--quick]`` (``--quick``: shorter logs).
 """

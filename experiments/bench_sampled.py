@@ -319,7 +319,9 @@ def forward_sampled_section(seconds=30.0, accuracy=ACCURACY, quick=False):
                                    "the reference state; time scaled to the task"},
             "speedup_vs_scipy": None if best_s is None else best_s / hj_s,
             "speedup_vs_scipy_is_lower_bound": True,
-            "compiled_with": "the setup as constants in every engine"}
+            "compiled_with": "hydrojax and diffrax: the setup as constants; scipy: the "
+                             "setup as one flat argument (one program for every point of "
+                             "a sweep; its calls cost solve_ivp's overhead far more)"}
 
 
 # --- sweep_e2e -------------------------------------------------------------------------------

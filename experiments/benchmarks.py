@@ -558,6 +558,8 @@ def _sweep_e2e(quick):
     return bench_sampled.sweep_e2e_section(30.0, **kw)
 
 
+QUICK_NOTE = ("--quick: CI-sized checks that every section runs (short runs, one round, "
+              "few tolerances); these numbers are not the goals' numbers")
 _LAST = {}  # this run's sections so far (sweep_e2e reads forward_sampled's)
 
 GOALS = [("forward_sampled", "speedup_vs_scipy", ">=", 30),
@@ -575,7 +577,8 @@ def goals(out):
     rows = []
     for sec, key, op, goal in GOALS:
         v = out.get(sec, {}).get(key)
-        met = None if v is None else (v >= goal if op == ">=" else v <= goal)
+        v = None if v is None else float(v)
+        met = None if v is None else bool(v >= goal if op == ">=" else v <= goal)
         rows.append({"section": sec, "quantity": key, "value": v, "goal": f"{op} {goal}",
                      "met": met})
     return rows
@@ -599,11 +602,19 @@ def table(out):
     return "\n".join(lines)
 
 
+def _plain(obj):
+    """NumPy and JAX scalars and arrays as JSON."""
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise TypeError(f"benchmarks: {type(obj).__name__} is not JSON")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    ap.add_argument("--quick", action="store_true", help="CI-sized runs (~3 min on 2 cores)")
+    ap.add_argument("--quick", action="store_true",
+                    help="CI-sized runs (~3.5 min on 2 cores); not the goals' numbers")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     a = ap.parse_args(argv)
@@ -613,12 +624,18 @@ def main(argv=None):
         with open(path) as f:  # a partial rerun updates its sections, keeps the others
             out = dict(json.load(f), **out)
     out["goals"] = goals(out)
+    if a.quick:
+        out["note"] = QUICK_NOTE
     os.makedirs(a.out, exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(out, f, indent=2)
+    text = json.dumps(out, indent=2, default=_plain)  # all or nothing: never a torn file
+    with open(path + ".tmp", "w") as f:
+        f.write(text)
+    os.replace(path + ".tmp", path)
     print(table(out), file=sys.stderr)
+    if a.quick:
+        print(QUICK_NOTE, file=sys.stderr)
     if a.json:
-        print(json.dumps(out))
+        print(json.dumps(out, default=_plain))
     return out
 
 

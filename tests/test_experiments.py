@@ -249,16 +249,16 @@ def test_sampled_benchmark_engines_integrate_the_same_held_law():
     from hydrojax import compiler
 
     ctrl, setup = bench_sampled._problem()
-    n, S = 10, 20
-    ref = compiler.jit(lambda: teleop.simulate(ctrl, setup, n * 1e-3, substeps=S).y)()
+    n, S = 10, 20  # 10 samples compared; each state's range taken over 200
+    ref = compiler.jit(lambda: teleop.simulate(ctrl, setup, 0.2, substeps=S).y)()
     ks = np.arange(n)
-    starts = jax.tree_util.tree_map(lambda a: a[:-1], ref)
+    starts = jax.tree_util.tree_map(lambda a: a[:n], ref)
     ends = bench_sampled.one_sample(ctrl, S)(setup, starts, ks)
     assert bench_sampled.local_error(ends, ref, ks) < 1e-12
     loop = bench_sampled.ScipyLoop(ctrl, setup)
     scale = bench_sampled._scale(ref)
     ys, calls = loop.run(loop.y0, 0, n, "RK45", 1e-10, 1e-10 * scale)
-    flat = np.asarray(jax.vmap(lambda X: ravel_pytree(X)[0])(ref))[1:]
+    flat = np.asarray(jax.vmap(lambda X: ravel_pytree(X)[0])(ref))[1:n + 1]
     worst = np.max(np.abs(ys - flat) / scale)
     assert worst < 1e-6 and calls > 6 * n
     # and with each sample restarted from the trajectory's states: the local error
