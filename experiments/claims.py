@@ -234,7 +234,7 @@ def _details(b):
                    f"one-sample error of {fs['stated_accuracy']:g} of each state's range "
                    f"(reached with {fs['substeps']} RK4 sub-steps, "
                    f"{fs['hydrojax_local_error']:.1e}): hydrojax {fs['hydrojax_s']:.3g} s, "
-                   f"diffrax {fs['diffrax_s']:.3g} s (ratio per round "
+                   f"diffrax {fs['diffrax_s']:.3g} s (ratio in three alternating runs: "
                    + ", ".join(f"{r:.2f}" for r in fs["ratio_vs_diffrax_per_round"])
                    + f"), scipy restarted each sample: {sp}; scipy timed on "
                    f"{len(t['windows_start_sample'])} windows of {t['window_samples']} "
@@ -252,7 +252,7 @@ def _details(b):
     if "reverse_s" in gc:
         out.append(f"grad_closed_loop: {gc['seconds']:g} s, {gc['controller']}, "
                    f"{gc['parameters']} plant parameters, {gc['reverse_mode']}: forward "
-                   f"{gc['forward_s']:.3g} s, gradient {gc['reverse_s']:.3g} s (per round "
+                   f"{gc['forward_s']:.3g} s, gradient {gc['reverse_s']:.3g} s (alternating runs: "
                    + ", ".join(f"{r:.2f}" for r in gc["reverse_over_forward_per_round"])
                    + f"×), XLA buffers {gc['peak_mem_gib']:.2g} GiB "
                    f"(commit {gc.get('commit')}).")
