@@ -242,6 +242,14 @@ def _meta(text, path):
     return meta
 
 
+def _is_text(head):
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError:  # also a multi-byte character cut at the end of ``head``
+        return False
+    return all(c.isprintable() or c.isspace() for c in text)
+
+
 def read(path, required=()):
     """Read and validate a CSV or NPZ log (module docstring); returns a ``Log`` in SI."""
     ext = os.path.splitext(path)[1].lower()
@@ -255,6 +263,14 @@ def read(path, required=()):
         raise LogError(f"log: path {path!r}: empty file")
     meta: Any = {}
     if ext == ".npz":
+        with open(path, "rb") as f:
+            head = f.read(64)
+        if not head.startswith(b"PK"):  # np.load would read a .npy, or call text "pickled"
+            kind = ("a single .npy array" if head.startswith(b"\x93NUMPY") else
+                    "text" if _is_text(head) else "binary, not a zip archive")
+            raise LogError(f"log: path {path!r}: not an .npz archive (it is {kind}; an .npz "
+                           f"is numpy's zip of named columns, a CSV log needs the .csv "
+                           f"extension)")
         try:
             with np.load(path, allow_pickle=False) as z:
                 cols = {k: z[k] for k in z.files if k != "__meta__"}

@@ -77,7 +77,9 @@ def _bad_npz_files(tmp_path):
     corrupt = bytearray(raw)
     corrupt[len(raw) // 3] ^= 0xFF
     (tmp_path / "corrupt.npz").write_bytes(bytes(corrupt))
-    return ["truncated.npz", "empty.npz", "text.npz", "corrupt.npz"]
+    np.save(tmp_path / "array.npy", np.zeros(3))
+    (tmp_path / "array.npy").rename(tmp_path / "array.npz")
+    return ["truncated.npz", "empty.npz", "text.npz", "corrupt.npz", "array.npz"]
 
 
 def _one_line_error(capsys, argv):
@@ -95,6 +97,10 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
         err = _one_line_error(capsys, ["fit", "--log", str(tmp_path / name), "--params",
                                        "valve"])
         assert name in err
+    assert "it is text" in _one_line_error(capsys, ["fit", "--log", str(tmp_path / "text.npz"),
+                                                    "--params", "valve"])
+    assert "single .npy array" in _one_line_error(
+        capsys, ["fit", "--log", str(tmp_path / "array.npz"), "--params", "valve"])
     sim = ["simulate", "--controller", "kinematic"]
     assert "--out" in _one_line_error(capsys, sim + ["--out", str(tmp_path / "no/dir/r.npz")])
     for bad in ("inf", "nan", "-1", "0", "abc"):
