@@ -55,8 +55,9 @@ only), the batched sections 50 ms of the kinematic controller (its loop compiles
 several times faster than the locked 2nd-order one's) in the array layout (the SoA
 program's trace and compile alone take ~30 s), at batch 256 only (devices: 64,
 in this process, which asks for two CPU devices before JAX starts; one short round of the
-machine's ceiling), the poses fit, the flops count read off the batch program. Its JSON
-says which controller and layout each section timed. Quote ratios, not times: the
+machine's ceiling), the poses fit, the flops count read off the batch program; its
+sections run in two worker processes (``--jobs``, ``QUICK_GROUPS``). Its JSON says which
+controller and layout each section timed. Quote ratios, not times: the
 machines are shared (docs/results.md, "--quick").
 """
 
@@ -609,17 +610,69 @@ def _plain(obj):
     raise TypeError(f"benchmarks: {type(obj).__name__} is not JSON")
 
 
+# ``--quick --jobs 2``: sections that share a process's programs or results stay together
+# (sweep_e2e reads forward_sampled's method; flops reads the batch program), the groups
+# balanced by their quick run times on 2 cores (docs/results.md, "--quick")
+QUICK_GROUPS = (("grad_closed_loop", "devices", "cold_start", "fit"),
+                ("forward_sampled", "sweep_e2e", "forward", "batch", "flops", "grad"))
+
+
+def run_jobs(sections, quick, jobs, folder):
+    """``run`` split over ``jobs`` worker processes (``python -m experiments.benchmarks
+    --only GROUP``), merged: for ``--quick``, whose sections are each mostly one core's
+    compilation. Each worker writes its JSON under ``folder``; a worker that fails loses
+    only its own sections (each then says so)."""
+    groups = [[n for n in g if n in sections] for g in QUICK_GROUPS]
+    groups += [[n for n in sections if not any(n in g for g in QUICK_GROUPS)]]
+    groups = [g for g in groups if g]
+    while len(groups) > jobs:  # fewer workers: join the two smallest groups
+        groups.sort(key=len)
+        groups = [groups[0] + groups[1]] + groups[2:]
+    procs = []
+    for i, g in enumerate(groups):
+        d = os.path.join(folder, f"job{i}")
+        cmd = [sys.executable, "-m", "experiments.benchmarks", "--jobs", "1", "--out", d,
+               "--only", *g] + (["--quick"] if quick else [])
+        procs.append((g, d, subprocess.Popen(cmd, cwd=os.path.dirname(os.path.dirname(
+            os.path.abspath(__file__))), stdout=subprocess.DEVNULL)))
+    out = {}
+    for g, d, p in procs:
+        p.wait()
+        name = "benchmarks_quick.json" if quick else "benchmarks.json"
+        try:
+            with open(os.path.join(d, name)) as f:
+                part = json.load(f)
+        except (OSError, ValueError) as e:
+            part = {n: {"error": f"worker exited {p.returncode}: {e!r}"} for n in g}
+        if "devices" in g or not out:
+            out.update({k: part[k] for k in ("quick", "jax", "reading", "jax_devices")
+                        if k in part})
+        out.update({n: part.get(n, {"error": f"worker exited {p.returncode}"}) for n in g})
+    out["jobs"] = [g for g, _, _ in procs]
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m experiments.benchmarks",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     ap.add_argument("--quick", action="store_true",
-                    help="CI-sized runs (~3.5 min on 2 cores); not the goals' numbers")
+                    help="CI-sized runs, two sections at a time; not the goals' numbers")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
+    ap.add_argument("--jobs", type=int, choices=(1, 2), default=None,
+                    help="worker processes (default 2 with --quick, else 1: full runs are "
+                         "timings, and two at once would share the cores)")
     a = ap.parse_args(argv)
     path = os.path.join(a.out, "benchmarks_quick.json" if a.quick else "benchmarks.json")
-    out = run(a.only, a.quick)
+    jobs = a.jobs or (2 if a.quick else 1)
+    if jobs > 1 and len(a.only) > 1:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as d:
+            out = run_jobs(a.only, a.quick, jobs, d)
+    else:
+        out = run(a.only, a.quick)
     if set(a.only) != set(SECTIONS) and os.path.exists(path):
         with open(path) as f:  # a partial rerun updates its sections, keeps the others
             out = dict(json.load(f), **out)

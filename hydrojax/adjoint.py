@@ -15,14 +15,16 @@ forward; the tests compare it with the scan's gradient to 1e-10), computed in a 
    b. the field's Jacobians ``J_i = df/dz`` at all those points at once, one ``jacfwd``
       per leaf of the state (JAX's symbolic zeros keep a leaf's tangents out of the parts
       of the field that do not read it: a valve's spool position never enters the
-      backhoe's inertia), and from them each sub-step's Jacobian ``A = dy'/dy`` by RK4's
-      tableau (``dk_i = J_i dz_i``, three batched 10 x 10 products);
-   c. the adjoint recursion ``lambda <- A^T (lambda + dL/dy_k)``, the only sequential part:
-      a chain of small mat-vecs;
-   d. the stages' cotangents ``mu_i = dL/dk_i`` from ``lambda`` and the ``J_i`` (the reverse
-      of the tableau), then the cotangents of the parameters and inputs,
-      ``sum_i (df/d(args, u))^T mu_i``, one ``vjp`` of the field per stage point, all the
-      chunk's points at once, summed.
+      backhoe's inertia);
+   c. the adjoint recursion, sub-step by sub-step backwards, the only sequential part: the
+      stages' cotangents ``mu_i = dL/dk_i`` from the end state's cotangent ``lambda`` (the
+      reverse of RK4's tableau, ``_stage_cotangents``), then ``lambda <- lambda +
+      sum_i J_i^T mu_i`` (``_substep_adjoint``), a chain of small mat-vecs. That is
+      ``A^T lambda`` for the sub-step's Jacobian ``A = dy'/dy``, which is never formed:
+      building every sub-step's N x N ``A`` from the ``J_i`` (three batched N x N
+      products, N = 32 for the closed loop) took about a quarter of the backward pass;
+   d. the cotangents of the parameters and inputs, ``sum_i (df/d(args, u))^T mu_i``, one
+      ``vjp`` of the field per stage point, all the chunk's points at once, summed.
 
 Why. XLA CPU executes a small model's field as many tiny kernels whose cost is their
 launch, not their arithmetic. JAX's transpose of the scan runs the adjoint of every
@@ -179,7 +181,6 @@ def _bwd(field, cfg, control, res, ct_ys):
     ks = jnp.arange(n)
     cts = jnp.concatenate([ctf, jnp.zeros((pad, N), ctf.dtype)]) if pad else ctf
     xs = (chunked(starts), [chunked(x) for x in u_leaves], cts.reshape(nc, C, N), chunked(ks))
-    eye = jnp.eye(N, dtype=ysf.dtype)
 
     def held(yf, ul, k, af):  # the sample's held input: the controller's output, flat
         u, _ = control(k, cfg.t0 + k * dt, unravel(yf), inputs_of(ul), None, args_of(af))
@@ -212,22 +213,15 @@ def _bwd(field, cfg, control, res, ct_ys):
             (M,) + x.shape[1:]) for x in uc]
         Tf, Zf = T.reshape(M), Z.reshape(M, N)
         J = jax.vmap(jacobian)(Zf, U4, Tf).reshape(C * S, 4, N, N)
-        # the sub-step's Jacobian from the stages' (rk4_stages): dk_i/dy = K_i,
-        # K_{i+1} = J_{i+1} (I + a_i h K_i)
-        K = [J[:, 0]]
-        for i, a in enumerate(rk4.RK4_A):
-            K.append(J[:, i + 1] + (a * h) * J[:, i + 1] @ K[-1])
-        A = eye + h * sum(b * Ki for b, Ki in zip(rk4.RK4_B, K))
         if control is None:
             ct_sub = jnp.zeros((C, S, N), ctc.dtype).at[:, -1].set(ctc).reshape(C * S, N)
 
-            def back(l, a_c):
-                Ak, ck = a_c
-                l = l + ck  # lambda at the end of this sub-step
-                return Ak.T @ l, l
+            def back(l, j_c):
+                Jk, ck = j_c
+                return _substep_adjoint(l + ck, Jk, h)
 
-            lam, lam_end = jax.lax.scan(back, lam, (A, ct_sub), reverse=True)
-            mu = _stage_cotangents(lam_end, J, h).reshape(M, N)
+            lam, mu = jax.lax.scan(back, lam, (J, ct_sub), reverse=True)
+            mu = mu.reshape(M, N)
         else:
             # the held input reads the sample's start state: after each sample's sub-steps,
             # lambda gains G^T (df/du)^T mu, so the recursion runs sample by sample
@@ -236,19 +230,15 @@ def _bwd(field, cfg, control, res, ct_ys):
             B = B.reshape(C, S, 4, N, -1)
 
             def back_sample(l, x):
-                Ak, Jk, Bk, Gk, ck = x
+                Jk, Bk, Gk, ck = x
 
-                def sub(ll, a_):
-                    return a_.T @ ll, ll
-
-                l, lam_end = jax.lax.scan(sub, l + ck, Ak, reverse=True)
-                mu_k = _stage_cotangents(lam_end, Jk, h)  # (S, 4, N)
+                l, mu_k = jax.lax.scan(lambda ll, Js: _substep_adjoint(ll, Js, h), l + ck, Jk,
+                                       reverse=True)  # mu_k: (S, 4, N)
                 ct_u = jnp.einsum("sinu,sin->u", Bk, mu_k)
                 return l + Gk.T @ ct_u, (mu_k, ct_u)
 
             lam, (mu, ct_u) = jax.lax.scan(
-                back_sample, lam, (A.reshape(C, S, N, N), J.reshape(C, S, 4, N, N), B, G,
-                                   ctc), reverse=True)
+                back_sample, lam, (J.reshape(C, S, 4, N, N), B, G, ctc), reverse=True)
             mu = mu.reshape(M, N)
 
         def vjp_au(z, ul, t, m):  # (d field / d(args, u))^T mu at one stage point
@@ -278,6 +268,15 @@ def _bwd(field, cfg, control, res, ct_ys):
     gu = [d.reshape((nc * C,) + d.shape[2:])[:n] for d in gu]
     return (unravel(lam0), _cotangent(a_leaves, a_def, ai, g_args),
             _cotangent(u_leaves, u_def, ui, gu))
+
+
+def _substep_adjoint(lam_end, J, h):
+    """One RK4 sub-step backwards: from the cotangent ``lam_end`` (N,) of its end state and
+    its stage Jacobians ``J`` (4, N, N), the cotangent of its start state,
+    ``lambda = lam_end + sum_i J_i^T mu_i`` (= A^T lam_end for the sub-step's Jacobian A,
+    which is never formed), and the stages' cotangents ``mu`` (4, N)."""
+    mu = _stage_cotangents(lam_end, J, h)
+    return lam_end + jnp.einsum("inj,in->j", J, mu), mu
 
 
 def _stage_cotangents(lam_end, J, h):
