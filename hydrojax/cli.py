@@ -2,14 +2,20 @@
 ``--json`` prints exactly one JSON object on stdout; progress and logs go to stderr."""
 
 import argparse
+import importlib
 import json
 import math
 import os
 import sys
+import threading
 import time
 
 from hydrojax import cli_checks as checks
 from hydrojax.integrate import SAMPLE_DT, SUBSTEPS
+
+# the demo's locked2 loop at 3 sub-steps per sample: one-sample error 3.5e-7 and 12 s error
+# 8.6e-7 of each state's range at rho = 18, against 2e-8 at the library's 10 (docs/results.md)
+DEMO_SUBSTEPS = 3
 
 
 def _log(args, msg):
@@ -171,23 +177,39 @@ def cmd_simulate(args):
     return 0 if summary["finite"] else 1
 
 
+def _preload_plotting():
+    """Import matplotlib (~0.8 s) in a thread while the simulation, which releases the GIL,
+    runs; an import error is left for the plotting call to raise."""
+    for name in ("hydrojax.plots", "matplotlib.backends.backend_agg"):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            return
+
+
 def cmd_demo(args):
-    from hydrojax import plots, teleop
+    from hydrojax import teleop
 
     os.makedirs(args.out, exist_ok=True)
     _log(args, "hydrojax demo: digging task, 2nd-order locked-system controller "
                "(perfect model), alpha = 5 in/rad, rho = 12 and 18 ...")
     t0 = time.perf_counter()
+    plotting = threading.Thread(target=_preload_plotting, daemon=True)
+    plotting.start()
     _, runs = _run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration,
-                          rig=args.rig, log=lambda m: _log(args, "  " + m))
+                          rig=args.rig, log=lambda m: _log(args, "  " + m),
+                          substeps=args.substeps)
+    plotting.join()
+    from hydrojax import plots
+
     rows, figs_in = [], []
     for rho, traj, sig, met, setup in runs:
         rows.append({"rho": rho, **teleop.summary(traj, metrics_=met)})
         figs_in.append((rho, traj, sig, setup))
     figs = plots.digging_figures(figs_in, args.out)
     summary = {"scenario": "digging", "controller": "locked2", "model": "perfect",
-               "law": "sampled", "rig": args.rig, "alpha_in_per_rad": 5.0, "runs": rows,
-               "figures": figs,
+               "law": "sampled", "substeps": args.substeps, "rig": args.rig,
+               "alpha_in_per_rad": 5.0, "runs": rows, "figures": figs,
                "finite": all(r["finite"] for r in rows), "wall_s": time.perf_counter() - t0}
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(_finite_json(summary), f, indent=2)
@@ -452,6 +474,10 @@ def build_parser():
     d.add_argument("--duration", type=checks.seconds, default=12.0, help="simulated seconds")
     d.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
                    help="sensors and valve: ideal (default) or the rig's")
+    d.add_argument("--substeps", type=checks.count(1), default=DEMO_SUBSTEPS,
+                   help="RK4 sub-steps per 1 ms sample (default %(default)s: the locked2 "
+                        "loop's one-sample error is 3.5e-7 of each state's range at 3, 2e-8 "
+                        "at 10; docs/results.md, cold_start)")
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("simulate", parents=[common], help="simulate the teleoperator")

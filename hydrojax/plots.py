@@ -11,6 +11,14 @@ def _subplots(*args, figsize, **kw):
     fig = Figure(figsize=figsize)
     return fig, fig.subplots(*args, **kw)
 
+
+def _margins(fig, bottom_in=0.55, top_in=0.45, **kw):
+    """Fixed margins (the x label below, the title above, in inches): ``tight_layout``
+    would draw the figure once more to measure them, ~0.3 s of the demo's figures."""
+    height = fig.get_figheight()
+    fig.subplots_adjust(bottom=bottom_in / height, top=1 - top_in / height, **kw)
+
+
 LINKS = ("stick", "bucket")
 
 
@@ -47,7 +55,7 @@ def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png
     for a in ax[-1]:
         a.set_xlabel("time (s)")
     fig.suptitle(f"Displacements during digging (cf. Fig. {figs[0]})")
-    fig.tight_layout()
+    _margins(fig, left=0.08, right=0.99, wspace=0.3, hspace=0.12)
     p = os.path.join(out_dir, names[0])
     fig.savefig(p, dpi=110)
     paths.append(p)
@@ -66,7 +74,7 @@ def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png
         ax[r, 0].legend(fontsize=7)
     ax[-1, 0].set_xlabel("time (s)")
     fig.suptitle(f"{title} during digging (cf. Fig. {figs[1]})")
-    fig.tight_layout()
+    _margins(fig, left=0.13, right=0.98, hspace=0.15)
     p = os.path.join(out_dir, names[1])
     fig.savefig(p, dpi=110)
     paths.append(p)

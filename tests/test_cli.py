@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hydrojax.cli import main
+from hydrojax.cli import DEMO_SUBSTEPS, main
 
 
 def test_demo_json_and_files(tmp_path, capsys):
@@ -19,7 +19,38 @@ def test_demo_json_and_files(tmp_path, capsys):
         assert r["steps"] == 1000 and max(r["max_abs_coordination_error_in"]) < 0.5
     for name in ("displacements.png", "locked_force.png"):
         assert (tmp_path / name).stat().st_size > 10_000
-    assert json.loads((tmp_path / "summary.json").read_text())["finite"] is True
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["finite"] is True and summary["substeps"] == DEMO_SUBSTEPS
+
+
+@pytest.mark.slow
+def test_demo_substeps_reach_the_sampled_benchmarks_accuracy():
+    """The demo's sub-steps (fewer than the library's default) keep its locked2 loop within
+    forward_sampled's stated accuracy of a 40 sub-step reference, one sample at a time and
+    over the run, at the demo's larger rho."""
+    import dataclasses
+
+    import jax
+
+    from experiments import bench_sampled
+    from experiments.benchmarks import rel_error
+    from hydrojax import compiler, teleop
+    from hydrojax.params import INCH
+
+    ctrl = teleop.Controller(kind="locked2", model="perfect")
+    base = teleop.make_setup(ctrl, alpha=5.0 * INCH)
+    setup = base._replace(gains=dataclasses.replace(base.gains, rho=18.0))
+
+    def sim(S):
+        return compiler.jit(lambda s: teleop.simulate(ctrl, s, 1.0, substeps=S).y)(setup)
+
+    ref = sim(40)
+    ks = np.arange(1000)
+    starts = jax.tree_util.tree_map(lambda a: a[:-1], ref)
+    local = bench_sampled.local_error(
+        bench_sampled.one_sample(ctrl, DEMO_SUBSTEPS)(setup, starts, ks), ref, ks)
+    assert local < bench_sampled.ACCURACY / 10
+    assert rel_error(sim(DEMO_SUBSTEPS), ref) < bench_sampled.ACCURACY
 
 
 def test_simulate_json_contract(tmp_path, capsys):
