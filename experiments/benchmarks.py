@@ -76,12 +76,14 @@ from jax.flatten_util import ravel_pytree
 import hydrojax as hj
 from experiments import bench_fit, bench_sampled, bench_sweep
 from experiments._common import OUT, alternating, best_of, log
-from hydrojax import compiler, integrate, slave_demo, teleop
+from hydrojax import adaptive, compiler, integrate, slave_demo, teleop
 
 SECTIONS = ("forward_sampled", "forward", "sweep_e2e", "grad_closed_loop", "batch", "devices",
             "fit", "cold_start", "grad", "flops")
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 QUICK_RTOLS = (1e-7,)  # --quick: one try per scipy method, no pilot run
+AD_RTOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9)  # hydrojax's adaptive step, loose to tight
+QUICK_AD_RTOLS = (1e-6,)
 
 
 # --- forward ---------------------------------------------------------------------------------
@@ -251,25 +253,47 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
         hj_err = rel_error(run(setup), ref)
         if hj_err <= accuracy:
             break
+    # hydrojax's adaptive step (teleop.simulate(method="adaptive"), the library's atol):
+    # the loosest rtol reaching the accuracy, from loose to tight, one compile (rtol traced);
+    # its step count from one more program (not in quick mode)
+    ad = compiler.jit(lambda r: teleop.simulate(ctrl, setup, seconds, method="adaptive",
+                                                rtol=r).y)
+    ad_tried = []
+    for rtol in QUICK_AD_RTOLS if quick else AD_RTOLS:
+        ad_tried.append({"rtol": rtol, "rel_error": rel_error(ad(rtol), ref)})
+        if ad_tried[-1]["rel_error"] <= accuracy:
+            break
+    ad_rtol = ad_tried[-1]["rtol"]
+    ad_ok = ad_tried[-1]["rel_error"] <= accuracy
+    steps = None if quick else int(compiler.jit(lambda r: adaptive.sample_states(
+        lambda t, X, u, s: teleop.field(t, X, u, (ctrl, s)), teleop.initial_state(setup),
+        setup, int(round(seconds / integrate.SAMPLE_DT)), integrate.SAMPLE_DT,
+        rtol=r)[1])(ad_rtol))
     # Every engine compiles the setup as constants, as a user running one simulation would
     # (diffrax's and scipy's right-hand sides close over it): XLA then folds every
     # parameter-only expression. ``hydrojax_traced_s``: the setup as a traced pytree, as
     # sweeps and fits run it (measured ~1.5x slower for this loop).
     if quick:
-        hj_traced_s, hj_s = None, best_of(run, setup)
+        hj_traced_s = None
     else:
         hj_traced_s = best_of(run, setup)
-        hj_s = best_of(sim_constants(S), setup)
-    traced = "not timed" if hj_traced_s is None else f"{hj_traced_s:.3f} s"
-    log(f"forward: hydrojax {hj_s:.3f} s (setup traced: {traced}), rel error "
-        f"{hj_err:.2e}; diffrax ...")
+        run = sim_constants(S)
+    log(f"forward: hydrojax RK4 at {S} sub-steps (setup traced: "
+        + ("not timed" if hj_traced_s is None else f"{hj_traced_s:.3f} s")
+        + f"), rel error {hj_err:.2e}; adaptive at rtol {ad_rtol:g}, "
+          f"rel error {ad_tried[-1]['rel_error']:.2e}, steps {steps}; diffrax ...")
+    progs = {"hydrojax_rk4": lambda: run(setup), "hydrojax_adaptive": lambda: ad(ad_rtol)}
     try:
         dfx_run = _diffrax_fn(ctrl, setup, seconds, S)
         X0 = teleop.initial_state(setup)
-        dfx_s = best_of(dfx_run, X0)
         dfx_err = rel_error(dfx_run(X0), ref)
+        progs["diffrax"] = lambda: dfx_run(X0)
     except ImportError:
-        dfx_s = dfx_err = None
+        dfx_err = None
+    rounds = alternating(progs, rounds=1 if quick else 3)
+    hj_rk4_s, ad_s = min(rounds["hydrojax_rk4"]), min(rounds["hydrojax_adaptive"])
+    dfx_s = min(rounds["diffrax"]) if "diffrax" in rounds else None
+    hj_s, hj_method = (ad_s, "adaptive") if ad_ok and ad_s < hj_rk4_s else (hj_rk4_s, "rk4")
     target = {"ref": ref, "rel_error": max(hj_err, accuracy)}
     log(f"forward: scipy solve_ivp (RK45, LSODA, Radau), {seconds:g} s")
     if quick:
@@ -286,7 +310,16 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
             "controller": "kinematic (continuous-time closed loop)",
             "accuracy": "max |y - y_ref| / range(y_ref) over samples and physical states",
             "reference": f"hydrojax RK4, {R} sub-steps", "reference_check": ref_check,
-            "hydrojax_s": hj_s, "hydrojax_traced_s": hj_traced_s, "hydrojax_rel_error": hj_err,
+            "hydrojax_s": hj_s, "hydrojax_method": hj_method,
+            "hydrojax_rk4_s": hj_rk4_s, "hydrojax_traced_s": hj_traced_s,
+            "hydrojax_rel_error": hj_err,
+            "adaptive": {"how": "teleop.simulate(method='adaptive'): diffrax Tsit5, PI "
+                                "step control, atol the library's "
+                                f"{adaptive.ATOL:g}; the loosest rtol reaching the accuracy",
+                         "rtol": ad_rtol, "reached_accuracy": ad_ok, "s": ad_s,
+                         "rel_error": ad_tried[-1]["rel_error"], "steps": steps,
+                         "tried": ad_tried},
+            "rounds_s": rounds,
             "compiled_with": "the setup as constants in every engine (hydrojax_traced_s: as "
                              "a traced pytree)",
             "diffrax_s": dfx_s, "diffrax_rel_error": dfx_err,
@@ -296,7 +329,8 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
             "speedup_vs_scipy": None if best is None else best / hj_s,
             "speedup_vs_scipy_is_lower_bound": not all(r["reached_accuracy"]
                                                        for r in sp.values()),
-            "ratio_vs_diffrax": None if dfx_s is None else hj_s / dfx_s}
+            "ratio_vs_diffrax": None if dfx_s is None else hj_rk4_s / dfx_s,
+            "ratio_vs_diffrax_is": "hydrojax's RK4 over diffrax's, the same scheme and steps"}
 
 
 # --- grad --------------------------------------------------------------------------------------

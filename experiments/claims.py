@@ -268,17 +268,22 @@ def _details(b):
                        for k, v in f["scipy"].items())
         calls = {k: v["tried"][-1]["rhs_calls"] for k, v in f["scipy"].items()}
         rk4 = 4 * f["substeps"] * f["seconds"] * f["samples_hz"]
+        ad = f.get("adaptive")
+        hj = (f"hydrojax RK4 {f.get('hydrojax_rk4_s', f['hydrojax_s']):.3g} s"
+              + (f" ({f['hydrojax_traced_s']:.3g} s with the setup traced, as sweeps and "
+                 "fits run it)" if f.get("hydrojax_traced_s") else ""))
+        if ad:
+            hj += (f", hydrojax adaptive (`method='adaptive'`, rtol {ad['rtol']:g}, error "
+                   f"{ad['rel_error']:.1e}, {ad['steps']} steps) {ad['s']:.3g} s")
         out.append(f"forward: {f['seconds']:g} s of the closed loop at a stated accuracy of "
-                   f"{f['stated_accuracy']:g} (reached with {f['substeps']} RK4 sub-steps per "
-                   f"sample, error {f['hydrojax_rel_error']:.1e}): hydrojax "
-                   f"{f['hydrojax_s']:.3g} s"
-                   + (f" ({f['hydrojax_traced_s']:.3g} s with the setup traced, as sweeps "
-                      "and fits run it)" if "hydrojax_traced_s" in f else "")
+                   f"{f['stated_accuracy']:g} (RK4 reaches it with {f['substeps']} sub-steps "
+                   f"per sample, error {f['hydrojax_rel_error']:.1e}): {hj}"
                    + f", diffrax {_g(f['diffrax_s'])} s, scipy: {sp}"
                    + ("; every engine compiled with the setup as constants. "
                       if "hydrojax_traced_s" in f else ". ")
-                   + f"Field evaluations: hydrojax {rk4:.0f}, scipy "
-                   + ", ".join(f"{k} {n}" for k, n in calls.items()) + ".")
+                   + f"Field evaluations: hydrojax RK4 {rk4:.0f}"
+                   + (f", adaptive {6 * ad['steps']}" if ad and ad.get("steps") else "")
+                   + ", scipy " + ", ".join(f"{k} {n}" for k, n in calls.items()) + ".")
     g = b.get("grad", {})
     if "reverse_s" in g:
         scan = g.get("reverse_scan_s")

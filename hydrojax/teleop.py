@@ -35,7 +35,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hydrojax import adjoint, environment, integrate, linalg, rk4, runtime, smooth, soa
+from hydrojax import adaptive, adjoint, environment, integrate, linalg, rk4, runtime, smooth, soa
 from hydrojax import rig as rig_
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, slave, valve
@@ -444,7 +444,8 @@ def check_layout(layout, where="teleop.simulate"):
 
 def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integrate.SAMPLE_DT,
              substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), fd_tau=0.0, t0=0.0,
-             checkpoint=True, layout="array"):
+             checkpoint=True, layout="array", method="rk4", rtol=adaptive.RTOL,
+             atol=adaptive.ATOL, max_steps=adaptive.MAX_STEPS):
     """Simulate the closed loop for ``duration`` s; returns an ``integrate.Trajectory`` of
     ``TeleopState`` at the sample rate (jit this function with ``controller`` static).
     ``checkpoint``: as ``integrate.simulate`` (True: samples and RK4 steps; "substep";
@@ -454,9 +455,19 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     the same result to rounding; sweeps use it) — ``"array"`` is faster for one run. The
     array layout runs each RK4 step's stages as a loop (``integrate.rk4_step(stage_loop=
     True)``, the same arithmetic: ~1.5x faster alone); the SoA layout inlines them (faster
-    batched)."""
+    batched).
+
+    ``method``: ``"rk4"`` (``substeps`` fixed RK4 steps per sample) or, for the
+    continuous-time law only, ``"adaptive"``: an error-controlled step (``hydrojax.adaptive``,
+    diffrax's Tsit5 within ``rtol``/``atol`` per state component, at most ``max_steps``
+    steps), ~10x faster than RK4 at the 16 sub-steps the continuous loop needs for 1e-4
+    of each state's range (docs/results.md, "forward"); ``substeps`` and ``checkpoint`` are
+    then unused (reverse mode runs through diffrax's checkpointed adjoint)."""
     runtime.require_x64("hydrojax.teleop.simulate")
     check_layout(layout)
+    if method not in ("rk4", "adaptive"):
+        raise ValueError(f"teleop.simulate: method: expected 'rk4' or 'adaptive', got "
+                         f"{method!r}")
     integrate.check_step(dt, substeps, "teleop.simulate")
     ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate", adjoint=True)
     if not duration > 0:
@@ -468,7 +479,17 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     def plant(t, X, u, s):  # the controller is static, the setup traced
         return field(t, X, u, (controller, s))
 
-    if checkpoint == "adjoint":
+    if method == "adaptive":
+        if not controller.continuous:
+            raise ValueError("teleop.simulate: method='adaptive' integrates the continuous-"
+                             "time law (Controller(sampled=False)); a sampled law holds its "
+                             "output over each sample, so it runs method='rk4'")
+        if layout != "array" or checkpoint == "adjoint":
+            raise ValueError("teleop.simulate: method='adaptive' runs the array layout, "
+                             "differentiated through diffrax (not checkpoint='adjoint')")
+        adaptive.check_tolerances(rtol, atol, max_steps, "teleop.simulate")
+        ys = adaptive.sample_states(plant, X0, setup, n, dt, t0, rtol, atol, max_steps)[0]
+    elif checkpoint == "adjoint":
         if controller.continuous or controller.derivative == "fd":
             raise ValueError("teleop.simulate: checkpoint='adjoint' needs the sampled law "
                              "with exact derivatives (sampled=True, derivative='exact')")

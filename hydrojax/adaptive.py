@@ -1,0 +1,68 @@
+"""Adaptive-step integration of a continuous-time field, logged at the sample rate, by
+diffrax: Tsitouras' 5(4) Runge-Kutta pair (``diffrax.Tsit5``) with a PI step-size
+controller (``diffrax.PIDController``), the states read off its dense output at each
+sample instant (``diffrax.SaveAt(ts=...)``).
+
+Why. The continuous-time closed loop (``teleop.Controller(sampled=False)``) is not stiff:
+its fastest mode is ~2000 s⁻¹ at the digging pose (|λ|h = 0.2 at the default 10 RK4
+sub-steps of 100 µs). What makes a fixed step expensive there is a few short, sharp
+transitions (the spool crossing the 1 mV smoothing band of sgn(xv), links sticking inside
+the friction's smoothing width): to keep them within 1e-4 of each state's range the fixed
+RK4 needs 16 sub-steps of every 1 ms sample. An error-controlled step spends its steps
+there and takes steps of several ms elsewhere: 0.4 steps per sample on the 30 s digging
+task (docs/results.md, "forward"). A sampled-data law holds its output over each sample,
+so it has a discontinuity at every sample instant and gains nothing from an adaptive
+step: ``rk4.sample_loop`` remains the integrator for those.
+
+Tolerances. Each step keeps the local error estimate of every state component ``i`` below
+``atol + rtol |y_i|`` (diffrax's RMS norm of the ratio). The states are integrated as one
+flat vector (``jax.flatten_util.ravel_pytree``: one array for the solver's own arithmetic,
+~2x faster than the pytree of small leaves).
+
+Failure. A run that needs more than ``max_steps`` steps, or whose step size collapses, is
+returned as NaN (``Trajectory.finite`` is then False, and ``integrate.check_finite`` says
+so) instead of raising inside a jitted or vmapped caller.
+
+Differentiable in reverse mode through diffrax's checkpointed adjoint
+(``RecursiveCheckpointAdjoint``), jittable and vmappable (the tolerances may be traced).
+"""
+
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+
+RTOL = 1e-6  # default relative tolerance: 1.8e-5 of each state's range on the digging task
+ATOL = 1e-9  # default absolute tolerance (SI units: m, m/s, Pa, rad, ...)
+MAX_STEPS = 1_000_000
+
+
+def check_tolerances(rtol, atol, max_steps, where="simulate"):
+    for name, v in (("rtol", rtol), ("atol", atol)):
+        if isinstance(v, (int, float)) and not (0 < v < 1):
+            raise ValueError(f"{where}: {name}: expected a number in (0, 1), got {v!r}")
+    if not (isinstance(max_steps, int) and max_steps >= 1):
+        raise ValueError(f"{where}: max_steps: expected an integer >= 1, got {max_steps!r}")
+
+
+def sample_states(field, y0, args, n, dt, t0=0.0, rtol=RTOL, atol=ATOL,
+                  max_steps=MAX_STEPS):
+    """The states at ``t0 + k dt``, k = 1 ... n, of ``dy/dt = field(t, y, None, args)`` from
+    ``y0`` (a pytree; the result has the same structure, each leaf with a leading axis n),
+    and the number of accepted and rejected steps taken."""
+    import diffrax  # imported here: importing hydrojax stays free of diffrax's import cost
+
+    y0f, unravel = ravel_pytree(y0)
+
+    def rhs(t, y, a):
+        return ravel_pytree(field(t, unravel(y), None, a))[0]
+
+    t1 = t0 + n * dt
+    ts = t0 + dt * jnp.arange(1, n + 1)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs), diffrax.Tsit5(), t0, t1, dt0=None, y0=y0f, args=args,
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol), max_steps=max_steps,
+        throw=False)
+    ok = sol.result == diffrax.RESULTS.successful
+    ys = jnp.where(ok, sol.ys, jnp.nan)  # unreached samples are inf already; all of it NaN
+    return jax.vmap(unravel)(ys), sol.stats["num_steps"]

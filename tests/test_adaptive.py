@@ -1,0 +1,70 @@
+"""hydrojax.adaptive through teleop.simulate(method="adaptive"): the continuous-time loop
+against a tight fixed-step reference, its error shrinking with the tolerance, failures
+reported as non-finite, and the refusals."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from hydrojax import compiler, integrate, teleop
+
+CTRL = teleop.Controller(kind="kinematic", sampled=False)
+T = 0.3  # s: the start of the digging task, where the spool crosses its smoothing band
+
+
+def _rel_error(Y, ref):
+    """max over samples and physical state components of |Y - ref| / range(ref)."""
+    worst = 0.0
+    for a, b in zip(jax.tree_util.tree_leaves((Y.q, Y.qd, Y.slave, Y.fly)),
+                    jax.tree_util.tree_leaves((ref.q, ref.qd, ref.slave, ref.fly))):
+        a, b = a.reshape(len(a), -1), b.reshape(len(b), -1)
+        scale = jnp.maximum(jnp.ptp(b, axis=0), 1e-6 * jnp.max(jnp.abs(b), axis=0) + 1e-300)
+        worst = max(worst, float(jnp.max(jnp.abs(a - b) / scale)))
+    return worst
+
+
+@pytest.fixture(scope="module")
+def runs():
+    setup = teleop.make_setup(CTRL)
+    ref = compiler.jit(lambda s: teleop.simulate(CTRL, s, T, substeps=80))(setup)
+    adaptive = compiler.jit(lambda s, r: teleop.simulate(CTRL, s, T, method="adaptive",
+                                                          rtol=r, atol=r * 1e-3))
+    return setup, ref, adaptive
+
+
+@pytest.mark.slow
+def test_adaptive_matches_a_tight_reference_and_converges_with_the_tolerance(runs):
+    setup, ref, adaptive = runs
+    errs = {r: _rel_error(adaptive(setup, r).y, ref.y) for r in (1e-5, 1e-7, 1e-9)}
+    assert errs[1e-9] < 1e-6
+    # a 5th-order pair under error control: 100x tighter tolerances, >= 10x smaller error
+    assert errs[1e-5] > 10 * errs[1e-7] > 100 * errs[1e-9]
+    tr = adaptive(setup, 1e-7)
+    assert tr.t.shape == ref.t.shape and bool(jnp.allclose(tr.t, ref.t))
+    assert bool(tr.finite)
+
+
+@pytest.mark.slow
+def test_adaptive_out_of_steps_is_non_finite_not_an_exception():
+    setup = teleop.make_setup(CTRL)
+    tr = compiler.jit(lambda s: teleop.simulate(CTRL, s, 0.05, method="adaptive",
+                                                max_steps=3))(setup)
+    assert not bool(tr.finite)
+    with pytest.raises(integrate.SimulationError):
+        integrate.check_finite(tr)
+
+
+def test_adaptive_refuses_what_it_does_not_integrate():
+    sampled = teleop.Controller(kind="kinematic")
+    setup = teleop.make_setup(sampled)
+    with pytest.raises(ValueError, match="continuous-time law"):
+        teleop.simulate(sampled, setup, 0.01, method="adaptive")
+    setup = teleop.make_setup(CTRL)
+    with pytest.raises(ValueError, match="method: expected"):
+        teleop.simulate(CTRL, setup, 0.01, method="dopri")
+    with pytest.raises(ValueError, match="rtol"):
+        teleop.simulate(CTRL, setup, 0.01, method="adaptive", rtol=0.0)
+    with pytest.raises(ValueError, match="max_steps"):
+        teleop.simulate(CTRL, setup, 0.01, method="adaptive", max_steps=0)
+    with pytest.raises(ValueError, match="array layout"):
+        teleop.simulate(CTRL, setup, 0.01, method="adaptive", layout="soa")
