@@ -3,16 +3,15 @@ diffrax: Tsitouras' 5(4) Runge-Kutta pair (``diffrax.Tsit5``) with a PI step-siz
 controller (``diffrax.PIDController``), the states read off its dense output at each
 sample instant (``diffrax.SaveAt(ts=...)``).
 
-Why. The continuous-time closed loop (``teleop.Controller(sampled=False)``) is not stiff:
-its fastest mode is ~2000 s⁻¹ at the digging pose (|λ|h = 0.2 at the default 10 RK4
-sub-steps of 100 µs). What makes a fixed step expensive there is a few short, sharp
-transitions (the spool crossing the 1 mV smoothing band of sgn(xv), links sticking inside
-the friction's smoothing width): to keep them within 1e-4 of each state's range the fixed
-RK4 needs 16 sub-steps of every 1 ms sample. An error-controlled step spends its steps
-there and takes steps of several ms elsewhere: 0.4 steps per sample on the 30 s digging
-task (docs/results.md, "forward"). A sampled-data law holds its output over each sample,
-so it has a discontinuity at every sample instant and gains nothing from an adaptive
-step: ``rk4.sample_loop`` remains the integrator for those.
+Why. The continuous-time closed loop (``teleop.Controller(sampled=False)``) is hardly
+stiff: its fastest mode over the first second of the digging task is a real one at
+1500-2000 s⁻¹ (|λ|h ≈ 0.2 at the default 10 RK4 sub-steps of 100 µs). What sets a fixed
+step there is a few short transients: the pressures' lightly damped ringing of the first
+~50 ms, and the moments a link sticks. To keep those within 1e-4 of each state's range
+the fixed RK4 needs 16 sub-steps of every 1 ms sample. An error-controlled step is small
+there and several ms long elsewhere (docs/results.md, "forward"). A sampled-data law holds
+its output over each sample, so it has a discontinuity at every sample instant and gains
+nothing from an adaptive step: ``rk4.sample_loop`` remains the integrator for those.
 
 Tolerances. Each step keeps the local error estimate of every state component ``i`` below
 ``atol + rtol |y_i|`` (diffrax's RMS norm of the ratio). The states are integrated as one

@@ -11,6 +11,7 @@ import threading
 import time
 
 from hydrojax import cli_checks as checks
+from hydrojax.adaptive import RTOL as ADAPTIVE_RTOL
 from hydrojax.integrate import SAMPLE_DT, SUBSTEPS
 
 # the demo's locked2 loop at 3 sub-steps per sample: one-sample error 3.5e-7 and 12 s error
@@ -110,7 +111,8 @@ def cmd_info(args):
 
 
 def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampled=True,
-                reading=None, rig="ideal", log=None, substeps=SUBSTEPS):
+                reading=None, rig="ideal", log=None, substeps=SUBSTEPS, method="rk4",
+                rtol=ADAPTIVE_RTOL):
     """Simulate the digging task for each rho in one vmapped, jitted call, stored between
     runs (``cli_programs``). Returns the controller and, per rho, (rho, trajectory,
     signals, metrics, setup)."""
@@ -122,7 +124,7 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampl
     ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative, sampled=sampled)
     config = dict(kind=kind, model=model, derivative=derivative, sampled=sampled,
                   reading=reading, rig=rig, alpha_in=float(alpha_in), duration=float(duration),
-                  substeps=int(substeps))
+                  substeps=int(substeps), method=method, rtol=float(rtol))
 
     def build():
         import dataclasses
@@ -135,7 +137,8 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampl
 
         def one(rho):
             s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
-            traj = teleop.simulate(ctrl, s, duration, substeps=substeps)
+            traj = teleop.simulate(ctrl, s, duration, substeps=substeps, method=method,
+                                   rtol=rtol)
             return traj, teleop.signals(traj, s), teleop.metrics(traj, s), s
 
         return jax.vmap(one)
@@ -159,11 +162,13 @@ def cmd_simulate(args):
     ctrl, runs = _run_teleop(args.controller, args.model, [args.rho], args.alpha,
                              args.duration, sampled=not args.continuous,
                              reading=args.reading, rig=args.rig,
-                             log=lambda m: _log(args, "  " + m), substeps=args.substeps)
+                             log=lambda m: _log(args, "  " + m), substeps=args.substeps,
+                             method=args.method, rtol=args.rtol)
     rho, traj, sig, met, _ = runs[0]
+    step = ({"substeps": args.substeps} if args.method == "rk4" else {"rtol": args.rtol})
     summary = {"controller": args.controller, "model": args.model, "rho": rho,
                "law": ctrl.law, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
-               "substeps": args.substeps,
+               "method": args.method, **step,
                "reading": args.reading, "rig": args.rig,
                **teleop.summary(traj, metrics_=met), "wall_s": time.perf_counter() - t0}
     if args.out:
@@ -493,6 +498,12 @@ def build_parser():
     s.add_argument("--continuous", action="store_true",
                    help="the continuous-time law of the theorems (default: the 1 kHz sampled "
                         "law, as the rig ran it)")
+    s.add_argument("--method", default="rk4", choices=["rk4", "adaptive"],
+                   help="rk4: --substeps fixed RK4 steps per sample (default); adaptive "
+                        "(with --continuous): an error-controlled step, --rtol "
+                        "(hydrojax.adaptive)")
+    s.add_argument("--rtol", type=checks.fraction, default=ADAPTIVE_RTOL,
+                   help="relative tolerance of --method adaptive (default %(default)g)")
     s.add_argument("--reading", default=DEFAULT_READING, choices=list(READINGS),
                    help="reading of Table 3.2 (default: %(default)s; docs/modelling.md)")
     s.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
@@ -659,6 +670,10 @@ def main(argv=None):
         args = build_parser().parse_args(argv)
     except SystemExit as e:  # --help (0) or a bad argument, reported in one line (2)
         return e.code
+    if args.command == "simulate" and args.method == "adaptive" and not args.continuous:
+        print("hydrojax simulate: --method adaptive: integrates the continuous-time law; add "
+              "--continuous (a sampled law holds its output over each sample)", file=sys.stderr)
+        return 2
     if args.command == "verify" and not 0.0 <= args.valve_feedback <= 1.0:
         print("hydrojax verify: --valve-feedback: expected a number in [0, 1]", file=sys.stderr)
         return 2

@@ -48,6 +48,14 @@ def nonnegative(text):
     return v
 
 
+def fraction(text):
+    """A number strictly between 0 and 1 (a tolerance)."""
+    v = _number(text, "a number in (0, 1)")
+    if not 0 < v < 1:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}")
+    return v
+
+
 def count(low):
     """An integer >= ``low``."""
     def check(text):

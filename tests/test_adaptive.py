@@ -68,3 +68,25 @@ def test_adaptive_refuses_what_it_does_not_integrate():
         teleop.simulate(CTRL, setup, 0.01, method="adaptive", max_steps=0)
     with pytest.raises(ValueError, match="array layout"):
         teleop.simulate(CTRL, setup, 0.01, method="adaptive", layout="soa")
+
+
+@pytest.mark.slow
+def test_adaptive_vmaps_and_its_gradient_matches_finite_differences():
+    """Reverse mode through diffrax's adjoint against central differences of the same
+    tight-tolerance solve, w.r.t. rho; and a vmap over rho equals the single runs."""
+    import dataclasses
+
+    setup = teleop.make_setup(CTRL)
+
+    def end(rho):
+        s = setup._replace(gains=dataclasses.replace(setup.gains, rho=rho))
+        tr = teleop.simulate(CTRL, s, 0.05, method="adaptive", rtol=1e-10, atol=1e-13)
+        return tr.y.slave.P1[-1, 0] * 1e-6 + tr.y.q[-1, 1]
+
+    rho, h = 12.0, 1e-3
+    g = float(compiler.jit(jax.grad(end))(rho))
+    f = compiler.jit(end)
+    fd = (float(f(rho + h)) - float(f(rho - h))) / (2 * h)
+    assert abs(g) > 0 and abs(g - fd) <= 1e-4 * abs(fd), (g, fd)
+    both = compiler.jit(jax.vmap(end))(jnp.array([rho, 18.0]))
+    assert abs(float(both[0]) - float(f(rho))) <= 1e-12 * (1 + abs(float(f(rho))))

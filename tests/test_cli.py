@@ -53,6 +53,25 @@ def test_demo_substeps_reach_the_sampled_benchmarks_accuracy():
     assert rel_error(sim(DEMO_SUBSTEPS), ref) < bench_sampled.ACCURACY
 
 
+def test_simulate_adaptive_needs_the_continuous_law(capsys):
+    for argv, what in ((["--method", "adaptive"], "--continuous"),
+                       (["--continuous", "--method", "adaptive", "--rtol", "0"], "--rtol"),
+                       (["--continuous", "--method", "adaptive", "--rtol", "2"], "--rtol")):
+        rc = main(["simulate", "--controller", "kinematic", "--duration", "0.05", *argv])
+        err = capsys.readouterr().err
+        assert rc == 2 and what in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.slow
+def test_simulate_adaptive_json(capsys):
+    rc = main(["simulate", "--controller", "kinematic", "--continuous", "--method",
+               "adaptive", "--rtol", "1e-7", "--duration", "0.1", "--json", "--quiet"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["finite"] is True and out["law"] == "continuous"
+    assert out["method"] == "adaptive" and out["rtol"] == 1e-7 and "substeps" not in out
+    assert out["steps"] == 100
+
+
 def test_simulate_json_contract(tmp_path, capsys):
     npz = tmp_path / "run.npz"
     rc = main(["simulate", "--controller", "kinematic", "--rho", "12", "--duration", "0.5",
