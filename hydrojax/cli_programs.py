@@ -15,7 +15,9 @@ The file is named by a hash of everything the program depends on: the source of 
 the CPU's instruction-set flags (an executable is machine code), the program's name and
 key (the command's settings), the inputs' shapes and dtypes, and the compiler options. A
 missing, unreadable or stale file is rebuilt; a folder that cannot be written is skipped;
-if the executable cannot be serialised, the program runs compiled as usual.
+if the executable cannot be serialised (a program that calls back into Python, as
+diffrax's checks in ``method="adaptive"`` do), the program runs compiled as usual. The
+progress log says whether the program was kept.
 """
 
 import functools
@@ -23,7 +25,6 @@ import hashlib
 import os
 import pickle
 import time
-import warnings
 
 import jax
 
@@ -87,14 +88,13 @@ def _load(path):
 
 
 def _save(path, compiled):
+    """Store the executable; returns why it was not stored, or None."""
     from jax.experimental import serialize_executable
 
     try:
         blob = pickle.dumps(serialize_executable.serialize(compiled))
-    except Exception as e:  # an executable this backend cannot serialise
-        warnings.warn(f"hydrojax: program not kept between runs ({type(e).__name__}: {e})",
-                      stacklevel=3)
-        return
+    except Exception as e:  # e.g. a program that calls back into Python (diffrax's checks)
+        return f"it cannot be serialised ({type(e).__name__})"
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = f"{path}.{os.getpid()}.tmp"
@@ -107,7 +107,8 @@ def _save(path, compiled):
         for f in old:
             os.remove(f)
     except OSError:  # a read-only cache folder costs the next run its compile, no more
-        pass
+        return "its folder cannot be written"
+    return None
 
 
 def stored(name, build, key, *, batched=False, folder=None, log=None):
@@ -131,11 +132,11 @@ def stored(name, build, key, *, batched=False, folder=None, log=None):
         t0 = time.perf_counter()
         compiled = _load(path) if path and os.path.exists(path) else None
         if compiled is None:
-            log("tracing and compiling the program" + (" (kept for the next run)" if path
-                                                       else "") + " ...")
+            log("tracing and compiling the program ...")
             compiled = compiler.jit(build(), batched=batched).lower(*args).compile()
-            if path:
-                _save(path, compiled)
+            why = _save(path, compiled) if path else "no cache folder is set"
+            log("compiled; " + ("kept for the next run" if why is None else
+                                f"not kept for the next run: {why}"))
         else:
             log("loading the compiled program ...")
         t1 = time.perf_counter()

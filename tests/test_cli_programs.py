@@ -74,3 +74,18 @@ def test_an_unwritable_folder_or_no_cache_still_runs(tmp_path):
     finally:
         jax.config.update("jax_compilation_cache_dir", old)
     assert calls == [1, 1]
+
+
+def test_a_program_that_calls_back_into_python_runs_and_says_it_is_not_kept(tmp_path):
+    def build():
+        def f(x):
+            y = jax.pure_callback(lambda a: np.asarray(a) * 2.0,
+                                  jax.ShapeDtypeStruct(x.shape, x.dtype), x)
+            return y + 1.0
+        return f
+
+    said = []
+    out = cli_programs.stored("cb", build, 0, folder=str(tmp_path), log=said.append)(
+        jnp.arange(3.0))
+    assert np.allclose(out, [1.0, 3.0, 5.0]) and not list(tmp_path.glob("*.xla"))
+    assert any("not kept for the next run: it cannot be serialised" in m for m in said), said
