@@ -2,6 +2,7 @@
 ``--json`` prints exactly one JSON object on stdout; progress and logs go to stderr."""
 
 import argparse
+import gc
 import importlib
 import json
 import math
@@ -113,9 +114,10 @@ def cmd_info(args):
 def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampled=True,
                 reading=None, rig="ideal", log=None, substeps=SUBSTEPS, method="rk4",
                 rtol=ADAPTIVE_RTOL):
-    """Simulate the digging task for each rho in one vmapped, jitted call, stored between
-    runs (``cli_programs``). Returns the controller and, per rho, (rho, trajectory,
-    signals, metrics, setup)."""
+    """Simulate the digging task at each rho: one jitted program of rho, stored between
+    runs (``cli_programs``), its runs side by side on the cores (a ``vmap`` over the
+    demo's two rho compiled 1.6x slower, and ran 1.5-1.9x slower than two runs side by
+    side). Returns the controller and, per rho, (rho, trajectory, signals, metrics, setup)."""
     import jax
     import jax.numpy as jnp
 
@@ -141,13 +143,12 @@ def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampl
                                    rtol=rtol)
             return traj, teleop.signals(traj, s), teleop.metrics(traj, s), s
 
-        return jax.vmap(one)
+        return one
 
-    out = cli_programs.stored("digging", build, config, log=log)(
-        jnp.asarray(rhos, dtype=float))
-    out = jax.device_get(out)  # NumPy from here: slicing jax arrays would compile each slice
-    return ctrl, [(rho, *jax.tree_util.tree_map(lambda a, i=i: a[i], out))
-                  for i, rho in enumerate(rhos)]
+    outs = cli_programs.stored("digging", build, config, log=log).map(
+        [(jnp.asarray(rho, dtype=float),) for rho in rhos])
+    outs = jax.device_get(outs)  # NumPy from here: slicing jax arrays compiles each slice
+    return ctrl, [(rho, *out) for rho, out in zip(rhos, outs)]
 
 
 def cmd_simulate(args):
@@ -722,5 +723,20 @@ def main(argv=None):
         return 130
 
 
+def entry():
+    """The ``hydrojax`` console script: ``main`` on the command line's arguments.
+
+    ``gc.freeze()`` before it moves what is imported by then (JAX and hydrojax, ~90k
+    objects) out of every later collection's way, and after it moves what the command
+    made, so that the interpreter's exit does not traverse it all once more (a full
+    collection after a demo: ~0.2 s over ~220k objects). Together ~0.6 s of a stored
+    demo's 8 s rerun (docs/results.md, "cold_start"). Only the console script does this:
+    ``main`` called from Python leaves the host program's collector alone."""
+    gc.freeze()
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

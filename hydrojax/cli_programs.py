@@ -20,6 +20,7 @@ diffrax's checks in ``method="adaptive"`` do), the program runs compiled as usua
 progress log says whether the program was kept.
 """
 
+import concurrent.futures
 import functools
 import hashlib
 import os
@@ -63,6 +64,14 @@ def _machine():
         return hashlib.sha256("".join(sorted(set(lines))).encode()).hexdigest()[:16]
     except OSError:
         return platform.machine() + platform.processor()
+
+
+def _cores():
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def _digest(name, key, leaves, in_tree, batched):
@@ -121,10 +130,15 @@ def stored(name, build, key, *, batched=False, folder=None, log=None):
     hashed). Inputs and outputs are pytrees of arrays. ``folder``: default
     ``programs/`` in JAX's compilation cache folder, if one is set (else compiled each run).
     ``log(message)``: told each phase (tracing and compiling, or loading; running).
+
+    ``run(*args)`` runs the program once; ``run.map(calls)`` runs it on each argument tuple
+    of ``calls`` (all of the same shapes: one program), in up to one thread per core
+    at once, and returns the outputs in order. One trajectory's program runs on one core
+    and XLA releases the GIL while it runs, so two runs on two cores take the time of one.
     """
     log = log or (lambda message: None)
 
-    def run(*args):
+    def program(args):
         leaves, in_tree = jax.tree_util.tree_flatten(args)
         base = folder or (jax.config.jax_compilation_cache_dir
                           and os.path.join(jax.config.jax_compilation_cache_dir, "programs"))
@@ -139,10 +153,25 @@ def stored(name, build, key, *, batched=False, folder=None, log=None):
                                 f"not kept for the next run: {why}"))
         else:
             log("loading the compiled program ...")
+        log(f"ready in {time.perf_counter() - t0:.1f} s; running ...")
+        return compiled
+
+    def map_(calls):
+        calls = [tuple(c) for c in calls]
+        compiled = program(calls[0])
         t1 = time.perf_counter()
-        log(f"ready in {t1 - t0:.1f} s; running ...")
-        out = jax.block_until_ready(compiled(*args))
-        log(f"ran in {time.perf_counter() - t1:.1f} s")
+        workers = max(1, min(len(calls), _cores()))
+        if workers == 1:
+            out = [jax.block_until_ready(compiled(*c)) for c in calls]
+        else:
+            with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+                out = list(pool.map(lambda c: jax.block_until_ready(compiled(*c)), calls))
+        log(f"ran in {time.perf_counter() - t1:.1f} s"
+            + (f" ({len(calls)} runs, {workers} at a time)" if len(calls) > 1 else ""))
         return out
 
+    def run(*args):
+        return map_([args])[0]
+
+    run.map = map_
     return run

@@ -117,6 +117,21 @@ def test_console_script_help():
     assert r.returncode == 0 and "simulate" in r.stdout
 
 
+def test_only_the_console_script_freezes_the_garbage_collector(monkeypatch, capsys):
+    import gc
+
+    from hydrojax import cli
+
+    before = gc.get_freeze_count()
+    assert main(["info", "--json"]) == 0 and gc.get_freeze_count() == before
+    monkeypatch.setattr(sys, "argv", ["hydrojax", "info", "--json"])
+    try:
+        assert cli.entry() == 0 and gc.get_freeze_count() > before
+    finally:
+        gc.unfreeze()
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["reading"] == "calibrated"
+
+
 def _bad_npz_files(tmp_path):
     good = tmp_path / "good.npz"
     np.savez(good, t=np.arange(10) * 1e-3, x1_m=np.zeros(10))

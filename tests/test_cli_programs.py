@@ -89,3 +89,18 @@ def test_a_program_that_calls_back_into_python_runs_and_says_it_is_not_kept(tmp_
         jnp.arange(3.0))
     assert np.allclose(out, [1.0, 3.0, 5.0]) and not list(tmp_path.glob("*.xla"))
     assert any("not kept for the next run: it cannot be serialised" in m for m in said), said
+
+
+def test_map_compiles_once_and_runs_each_call_as_one_call_would(tmp_path, monkeypatch):
+    calls, said = [], []
+    monkeypatch.setattr(cli_programs, "_cores", lambda: 2)  # threads even on one core
+    run = cli_programs.stored("f", _build(calls), 0, folder=str(tmp_path), log=said.append)
+    argss = [(ARGS[0] * k, {"a": jnp.asarray(float(k))}) for k in (1, 2, 3)]
+    outs = run.map(argss)
+    assert calls == [1] and len(outs) == 3
+    for (x, p), out in zip(argss, outs):
+        np.testing.assert_array_equal(out["y"], np.sin(np.asarray(x)) * float(p["a"]))
+    assert any("3 runs, 2 at a time" in m for m in said), said
+    single = cli_programs.stored("f", _build(calls), 0, folder=str(tmp_path))(*argss[2])
+    np.testing.assert_array_equal(single["n"][0], outs[2]["n"][0])
+    assert calls == [1]
