@@ -405,19 +405,24 @@ def grad_closed_loop_section(seconds=30.0, quick=False):
         return jnp.concatenate([y.slave.x / scale[0], y.slave.P1 / scale[1],
                                 y.slave.P2 / scale[2]], axis=1)
 
-    data = compiler.jit(outputs)(p) * 1.01  # any log: the cost does not depend on it
-
-    def loss(params, ck=True):
-        return 0.5 * jnp.mean((outputs(params, ck) - data) ** 2)
+    def loss(params, data, ck=True):
+        y = outputs(params, ck)
+        return 0.5 * jnp.mean((y - data) ** 2), y
 
     n_params = int(sum(np.size(x) for x in jax.tree_util.tree_leaves(p)
                        if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)))
     log(f"grad_closed_loop: {seconds:g} s closed loop, {n_params} plant parameters ...")
-    progs = {"forward": compiler.jit(loss).lower(p).compile(),
-             "adjoint": compiler.jit(jax.grad(lambda q: loss(q, "adjoint"))).lower(p).compile()}
-    times = alternating(progs, p, rounds=1 if quick else 3)
+    shape = jax.eval_shape(outputs, p)
+    zeros = jnp.zeros(shape.shape, shape.dtype)
+    progs = {"forward": compiler.jit(loss).lower(p, zeros).compile(),
+             "adjoint": compiler.jit(jax.grad(lambda q, d: loss(q, d, "adjoint")[0])).lower(
+                 p, zeros).compile()}
+    # the log: the model's own outputs, 1 % off (the cost does not depend on it), from the
+    # timed forward program itself (it returns them: one compilation fewer)
+    data = progs["forward"](p, zeros)[1] * 1.01
+    times = alternating(progs, p, data, rounds=1 if quick else 3)
     ratios = [a / f for a, f in zip(times["adjoint"], times["forward"])]
-    g = progs["adjoint"](p)
+    g = progs["adjoint"](p, data)
     return {"seconds": seconds, "controller": "kinematic (1 kHz sampled law)",
             "parameters": n_params, "reverse_mode": "teleop.simulate(checkpoint='adjoint')",
             "rounds_s": times, "forward_s": min(times["forward"]),
@@ -647,8 +652,8 @@ def _plain(obj):
 # ``--quick --jobs 2``: sections that share a process's programs or results stay together
 # (sweep_e2e reads forward_sampled's method; flops reads the batch program), the groups
 # balanced by their quick run times on 2 cores (docs/results.md, "--quick")
-QUICK_GROUPS = (("grad_closed_loop", "devices", "cold_start", "fit"),
-                ("forward_sampled", "sweep_e2e", "forward", "batch", "flops", "grad"))
+QUICK_GROUPS = (("grad_closed_loop", "devices", "cold_start", "fit", "batch", "flops"),
+                ("forward_sampled", "sweep_e2e", "forward", "grad"))
 
 
 def run_jobs(sections, quick, jobs, folder):
