@@ -22,7 +22,8 @@ forward; the tests compare it with the scan's gradient to 1e-10), computed in a 
       sum_i J_i^T mu_i`` (``_substep_adjoint``), a chain of small mat-vecs. That is
       ``A^T lambda`` for the sub-step's Jacobian ``A = dy'/dy``, which is never formed:
       building every sub-step's N x N ``A`` from the ``J_i`` (three batched N x N
-      products, N = 32 for the closed loop) took about a quarter of the backward pass;
+      products; N = 32 for the whole closed-loop state) took about a quarter of the
+      backward pass;
    d. the cotangents of the parameters and inputs, ``sum_i (df/d(args, u))^T mu_i``, one
       ``vjp`` of the field per stage point, all the chunk's points at once, summed.
 
@@ -49,6 +50,18 @@ computed batched, in (b)); the parameters' and inputs' cotangents gain the contr
 ``vjp``, batched over the chunk's samples. A controller with a state of its own (the
 ``fd`` filter) is not supported.
 
+Unread leaves. A leaf of the state that neither the field nor the controller reads (the
+closed loop's energy ledger, ``teleop.UNREAD``: it only integrates powers) is named in
+``Config.unread``. When the loss does not use it either (JAX passes its cotangent as a
+symbolic zero: ``defvjp(..., symbolic_zeros=True)``), its cotangent is zero at every
+sample and nothing it feeds reaches the loss, so the backward pass drops it: the state
+carried is the other leaves (N = 18 of the closed loop's 32), the field's rates of the
+dropped leaf are never computed (XLA removes them), and its Jacobians, ``df/du`` and vjps
+shrink with it — the closed loop's gradient runs ~2x faster (docs/results.md,
+"grad_closed_loop"). A loss that uses the ledger carries every leaf. Naming a leaf that
+is read gives a wrong gradient (``tests/test_adjoint.py`` shows it, and checks the
+closed loop's gradient both ways against the scan's).
+
 Memory: the trajectory (n x N, returned anyway), one chunk's stage points and Jacobians
 (CHUNK x substeps x 4 x N x N), and the chunk's vjp residuals.
 
@@ -59,11 +72,12 @@ cotangents are ``float0`` zeros). Cotangents flow to ``y0``, ``args`` and ``inpu
 """
 
 import functools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 from jax.flatten_util import ravel_pytree
 
 from hydrojax import rk4
@@ -76,6 +90,9 @@ class Config(NamedTuple):
     dt: float
     substeps: int
     t0: float
+    # the state's leaves that neither the field nor the controller reads, as a pytree of
+    # bools shaped like the state (None: every leaf is read); see "Unread leaves" above
+    unread: Any = None
 
 
 def _with(leaves, idx, new):
@@ -91,11 +108,22 @@ def _cotangent(leaves, treedef, idx, cts):
     return jax.tree_util.tree_unflatten(treedef, _with(zeros, idx, cts))
 
 
+def _unread_leaves(y0, unread):
+    if unread is None:
+        return [False] * len(jax.tree_util.tree_leaves(y0))
+    if jax.tree_util.tree_structure(unread) != jax.tree_util.tree_structure(y0):
+        raise ValueError(f"adjoint.Config: unread: expected a pytree of bools shaped like "
+                         f"the state {jax.tree_util.tree_structure(y0)}, got "
+                         f"{jax.tree_util.tree_structure(unread)}")
+    return [bool(b) for b in jax.tree_util.tree_leaves(unread)]
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 4, 5))
 def trajectory(field, y0, args, inputs, cfg: Config, control=None):
     """``rk4.sample_loop`` (no checkpoints: nothing differentiates through it) with
     the reverse mode described in the module docstring; ``control``: a sampled-data
     controller as in ``rk4.sample_loop`` without a state of its own (``c`` is None)."""
+    _unread_leaves(y0, cfg.unread)
     return _forward(field, y0, args, inputs, cfg, control)
 
 
@@ -105,26 +133,70 @@ def _forward(field, y0, args, inputs, cfg, control):
 
 
 def _fwd(field, y0, args, inputs, cfg, control):
+    # symbolic_zeros: the primals arrive wrapped (CustomVJPPrimal), the cotangents of
+    # outputs nothing uses as SymbolicZero
+    y0, args, inputs = jax.tree_util.tree_map(lambda p: p.value, (y0, args, inputs))
     ys = _forward(field, y0, args, inputs, cfg, control)
     return ys, (y0, args, inputs, ys)
+
+
+class _Kept:
+    """The state's leaves the backward pass carries, as one flat vector: all of them, or
+    without the unread leaves whose cotangents are symbolically zero (their cotangent
+    stays zero: nothing they feed reaches the loss, and nothing reads them)."""
+
+    def __init__(self, y0, keep):
+        self.leaves, self.treedef = jax.tree_util.tree_flatten(y0)
+        self.keep = keep
+        self.sizes = [int(np.size(self.leaves[i])) for i in keep]
+        self.dtype = jnp.result_type(*[self.leaves[i] for i in keep])
+        self.size = sum(self.sizes)
+
+    def pack(self, tree):
+        lv = jax.tree_util.tree_leaves(tree)
+        return jnp.concatenate([jnp.ravel(lv[i]).astype(self.dtype) for i in self.keep])
+
+    def unpack(self, flat):  # the dropped leaves as zeros: nothing reads them
+        out = [jnp.zeros(np.shape(x), jnp.result_type(x)) for x in self.leaves]
+        parts = jnp.split(flat, np.cumsum(self.sizes)[:-1])
+        for i, part in zip(self.keep, parts):
+            out[i] = part.reshape(np.shape(self.leaves[i])).astype(jnp.result_type(self.leaves[i]))
+        return jax.tree_util.tree_unflatten(self.treedef, out)
+
+    def jacobian(self, fn, zf):
+        """d fn(state) / d zf, one ``jacfwd`` per kept leaf: JAX's symbolic zeros keep each
+        leaf's tangents out of the parts of ``fn`` that do not depend on it."""
+        z = jax.tree_util.tree_leaves(self.unpack(zf))
+        cols = []
+        for j in self.keep:
+            g = lambda leaf, j=j: fn(jax.tree_util.tree_unflatten(  # noqa: E731
+                self.treedef, _with(z, [j], [leaf])))
+            cols.append(jax.jacfwd(g)(z[j]).reshape(-1, np.size(z[j])))
+        return jnp.concatenate(cols, axis=1)
 
 
 def _bwd(field, cfg, control, res, ct_ys):
     y0, args, inputs, ys = res
     n, S, dt = cfg.n, cfg.substeps, cfg.dt
     h = dt / S
-    y0f, unravel = ravel_pytree(y0)
-    N = y0f.size
-    ravel = lambda tree: ravel_pytree(tree)[0]  # noqa: E731
-    ysf = jax.vmap(ravel)(ys)
-    ctf = jax.vmap(ravel)(ct_ys).astype(ysf.dtype)
+    ct_leaves = jax.tree_util.tree_leaves(ct_ys)
+    zero = [isinstance(c, SymbolicZero) for c in ct_leaves]
+    unread = _unread_leaves(y0, cfg.unread)
+    kept = _Kept(y0, [i for i, (u, z) in enumerate(zip(unread, zero)) if not (u and z)]
+                 or list(range(len(zero))))  # every leaf dropped: its zeros, the long way
+    N = kept.size
+    ysf = jax.vmap(kept.pack)(ys)
+    y_leaves = jax.tree_util.tree_leaves(ys)
+    ct_ys = jax.tree_util.tree_unflatten(kept.treedef, [
+        jnp.zeros(np.shape(y), jnp.result_type(y)) if z else c
+        for c, z, y in zip(ct_leaves, zero, y_leaves)])
+    ctf = jax.vmap(kept.pack)(ct_ys).astype(ysf.dtype)
+    y0f = kept.pack(y0)
     a_leaves, a_def = jax.tree_util.tree_flatten(args)
     u_leaves, u_def = jax.tree_util.tree_flatten(inputs)
     ai = [i for i, x in enumerate(a_leaves) if rk4.floating(x)]
     ui = [i for i, x in enumerate(u_leaves) if rk4.floating(x)]
     a_f = [a_leaves[i] for i in ai]
-
-    s_def = jax.tree_util.tree_structure(y0)
 
     def args_of(af):
         return jax.tree_util.tree_unflatten(a_def, _with(a_leaves, ai, af))
@@ -149,23 +221,16 @@ def _bwd(field, cfg, control, res, ct_ys):
 
     def stages(yf, ul, t):  # one RK4 sub-step on flat states: next state, stage points
         u_k, args_k = unpack(ul, a_f)
-        y1, pts = rk4.rk4_stages(field, t, unravel(yf), u_k, args_k, h)
-        return ravel(y1), jnp.stack([ti for ti, _ in pts]), jnp.stack([ravel(z) for _, z in pts])
+        y1, pts = rk4.rk4_stages(field, t, kept.unpack(yf), u_k, args_k, h)
+        return (kept.pack(y1), jnp.stack([ti for ti, _ in pts]),
+                jnp.stack([kept.pack(z) for _, z in pts]))
 
     def field_flat(z, ul, af, t):
         u_k, args_k = unpack(ul, af)
-        return ravel(field(t, z, u_k, args_k))
+        return kept.pack(field(t, z, u_k, args_k))
 
-    def jacobian(zf, ul, t):
-        """d field / d z, one jacfwd per leaf of the state: JAX's symbolic zeros keep each
-        leaf's tangents out of the parts of the field that do not depend on it."""
-        z = jax.tree_util.tree_leaves(unravel(zf))
-        cols = []
-        for j in range(len(z)):
-            g = lambda leaf, j=j: field_flat(  # noqa: E731
-                jax.tree_util.tree_unflatten(s_def, _with(z, [j], [leaf])), ul, a_f, t)
-            cols.append(jax.jacfwd(g)(z[j]).reshape(N, -1))
-        return jnp.concatenate(cols, axis=1)
+    def jacobian(zf, ul, t):  # d field / d z
+        return kept.jacobian(lambda z: field_flat(z, ul, a_f, t), zf)
 
     # chunks of C samples; padding at the end repeats the last sample with zero cotangent,
     # so lambda stays zero through it and its contributions vanish
@@ -183,8 +248,8 @@ def _bwd(field, cfg, control, res, ct_ys):
     xs = (chunked(starts), [chunked(x) for x in u_leaves], cts.reshape(nc, C, N), chunked(ks))
 
     def held(yf, ul, k, af):  # the sample's held input: the controller's output, flat
-        u, _ = control(k, cfg.t0 + k * dt, unravel(yf), inputs_of(ul), None, args_of(af))
-        return ravel(u)
+        u, _ = control(k, cfg.t0 + k * dt, kept.unpack(yf), inputs_of(ul), None, args_of(af))
+        return ravel_pytree(u)[0]
 
     def one_chunk(carry, xc):
         lam, g_args = carry
@@ -197,6 +262,8 @@ def _bwd(field, cfg, control, res, ct_ys):
                 u = held(yf, ul, k, af)
                 return u, u
 
+            # one jacfwd of the flat state: per leaf, as the field's, runs as fast and
+            # compiles a third slower
             G, u_flat = jax.vmap(jax.jacfwd(held_twice, has_aux=True), (0, 0, 0, None))(
                 st, uin, kc, a_f)  # (C, nu, N), (C, nu)
             uc = [u_flat]
@@ -226,7 +293,7 @@ def _bwd(field, cfg, control, res, ct_ys):
             # the held input reads the sample's start state: after each sample's sub-steps,
             # lambda gains G^T (df/du)^T mu, so the recursion runs sample by sample
             B = jax.vmap(lambda z, u, t: jax.jacfwd(  # d field / d u at every stage point
-                lambda uu: field_flat(unravel(z), [uu], a_f, t))(u))(Zf, U4[0], Tf)
+                lambda uu: field_flat(kept.unpack(z), [uu], a_f, t))(u))(Zf, U4[0], Tf)
             B = B.reshape(C, S, 4, N, -1)
 
             def back_sample(l, x):
@@ -243,7 +310,7 @@ def _bwd(field, cfg, control, res, ct_ys):
 
         def vjp_au(z, ul, t, m):  # (d field / d(args, u))^T mu at one stage point
             uf = [ul[i] for i in ui]
-            return jax.vjp(lambda af, uf: field_flat(unravel(z), _with(ul, ui, uf), af, t),
+            return jax.vjp(lambda af, uf: field_flat(kept.unpack(z), _with(ul, ui, uf), af, t),
                            a_f, uf)[1](m)
 
         if control is None:
@@ -251,7 +318,7 @@ def _bwd(field, cfg, control, res, ct_ys):
             gu = [d.reshape((C, S * 4) + d.shape[1:]).sum(1) for d in gu]
         else:
             ga = jax.vmap(lambda z, u, t, m: jax.vjp(
-                lambda af: field_flat(unravel(z), [u], af, t), a_f)[1](m)[0])(Zf, U4[0], Tf, mu)
+                lambda af: field_flat(kept.unpack(z), [u], af, t), a_f)[1](m)[0])(Zf, U4[0], Tf, mu)
 
             def vjp_held(yf, ul, k, c):  # (du_k/d(args, inputs))^T ct_u
                 uf = [ul[i] for i in ui]
@@ -266,7 +333,7 @@ def _bwd(field, cfg, control, res, ct_ys):
     init = (jnp.zeros(N, ysf.dtype), [jnp.zeros_like(x) for x in a_f])
     (lam0, g_args), gu = jax.lax.scan(one_chunk, init, xs, reverse=True)
     gu = [d.reshape((nc * C,) + d.shape[2:])[:n] for d in gu]
-    return (unravel(lam0), _cotangent(a_leaves, a_def, ai, g_args),
+    return (kept.unpack(lam0), _cotangent(a_leaves, a_def, ai, g_args),
             _cotangent(u_leaves, u_def, ui, gu))
 
 
@@ -290,4 +357,4 @@ def _stage_cotangents(lam_end, J, h):
     return jnp.stack(mu, axis=-2)
 
 
-trajectory.defvjp(_fwd, _bwd)
+trajectory.defvjp(_fwd, _bwd, symbolic_zeros=True)

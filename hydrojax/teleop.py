@@ -69,6 +69,12 @@ class TeleopState(NamedTuple):
     op: jax.Array  # the operator's integrated tracking error (environment.Operator.K_i)
 
 
+# the ledger only integrates powers: neither the field nor the controllers read it, so the
+# discrete adjoint drops it when a loss does not use it (adjoint.Config.unread)
+UNREAD = TeleopState(False, False, slave.SlaveState(False, False, False, False, False), False,
+                     True, False)
+
+
 @pytree_dataclass
 class Scenario:
     """The task: operator model, soil/obstacle environment and an optional extra forcing
@@ -496,7 +502,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
         if layout != "array":
             raise ValueError("teleop.simulate: checkpoint='adjoint' runs the array layout")
         ys = adjoint.trajectory(plant, X0, setup, None,
-                                adjoint.Config(n, float(dt), substeps, float(t0)),
+                                adjoint.Config(n, float(dt), substeps, float(t0), UNREAD),
                                 sampled_control(controller, dt))
     else:
         law = None if controller.continuous else sampled_control(controller, dt, fd_tau)

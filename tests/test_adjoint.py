@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax import adjoint, integrate, simulate, slave_demo
+from hydrojax import adjoint, integrate, rk4, simulate, slave_demo
 
 
 def _oscillator(t, y, u, args):
@@ -132,6 +132,52 @@ def test_forward_pass_is_rk4():
         np.testing.assert_allclose(y["x"], _numpy_rk4(n), rtol=1e-12, atol=1e-13)
 
 
+def _with_energy(reads_energy=False):
+    """The oscillator with an energy leaf ``e`` integrating the damper's power; nothing reads
+    ``e`` unless ``reads_energy`` (which breaks ``Config.unread``'s promise on purpose)."""
+    def field(t, y, u, args):
+        r = _oscillator(t, {"x": y["x"], "v": y["v"]}, u, args)
+        if reads_energy:
+            r = {**r, "v": r["v"] - 0.2 * y["e"]}
+        return {**r, "e": args["c"] * y["v"] ** 2}
+    return field
+
+
+def test_unread_leaf_is_dropped_only_when_its_cotangent_is_zero():
+    """``Config.unread`` names a leaf nothing reads: the gradient is the scan's whether the
+    loss uses that leaf (carried) or not (dropped). A leaf that is read but named unread
+    gives a wrong gradient exactly when the loss does not use it: it was dropped."""
+    n = 150  # two chunks, the last padded
+    y0 = {**Y0, "e": jnp.zeros(2)}
+    unread = {"e": True, "v": False, "x": False}
+    u = _inputs(n)
+
+    def grad(field, ck, uses_energy):
+        def loss(y0, args):
+            if ck == "adjoint":
+                cfg = adjoint.Config(n, 0.01, 3, 0.2, unread)
+                ys = adjoint.trajectory(field, y0, args, u, cfg)
+            else:
+                ys = rk4.sample_loop(field, y0, args, u, n, 0.01, 3, 0.2, True, True)
+            return jnp.sum(ys["x"] ** 2) + (jnp.sum(ys["e"][-1] ** 2) if uses_energy else 0.0)
+        return jax.tree_util.tree_leaves(
+            jax.jit(jax.grad(loss, argnums=(0, 1), allow_int=True))(y0, ARGS))
+
+    def close(got, ref):
+        return all(np.allclose(a, b, rtol=1e-11, atol=1e-12 * np.max(np.abs(b)))
+                   for a, b in zip(got, ref) if a.dtype != jax.dtypes.float0)
+
+    for uses_energy in (False, True):
+        assert close(grad(_with_energy(), "adjoint", uses_energy),
+                     grad(_with_energy(), True, uses_energy))
+    bad = _with_energy(reads_energy=True)
+    assert close(grad(bad, "adjoint", True), grad(bad, True, True))
+    assert not close(grad(bad, "adjoint", False), grad(bad, True, False))
+    with pytest.raises(ValueError, match="unread: expected a pytree of bools shaped like"):
+        adjoint.trajectory(_with_energy(), y0, ARGS, u, adjoint.Config(n, 0.01, 3, 0.2,
+                                                                       {"e": True}))
+
+
 def _pd(k, t, y, u, c, args):
     """A sampled PD law on the oscillator: the force held over the sample is the input's
     minus the gains times the sampled state (and the input's flag passes through)."""
@@ -229,11 +275,13 @@ def test_forward_mode_and_bad_modes_raise():
 
 # each closed loop's reverse-mode program compiles for 1-3 minutes: slow
 @pytest.mark.slow
-@pytest.mark.parametrize("kind,rigged", [("kinematic", True), ("locked2", False)])
-def test_closed_loop_gradient_is_the_scans_gradient(kind, rigged):
+@pytest.mark.parametrize("kind,rigged,ledger", [("kinematic", True, False),
+                                                ("locked2", False, True)])
+def test_closed_loop_gradient_is_the_scans_gradient(kind, rigged, ledger):
     """``teleop.simulate(checkpoint="adjoint")``: the sampled law (with the rig: its
     measurements and held feedback) differentiated through the discrete adjoint gives the
-    checkpointed scan's gradient w.r.t. every plant parameter, to 1e-9."""
+    checkpointed scan's gradient w.r.t. every plant parameter, to 1e-9; with the energy
+    ledger dropped (the loss does not use it: ``teleop.UNREAD``) and carried."""
     from hydrojax import rig, teleop
 
     ctrl = teleop.Controller(kind=kind, model="imperfect")
@@ -242,7 +290,8 @@ def test_closed_loop_gradient_is_the_scans_gradient(kind, rigged):
     def grad(ck):
         def loss(p):
             tr = teleop.simulate(ctrl, s._replace(params=p), 0.02, checkpoint=ck)
-            return jnp.sum(tr.y.slave.x[:, 0] ** 2) * 1e3 + jnp.sum(tr.y.q ** 2)
+            return (jnp.sum(tr.y.slave.x[:, 0] ** 2) * 1e3 + jnp.sum(tr.y.q ** 2)
+                    + (jnp.sum(tr.y.ledger[-1]) if ledger else 0.0))
         return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(s.params))
 
     got, ref = grad("adjoint"), grad(True)

@@ -381,3 +381,29 @@ def test_environment_force_is_potential_gradient_at_rest(setup2, rng):
     g = jax.vmap(jax.grad(lambda r: environment.potential(r, soil, bh)))(x)
     assert float(jnp.max(jnp.abs(g))) > 1.0  # some samples are in the soil
     np.testing.assert_allclose(Fe, g, atol=1e-9 * float(jnp.max(jnp.abs(g))))
+
+
+@pytest.mark.parametrize("kind,rigged", [("kinematic", True), ("locked4", False),
+                                         ("locked2", False)])
+def test_the_ledger_is_read_by_neither_the_field_nor_the_controller(kind, rigged, rng):
+    """``teleop.UNREAD``'s promise, which lets the discrete adjoint drop the ledger: the
+    tangent of the field and of the sampled law w.r.t. the ledger alone is exactly zero."""
+    from hydrojax import rig
+
+    ctrl = teleop.Controller(kind=kind)
+    setup = teleop.make_setup(ctrl, rig=rig.thesis_rig() if rigged else None)
+    X = jax.tree_util.tree_map(lambda a: a + 0.01 * rng.standard_normal(a.shape),
+                               teleop.initial_state(setup))
+    law = teleop.sampled_control(ctrl)
+
+    @jax.jit
+    def tangents(L):
+        def outputs(ledger):
+            Y = X._replace(ledger=ledger)
+            u = law(jnp.asarray(3), 0.003, Y, None, None, setup)[0]
+            return teleop.field(0.003, Y, u, (ctrl, setup)), u
+        return jax.jvp(outputs, (X.ledger,), (L,))[1]
+
+    leaves = jax.tree_util.tree_leaves(tangents(jnp.asarray(rng.standard_normal(14))))
+    assert leaves and all(np.all(np.asarray(x) == 0.0) for x in leaves)
+    assert jax.tree_util.tree_structure(teleop.UNREAD) == jax.tree_util.tree_structure(X)
