@@ -38,7 +38,7 @@ def measure(rounds=3, argv=DEFAULT):
     ratios = [r["ratio"] for r in rows]
     out = {"command": "hydrojax " + " ".join(argv), "rounds": rows,
            "ratio_median": statistics.median(ratios), "ratio_max": max(ratios),
-           "goal": "rerun <= 0.3 x first"}
+           "goal": "rerun <= 0.2 x first"}
     return out
 
 
