@@ -16,6 +16,14 @@ of libm up to ``|x| = XMAX = 1e13`` (tested); beyond it both functions return Na
 than what the float64 reduction would give there (``simulate``'s finiteness flag then
 reports it). The model's arguments are joint angles and ``ω t`` with ``t`` in seconds.
 
+Each result is computed once per program. XLA's fusion copies an inexpensive producer
+(multiplies, adds, selects) into every kernel that reads it; the closed loop reads the
+sines and cosines of its three angles in ~30 kernels per field evaluation (the
+environment's softplus and exponentials each start a kernel), so they were evaluated ~30
+times, half of a batched sub-step's arithmetic. Both results end in a division (by 1, or
+by NaN beyond ``XMAX``), which XLA counts as expensive and does not copy: the batched
+sweep runs ~1.6x faster (``docs/sweep.md``, "Each sine once"). The division is exact.
+
 Derivatives are exact rules (``sin' = cos``, ``cos' = −sin``, ``jax.custom_jvp``), so nested
 forward-mode derivatives (the controllers' Lie derivatives) and reverse mode use these same
 two functions, not derivatives of the polynomials.
@@ -69,8 +77,11 @@ def _sincos(x):
     q = k - 4.0 * jnp.floor(0.25 * k)  # k mod 4, exact, in {0, 1, 2, 3}
     sin = jnp.where(q == 0.0, s, jnp.where(q == 1.0, c, jnp.where(q == 2.0, -s, -c)))
     cos = jnp.where(q == 0.0, c, jnp.where(q == 1.0, -s, jnp.where(q == 2.0, -c, s)))
-    ok = jnp.abs(x) <= XMAX
-    return jnp.where(ok, sin, jnp.nan), jnp.where(ok, cos, jnp.nan)
+    # the NaN beyond XMAX as a division by 1 (NaN there): XLA counts a division as
+    # expensive and so computes each result once, in one kernel, where it would otherwise
+    # copy the whole reduction and polynomial into every kernel that reads it
+    one = jnp.where(jnp.abs(x) <= XMAX, 1.0, jnp.nan)
+    return sin / one, cos / one
 
 
 @sincos.defjvp

@@ -67,3 +67,15 @@ def test_the_models_trigonometry_is_trig(params):
     prims |= {e.primitive.name for e in jax.make_jaxpr(
         lambda q: joystick.mass_matrix(q, params.joystick))(th[:2]).jaxpr.eqns}
     assert not prims & {"sin", "cos"}
+
+
+def test_each_result_is_computed_once_however_many_kernels_read_it():
+    """Six kernels (each starting at an exponential) read one sine and one cosine: the
+    compiled program holds the reduction (its two ``floor``s) once per result, not once
+    per reader (the final division keeps XLA from copying it; module docstring)."""
+    def f(x):
+        s, c = trig.sincos(x)
+        return [jnp.exp(k * s) * (c + k) for k in range(1, 7)] + [jnp.exp(-k * c) * s
+                                                                   for k in range(1, 7)]
+    hlo = jax.jit(f).lower(jnp.linspace(-3.0, 3.0, 256)).compile().as_text()
+    assert hlo.count(" floor(") <= 4, hlo.count(" floor(")

@@ -49,6 +49,22 @@ def _mass_terms(p, c2, c3, c23, const=True):
     return tuple(b_ + m_ for b_, m_ in zip(base, m))
 
 
+def _angle_sum(a, b):
+    """(sin, cos) of the sum of two angles given as (sin, cos) pairs."""
+    return a[0] * b[1] + a[1] * b[0], a[1] * b[1] - a[0] * b[0]
+
+
+def _link_trig(th):
+    """(sin, cos) of theta_1, theta_2, theta_3 and of the sums theta_23, theta_12,
+    theta_123 that Table 3.2 and the tip use: one ``trig.sincos`` per joint, the sums by
+    the angle-sum identities (each ``sincos`` is a kernel of its own in a compiled program;
+    ``trig``)."""
+    sc1, sc2, sc3 = (trig.sincos(t) for t in th)
+    sc12 = _angle_sum(sc1, sc2)
+    return {"1": sc1, "2": sc2, "3": sc3, "23": _angle_sum(sc2, sc3), "12": sc12,
+            "123": _angle_sum(sc12, sc3)}
+
+
 def _sym(m):
     m11, m21, m22, m31, m32, m33 = m
     return ((m11, m21, m31), (m21, m22, m32), (m31, m32, m33))
@@ -56,8 +72,8 @@ def _sym(m):
 
 def _joint_mass_entries(th, p):
     """(Mx, (dMx/dtheta_1, dMx/dtheta_2, dMx/dtheta_3)) of Table 3.2, nested tuples."""
-    _, t2, t3 = th
-    (s2, c2), (s3, c3), (s23, c23) = trig.sincos(t2), trig.sincos(t3), trig.sincos(t2 + t3)
+    sc = _link_trig(th)
+    (s2, c2), (s3, c3), (s23, c23) = sc["2"], sc["3"], sc["23"]
     zero = _sym((0.0 * c2,) * 6)
     return (_sym(_mass_terms(p, c2, c3, c23)),
             (zero, _sym(_mass_terms(p, -s2, 0.0 * c2, -s23, const=False)),
@@ -76,13 +92,14 @@ def mass_matrix_joint(theta, p):
 def potential_energy_joint(theta, p):
     """U(theta) with ``dU/dtheta = Gr`` of Table 3.2 (J)."""
     phi1, phi2, phi3 = p.phi
-    t1, t12, t123 = theta[0], theta[0] + theta[1], theta[0] + theta[1] + theta[2]
-    return p.g * (trig.sin(t1) * phi3 + trig.sin(t12) * phi1 + trig.sin(t123) * phi2)
+    sc = _link_trig(_unpack(theta))
+    return p.g * (sc["1"][0] * phi3 + sc["12"][0] * phi1 + sc["123"][0] * phi2)
 
 
 def _gravity_entries(th, p):
     phi1, phi2, phi3 = p.phi[0], p.phi[1], p.phi[2]
-    c1, c12, c123 = trig.cos(th[0]), trig.cos(th[0] + th[1]), trig.cos(th[0] + th[1] + th[2])
+    sc = _link_trig(th)
+    c1, c12, c123 = sc["1"][1], sc["12"][1], sc["123"][1]
     g2 = p.g * c123 * phi2
     g1 = p.g * c12 * phi1 + g2
     return (p.g * c1 * phi3 + g1, g1, g2)
@@ -111,7 +128,8 @@ def coriolis_matrix_printed(theta, omega, p):
     """Cx exactly as printed under Table 3.2 (C31 included as printed; C33 = 0)."""
     phi1, phi2, _ = p.phi
     l1, l2, _ = p.lengths
-    s2, s3, s23 = trig.sin(theta[1]), trig.sin(theta[2]), trig.sin(theta[1] + theta[2])
+    sc = _link_trig(_unpack(theta))
+    s2, s3, s23 = sc["2"][0], sc["3"][0], sc["23"][0]
     x1, x2, x3 = omega
     x12, x23, x123 = x1 + x2, x2 + x3, x1 + x2 + x3
     c11 = -l1 * s2 * x2 * phi1 - (l1 * s23 * x23 + l2 * s3 * x3) * phi2
@@ -249,9 +267,8 @@ def tip_kinematics(x, p):
     """Bucket-tip position p (m) in the vertical plane, boom pivot at the origin,
     ``sum_i l_i [cos, sin](theta_1 + ... + theta_i)``, and its Jacobian dp/dx (2 x n,
     m per m of stroke), from one set of sines and cosines."""
-    t1, t2, t3 = _angles(x, p)
-    th = (t1, t1 + t2, t1 + t2 + t3)
-    sc = [trig.sincos(th[i]) for i in range(3)]
+    trg = _link_trig(_angles(x, p))
+    sc = [trg["1"], trg["12"], trg["123"]]
     lc = [p.lengths[i] * sc[i][1] for i in range(3)]
     ls = [p.lengths[i] * sc[i][0] for i in range(3)]
     # dp/dtheta_j = sum_{i >= j} l_i [-sin, cos](theta_1 + ... + theta_i)
