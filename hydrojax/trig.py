@@ -2,11 +2,10 @@
 
 XLA CPU lowers a float64 ``sin``/``cos`` to one scalar libm call per element (≈ 13 ns
 each on the 2-core benchmark machine, at any batch size), while multiplies, adds and
-``floor`` run four or eight elements per instruction. The closed loop evaluates ≈ 100
-sines and cosines per RK4 sub-step (Table 3.2's mass matrix, gravity and tip kinematics,
-(3.1)'s joystick, the operator's reference), and XLA duplicates them into each fused
-kernel that reads them (it counts them as cheap): in a batched sweep they were ≈ 3/4 of
-the run time (``docs/sweep.md``, "Vectorised trigonometry").
+``floor`` run four or eight elements per instruction. The closed loop needs sines and
+cosines in every field evaluation (Table 3.2's mass matrix, gravity and tip kinematics,
+(3.1)'s joystick, the operator's reference): as libm calls they were ≈ 3/4 of a batched
+sweep's run time (``docs/sweep.md``, "Vectorised trigonometry").
 
 Method: Cody–Waite reduction ``r = x − k π/2``, ``k = round(2x/π)``, with π/2 split into
 four parts, the first three of 26 significant bits (each ``k · part`` exact for
@@ -18,9 +17,9 @@ reports it). The model's arguments are joint angles and ``ω t`` with ``t`` in s
 
 Each result is computed once per program. XLA's fusion copies an inexpensive producer
 (multiplies, adds, selects) into every kernel that reads it; the closed loop reads the
-sines and cosines of its three angles in ~30 kernels per field evaluation (the
-environment's softplus and exponentials each start a kernel), so they were evaluated ~30
-times, half of a batched sub-step's arithmetic. Both results end in a division (by 1, or
+sines and cosines of its angles in ~30 kernels per field evaluation (the environment's
+softplus and exponentials each start a kernel), so they were evaluated ~30 times, half of
+a batched sub-step's arithmetic. Both results end in a division (by 1, or
 by NaN beyond ``XMAX``), which XLA counts as expensive and does not copy: the batched
 sweep runs ~1.6x faster (``docs/sweep.md``, "Each sine once"). The division is exact.
 
