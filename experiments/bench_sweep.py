@@ -27,7 +27,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from experiments._common import best_of
+from experiments._common import alternating, best_of
 from hydrojax import compiler, sweep, teleop
 
 KIND = "locked2"
@@ -61,7 +61,9 @@ def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False,
                   layout="soa"):
     """Rows: ``layout`` (the sweep's "soa" by default) per batch size, against the faster of the two
     layouts' single trajectories (batches of one); the array layout at the largest batch
-    beside it (what a plain ``vmap`` of ``teleop.simulate`` gets). ``quick``: neither the
+    beside it (what a plain ``vmap`` of ``teleop.simulate`` gets); ``rounds_at_largest``:
+    the ratio at the largest batch in three alternating rounds of the faster single run
+    and the batch (the spread of the best-of ratio in ``rows``). ``quick``: neither the
     SoA single run nor the array layout's batch (two compilations fewer). ``benchmarks
     --quick`` passes ``layout="array"``: the SoA program takes ~40 s to trace and compile
     even for the kinematic loop, the array one ~12 s."""
@@ -79,9 +81,15 @@ def batch_section(seconds, sizes=(1, 4, 16, 64, 256), kind=KIND, quick=False,
     b = sizes[-1]
     vals = jnp.linspace(6.0, 18.0, b).reshape(b, 1)
     ta = None if quick else best_of(_batched(seconds, layout="array", kind=kind), vals) / b
+    # the spread: the faster single run and the largest batch in alternating rounds
+    fast = single(min(singles, key=singles.get))
+    times = alternating({"single": lambda: fast(jnp.asarray(12.0)),
+                         "batch": lambda: _batched(seconds, layout=layout, kind=kind)(vals)},
+                        rounds=3)
     return {"seconds": seconds, "controller": kind, "single_s": t1,
             "single_s_by_layout": singles,
             "layout": layout, "rows": rows,
+            "rounds_at_largest": [s / (t / b) for s, t in zip(times["single"], times["batch"])],
             "array_layout": None if ta is None else {"batch": b, "s_per_trajectory": ta,
                                                      "speedup": t1 / ta},
             "per_traj_speedup_at_256": next((r["speedup"] for r in rows if r["batch"] == 256),

@@ -309,7 +309,9 @@ def _details(b):
                    "the faster single run): " + ", ".join(
                        f"{r['batch']}: {r['speedup']:.3g}×" for r in bt["rows"])
                    + (f"; array layout at {a['batch']}: {a['speedup']:.3g}×" if a else "")
-                   + ".")
+                   + (f"; at {bt['rows'][-1]['batch']} in alternating rounds: "
+                      + ", ".join(f"{r:.3g}×" for r in bt["rounds_at_largest"])
+                      if bt.get("rounds_at_largest") else "") + ".")
     fl = b.get("flops", {})
     if "achieved_gflops" in fl:
         out.append(f"flops: {fl['achieved_gflops']:.3g} GFLOP/s achieved at batch "
