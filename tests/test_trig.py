@@ -70,7 +70,7 @@ def test_the_models_trigonometry_is_trig(params):
 
 
 def test_each_result_is_computed_once_however_many_kernels_read_it():
-    """Six kernels (each starting at an exponential) read one sine and one cosine: the
+    """Twelve kernels (each starting at an exponential) read one sine and one cosine: the
     compiled program holds the reduction (its two ``floor``s) once per result, not once
     per reader (the final division keeps XLA from copying it; module docstring)."""
     def f(x):
