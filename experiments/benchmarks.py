@@ -652,8 +652,8 @@ def _plain(obj):
 # ``--quick --jobs 2``: sections that share a process's programs or results stay together
 # (sweep_e2e reads forward_sampled's method; flops reads the batch program), the groups
 # balanced by their quick run times on 2 cores (docs/results.md, "--quick")
-QUICK_GROUPS = (("grad_closed_loop", "devices", "cold_start", "fit", "batch", "flops"),
-                ("forward_sampled", "sweep_e2e", "forward", "grad"))
+QUICK_GROUPS = (("grad_closed_loop", "devices", "grad", "fit", "batch", "flops"),
+                ("forward_sampled", "sweep_e2e", "forward", "cold_start"))
 
 
 def run_jobs(sections, quick, jobs, folder):
