@@ -93,6 +93,10 @@ class Config(NamedTuple):
     # the state's leaves that neither the field nor the controller reads, as a pytree of
     # bools shaped like the state (None: every leaf is read); see "Unread leaves" above
     unread: Any = None
+    # the forward pass as ``rk4.sample_loop``'s ``stage_loop`` and ``flat`` (the large
+    # closed-loop field run alone: both faster; teleop.simulate sets them)
+    stage_loop: bool = False
+    flat: bool = False
 
 
 def _with(leaves, idx, new):
@@ -129,7 +133,8 @@ def trajectory(field, y0, args, inputs, cfg: Config, control=None):
 
 def _forward(field, y0, args, inputs, cfg, control):
     return rk4.sample_loop(field, y0, args, inputs, cfg.n, cfg.dt, cfg.substeps, cfg.t0,
-                           control=control)
+                           control=control, stage_loop=cfg.stage_loop, flat=cfg.flat,
+                           unread=cfg.unread)
 
 
 def _fwd(field, y0, args, inputs, cfg, control):

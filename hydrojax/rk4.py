@@ -5,6 +5,7 @@ and ``adjoint`` (which differentiates these steps stage by stage)."""
 
 import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 
 
 def floating(x):
@@ -95,8 +96,45 @@ def advance(field, t, y, u, args, dt, substeps, checkpoint=False, stage_loop=Fal
     return jax.lax.fori_loop(0, substeps, jax.checkpoint(sub) if checkpoint else sub, y)
 
 
+class Packing:
+    """A state pytree as ``(v, rest)``: ``v`` one vector of the leaves the field reads,
+    ``rest`` the ``unread`` leaves as they are (ones that only accumulate, such as an
+    energy ledger: carried apart, XLA drops them from a loop whose caller does not use
+    them). ``Packing.fits(y0, unread)``: whether the read leaves share one floating dtype
+    (``ravel_pytree`` would otherwise cast)."""
+
+    def __init__(self, y0, unread=None):
+        leaves, self.treedef = jax.tree_util.tree_flatten(y0)
+        self.unread = ([False] * len(leaves) if unread is None
+                       else [bool(b) for b in jax.tree_util.tree_leaves(unread)])
+        self._unravel = ravel_pytree(self._split(leaves)[0])[1]
+
+    @staticmethod
+    def fits(y0, unread=None):
+        leaves = jax.tree_util.tree_leaves(y0)
+        mask = [False] * len(leaves) if unread is None else jax.tree_util.tree_leaves(unread)
+        read = [x for x, u in zip(leaves, mask) if not u]
+        return (len(mask) == len(leaves) and bool(read) and all(floating(x) for x in read)
+                and len({jnp.result_type(x) for x in read}) == 1)
+
+    def _split(self, leaves):
+        return ([x for x, u in zip(leaves, self.unread) if not u],
+                [x for x, u in zip(leaves, self.unread) if u])
+
+    def pack(self, y):
+        read, rest = self._split(jax.tree_util.tree_leaves(y))
+        return ravel_pytree(read)[0], rest
+
+    def unpack(self, packed):
+        v, rest = packed
+        read, rest = iter(self._unravel(v)), iter(rest)
+        return jax.tree_util.tree_unflatten(
+            self.treedef, [next(rest) if u else next(read) for u in self.unread])
+
+
 def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_sample=False,
-                control=None, c0=None, stage_loop=False, scan=jax.lax.scan):
+                control=None, c0=None, stage_loop=False, scan=jax.lax.scan, flat=False,
+                unread=None):
     """The states after each of the n samples (leading axis n): the one sample loop behind
     ``integrate.simulate`` and ``teleop.simulate``.
 
@@ -105,7 +143,20 @@ def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_s
     ``control(k, t, y, inputs[k], c, args) -> (u, c')`` computed from the state at the
     sample instant (``c``: the controller's own state, starting at ``c0``).
     ``ck_sub``/``ck_sample``: checkpoint each RK4 step / each sample; ``stage_loop``: as
-    ``rk4_step``; ``scan``: ``lax.scan`` or a drop-in (``soa.scan``)."""
+    ``rk4_step``; ``scan``: ``lax.scan`` or a drop-in (``soa.scan``).
+
+    ``flat=True`` (where ``Packing.fits(y0, unread)``) carries the state through the loops
+    as one vector of the leaves the field reads, and the ``unread`` leaves (a pytree of
+    bools shaped like the state; those that only accumulate) apart (``Packing``); the field
+    and the controller still see the pytree. Each RK4 combination is then one kernel, not
+    one per leaf, and the loops copy one buffer: for the closed loop's 10 leaves a single
+    trajectory runs ~1.3x faster on XLA CPU (``docs/results.md``, "forward_sampled"). The
+    arithmetic is the same, element by element."""
+    packing = Packing(y0, unread) if flat and Packing.fits(y0, unread) else None
+    if packing is not None:
+        y0 = packing.pack(y0)
+        field, control = _packed(field, control, packing)
+
     def sample(carry, k_u):
         y, c = carry
         k, u = k_u
@@ -122,4 +173,14 @@ def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_s
         return carry, carry[0]
 
     _, ys = scan(body, tie((y0, c0), args, inputs), (jnp.arange(n), inputs))
-    return ys
+    return ys if packing is None else jax.vmap(packing.unpack)(ys)
+
+
+def _packed(field, control, packing):
+    """``field`` and ``control`` taking the state packed (``Packing``)."""
+    def field_p(t, y, u, args):
+        return packing.pack(field(t, packing.unpack(y), u, args))
+
+    if control is None:
+        return field_p, None
+    return field_p, lambda k, t, y, u, c, args: control(k, t, packing.unpack(y), u, c, args)

@@ -70,7 +70,8 @@ class TeleopState(NamedTuple):
 
 
 # the ledger only integrates powers: neither the field nor the controllers read it, so the
-# discrete adjoint drops it when a loss does not use it (adjoint.Config.unread)
+# discrete adjoint drops it when a loss does not use it (adjoint.Config.unread) and the
+# sample loop carries it apart from the packed state (rk4.Packing)
 UNREAD = TeleopState(False, False, slave.SlaveState(False, False, False, False, False), False,
                      True, False)
 
@@ -502,13 +503,15 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
         if layout != "array":
             raise ValueError("teleop.simulate: checkpoint='adjoint' runs the array layout")
         ys = adjoint.trajectory(plant, X0, setup, None,
-                                adjoint.Config(n, float(dt), substeps, float(t0), UNREAD),
+                                adjoint.Config(n, float(dt), substeps, float(t0), UNREAD,
+                                               stage_loop=True, flat=True),
                                 sampled_control(controller, dt))
     else:
         law = None if controller.continuous else sampled_control(controller, dt, fd_tau)
         c0 = _fd_init() if controller.derivative == "fd" and law is not None else None
         ys = rk4.sample_loop(plant, X0, setup, None, n, dt, substeps, t0, ck_sub, ck_sample,
                              control=law, c0=c0, stage_loop=layout == "array",
+                             flat=layout == "array", unread=UNREAD,
                              scan=soa.scan if layout == "soa" else jax.lax.scan)
     ys = integrate.stack_with_initial(X0, ys)
     t0 = jnp.asarray(t0, dtype=float)

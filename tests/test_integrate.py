@@ -62,6 +62,40 @@ def test_stage_loop_is_the_same_rk4_step(params):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13 * scale)
 
 
+def test_packed_sample_loop_is_the_same_loop(params):
+    """sample_loop(flat=True) carries the state as one vector (rk4.Packing), the unread
+    leaves apart: the same states as the pytree loop to a few ulps, and the same gradient;
+    a state whose read leaves are not of one floating dtype runs the pytree loop."""
+    from hydrojax import rk4
+
+    n = 40
+    s0, u = _inputs(params, n)
+    unread = slave.SlaveState(False, False, False, True, False)  # P2 carried apart
+
+    def run(p, flat):
+        return rk4.sample_loop(slave_demo.field, s0, p, u, n, 1e-3, 3, 0.0, True, True,
+                               stage_loop=True, flat=flat, unread=unread)
+
+    packing = rk4.Packing(s0, unread)
+    v, rest = packing.pack(s0)
+    assert v.shape == (8,) and len(rest) == 1
+    for a, b in zip(packing.unpack((v, rest)), s0):
+        np.testing.assert_array_equal(a, b)
+    ref = jax.jit(lambda p: run(p, False))(params)
+    got = jax.jit(lambda p: run(p, True))(params)
+    for a, b in zip(got, ref):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13 * float(jnp.max(jnp.abs(b))))
+    grads = [jax.jit(jax.grad(lambda p, f=f: jnp.sum(run(p, f).x[-1]) / INCH))(params)
+             for f in (False, True)]
+    for a, b in zip(*(jax.tree_util.tree_leaves(g) for g in grads)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(b))))
+    mixed = s0._replace(xv=jnp.zeros(2, jnp.int32))
+    assert rk4.Packing.fits(s0, unread) and not rk4.Packing.fits(mixed)
+    assert not rk4.Packing.fits(mixed, slave.SlaveState(False, False, False, False, False))
+    assert rk4.Packing.fits(mixed, slave.SlaveState(False, False, False, False, True))
+
+
 def test_fourth_order_convergence_on_the_hydraulic_slave(params):
     """Against a 512-substep reference: order 4 on the slave (relative errors over every
     field, docs/modelling.md "Sub-steps"). The default 1 mV smoothing of sgn(xv) is crossed
