@@ -461,8 +461,9 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     element a scalar: under ``vmap`` the batch vectorises, ~1.5x the batched throughput;
     the same result to rounding; sweeps use it) — ``"array"`` is faster for one run. The
     array layout runs each RK4 step's stages as a loop (``integrate.rk4_step(stage_loop=
-    True)``, the same arithmetic: ~1.5x faster alone); the SoA layout inlines them (faster
-    batched).
+    True)``, the same arithmetic: ~1.5x faster alone) and carries the state as one vector,
+    the ledger apart (``rk4.sample_loop(flat=True)``: ~1.3x faster); the SoA layout
+    inlines the stages (faster batched).
 
     ``method``: ``"rk4"`` (``substeps`` fixed RK4 steps per sample) or, for the
     continuous-time law only, ``"adaptive"``: an error-controlled step (``hydrojax.adaptive``,

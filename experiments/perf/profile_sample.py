@@ -27,7 +27,7 @@ import time
 import jax
 
 from experiments.perf.profile_batch import attribute
-from hydrojax import compiler, integrate, teleop
+from hydrojax import compiler, integrate, rk4, teleop
 
 
 def _flops(compiled):
@@ -68,16 +68,18 @@ def profile(substeps=integrate.SUBSTEPS, seconds=0.05, kind="kinematic", depth=2
     kernel_us = sum(totals.values())
     launches = sum(runs.values())
 
-    # FLOPs of one sample: the controller once, one sub-step ``substeps`` times (XLA's cost
-    # analysis counts a loop body once whatever its trip count)
+    # FLOPs of one sample: the controller once, one inlined RK4 step ``substeps`` times
+    # (XLA's cost analysis counts a loop body once whatever its trip count, so the stage
+    # loop's step would count one stage); the state an argument, else XLA folds it all
     X0 = teleop.initial_state(setup)
     law = teleop.sampled_control(ctrl)
-    u = compiler.jit(lambda: law(0, 0.0, X0, None, None, setup)[0])
+    u = compiler.jit(lambda X: law(0, 0.0, X, None, None, setup)[0])
+    u0 = u(X0)
     h = integrate.SAMPLE_DT / substeps
-    sub = compiler.jit(lambda: teleop.simulate(ctrl, setup, h, dt=h, substeps=1,
-                                               checkpoint=False).y)
-    c_ctrl = _flops(u.lower().compile())
-    c_sub = _flops(sub.lower().compile()) - c_ctrl
+    sub = compiler.jit(lambda X: rk4.rk4_step(
+        lambda t, y, v, s: teleop.field(t, y, v, (ctrl, s)), 0.0, X, u0, setup, h))
+    c_ctrl = _flops(u.lower(X0).compile())
+    c_sub = _flops(sub.lower(X0).compile())
     per_sample_flops = c_ctrl + substeps * c_sub
     peak1 = fp64_peak_gflops()
     peak1 = {**peak1, "peak_gflops": peak1["peak_gflops"] / peak1["cores"], "cores": 1}
