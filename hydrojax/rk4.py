@@ -150,8 +150,8 @@ def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_s
     bools shaped like the state; those that only accumulate) apart (``Packing``); the field
     and the controller still see the pytree. Each RK4 combination is then one kernel, not
     one per leaf, and the loops copy one buffer: for the closed loop's 10 leaves a single
-    trajectory runs ~1.3x faster on XLA CPU (``docs/results.md``, "forward_sampled"). The
-    arithmetic is the same, element by element."""
+    trajectory runs ~1.3x faster on XLA CPU (``docs/results.md``, "Where one trajectory's
+    time goes"). The arithmetic is the same, element by element."""
     packing = Packing(y0, unread) if flat and Packing.fits(y0, unread) else None
     if packing is not None:
         y0 = packing.pack(y0)
