@@ -420,7 +420,8 @@ def grad_closed_loop_section(seconds=30.0, quick=False):
     # the log: the model's own outputs, 1 % off (the cost does not depend on it), from the
     # timed forward program itself (it returns them: one compilation fewer)
     data = progs["forward"](p, zeros)[1] * 1.01
-    times = alternating(progs, p, data, rounds=1 if quick else 3)
+    # five rounds: a ratio of two minima, each steadier over more rounds on a noisy machine
+    times = alternating(progs, p, data, rounds=1 if quick else 5)
     ratios = [a / f for a, f in zip(times["adjoint"], times["forward"])]
     g = progs["adjoint"](p, data)
     return {"seconds": seconds, "controller": "kinematic (1 kHz sampled law)",

@@ -22,8 +22,8 @@ forward; the tests compare it with the scan's gradient to 1e-10), computed in a 
       sum_i J_i^T mu_i`` (``_substep_adjoint``), a chain of small mat-vecs. That is
       ``A^T lambda`` for the sub-step's Jacobian ``A = dy'/dy``, which is never formed:
       building every sub-step's N x N ``A`` from the ``J_i`` (three batched N x N
-      products; N = 32 for the whole closed-loop state) took about a quarter of the
-      backward pass;
+      products) costs more than the chain's mat-vecs it saves. The loop over a sample's
+      sub-steps is unrolled (``_unroll``): the chain's cost is its kernels' launches;
    d. the cotangents of the parameters and inputs, ``sum_i (df/d(args, u))^T mu_i``, one
       ``vjp`` of the field per stage point, all the chunk's points at once, summed.
 
@@ -292,7 +292,7 @@ def _bwd(field, cfg, control, res, ct_ys):
                 Jk, ck = j_c
                 return _substep_adjoint(l + ck, Jk, h)
 
-            lam, mu = jax.lax.scan(back, lam, (J, ct_sub), reverse=True)
+            lam, mu = jax.lax.scan(back, lam, (J, ct_sub), reverse=True, unroll=_unroll(S))
             mu = mu.reshape(M, N)
         else:
             # the held input reads the sample's start state: after each sample's sub-steps,
@@ -305,7 +305,7 @@ def _bwd(field, cfg, control, res, ct_ys):
                 Jk, Bk, Gk, ck = x
 
                 l, mu_k = jax.lax.scan(lambda ll, Js: _substep_adjoint(ll, Js, h), l + ck, Jk,
-                                       reverse=True)  # mu_k: (S, 4, N)
+                                       reverse=True, unroll=_unroll(S))  # mu_k: (S, 4, N)
                 ct_u = jnp.einsum("sinu,sin->u", Bk, mu_k)
                 return l + Gk.T @ ct_u, (mu_k, ct_u)
 
@@ -340,6 +340,13 @@ def _bwd(field, cfg, control, res, ct_ys):
     gu = [d.reshape((nc * C,) + d.shape[2:])[:n] for d in gu]
     return (kept.unpack(lam0), _cotangent(a_leaves, a_def, ai, g_args),
             _cotangent(u_leaves, u_def, ui, gu))
+
+
+def _unroll(S):
+    """The backward chain's loops unrolled by a sample's sub-steps (up to 16): the chain is
+    the backward pass's only sequential part, and a loop trip costs more than its few
+    small mat-vecs."""
+    return max(1, min(S, 16))
 
 
 def _substep_adjoint(lam_end, J, h):
