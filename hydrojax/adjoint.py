@@ -18,12 +18,14 @@ forward; the tests compare it with the scan's gradient to 1e-10), computed in a 
       backhoe's inertia);
    c. the adjoint recursion, sub-step by sub-step backwards, the only sequential part: the
       stages' cotangents ``mu_i = dL/dk_i`` from the end state's cotangent ``lambda`` (the
-      reverse of RK4's tableau, ``_stage_cotangents``), then ``lambda <- lambda +
-      sum_i J_i^T mu_i`` (``_substep_adjoint``), a chain of small mat-vecs. That is
-      ``A^T lambda`` for the sub-step's Jacobian ``A = dy'/dy``, which is never formed:
-      building every sub-step's N x N ``A`` from the ``J_i`` (three batched N x N
-      products) costs more than the chain's mat-vecs it saves. The loop over a sample's
-      sub-steps is unrolled (``_unroll``): the chain's cost is its kernels' launches;
+      reverse of RK4's tableau), then ``lambda <- lambda + sum_i J_i^T mu_i``
+      (``_substep_adjoint``: each ``J_i^T mu_i`` is computed once, and serves both), a
+      chain of small mat-vecs. That is ``A^T lambda`` for the sub-step's Jacobian
+      ``A = dy'/dy``, which is never formed: building every sub-step's N x N ``A`` from
+      the ``J_i`` (three batched N x N products) costs more than the chain's mat-vecs it
+      saves. The chain's cost is its kernels' launches, so the loop over a sample's
+      sub-steps is unrolled (``_unroll``) and each mat-vec is a multiply and a sum that XLA
+      fuses with its neighbours (``_tmv``);
    d. the cotangents of the parameters and inputs, ``sum_i (df/d(args, u))^T mu_i``, one
       ``vjp`` of the field per stage point, all the chunk's points at once, summed.
 
@@ -46,9 +48,10 @@ feedback enters once per sample: after the sample's sub-steps, the stage cotange
 ``dL/du_k = sum_i (df/du)^T mu_i`` and lambda at the sample's start gains
 ``(dg/dy_k)^T dL/du_k``. So (c) and (d) run sample by sample inside the backward scan
 (still mat-vecs: ``df/du`` at every stage point and ``dg/dy`` at every sample start are
-computed batched, in (b)); the parameters' and inputs' cotangents gain the controller's
-``vjp``, batched over the chunk's samples. A controller with a state of its own (the
-``fd`` filter) is not supported.
+computed batched, in (b), and ``df/du`` rides as extra columns of each ``J_i``, so one
+product per stage gives both cotangents); the parameters' and inputs' cotangents gain
+the controller's ``vjp``, batched over the chunk's samples. A controller with a state of
+its own (the ``fd`` filter) is not supported.
 
 Unread leaves. A leaf of the state that neither the field nor the controller reads (the
 closed loop's energy ledger, ``teleop.UNREAD``: it only integrates powers) is named in
@@ -290,7 +293,8 @@ def _bwd(field, cfg, control, res, ct_ys):
 
             def back(l, j_c):
                 Jk, ck = j_c
-                return _substep_adjoint(l + ck, Jk, h)
+                mu, w = _substep_adjoint(l + ck, Jk, h)
+                return l + ck + w, mu
 
             lam, mu = jax.lax.scan(back, lam, (J, ct_sub), reverse=True, unroll=_unroll(S))
             mu = mu.reshape(M, N)
@@ -299,18 +303,23 @@ def _bwd(field, cfg, control, res, ct_ys):
             # lambda gains G^T (df/du)^T mu, so the recursion runs sample by sample
             B = jax.vmap(lambda z, u, t: jax.jacfwd(  # d field / d u at every stage point
                 lambda uu: field_flat(kept.unpack(z), [uu], a_f, t))(u))(Zf, U4[0], Tf)
-            B = B.reshape(C, S, 4, N, -1)
+            # [J_i | B_i]: each stage's one product gives J_i^T mu_i and (df/du)^T mu_i
+            JB = jnp.concatenate([J.reshape(C, S, 4, N, N), B.reshape(C, S, 4, N, -1)], -1)
+            nu = JB.shape[-1] - N
 
             def back_sample(l, x):
-                Jk, Bk, Gk, ck = x
+                JBk, Gk, ck = x
 
-                l, mu_k = jax.lax.scan(lambda ll, Js: _substep_adjoint(ll, Js, h), l + ck, Jk,
-                                       reverse=True, unroll=_unroll(S))  # mu_k: (S, 4, N)
-                ct_u = jnp.einsum("sinu,sin->u", Bk, mu_k)
-                return l + Gk.T @ ct_u, (mu_k, ct_u)
+                def sub(carry, JBs):
+                    ll, cu = carry
+                    mu_s, w = _substep_adjoint(ll, JBs, h)
+                    return (ll + w[:N], cu + w[N:]), mu_s
 
-            lam, (mu, ct_u) = jax.lax.scan(
-                back_sample, lam, (J.reshape(C, S, 4, N, N), B, G, ctc), reverse=True)
+                (l, ct_u), mu_k = jax.lax.scan(sub, (l + ck, jnp.zeros(nu, l.dtype)), JBk,
+                                               reverse=True, unroll=_unroll(S))  # (S, 4, N)
+                return l + _tmv(Gk, ct_u), (mu_k, ct_u)
+
+            lam, (mu, ct_u) = jax.lax.scan(back_sample, lam, (JB, G, ctc), reverse=True)
             mu = mu.reshape(M, N)
 
         def vjp_au(z, ul, t, m):  # (d field / d(args, u))^T mu at one stage point
@@ -349,24 +358,31 @@ def _unroll(S):
     return max(1, min(S, 16))
 
 
+def _tmv(A, v):
+    """``A^T v`` as a multiply and a sum: XLA fuses it with the slice of ``A`` it reads
+    and with the elementwise work around it, where a ``dot`` is a kernel of its own beside
+    a copy of its operand (the chain: 63 kernels a sample against 148)."""
+    return jnp.sum(A * v[:, None], axis=0)
+
+
 def _substep_adjoint(lam_end, J, h):
-    """One RK4 sub-step backwards: from the cotangent ``lam_end`` (N,) of its end state and
-    its stage Jacobians ``J`` (4, N, N), the cotangent of its start state,
-    ``lambda = lam_end + sum_i J_i^T mu_i`` (= A^T lam_end for the sub-step's Jacobian A,
-    which is never formed), and the stages' cotangents ``mu`` (4, N)."""
-    mu = _stage_cotangents(lam_end, J, h)
-    return lam_end + jnp.einsum("inj,in->j", J, mu), mu
-
-
-def _stage_cotangents(lam_end, J, h):
-    """The stages' cotangents mu_i = dL/dk_i, the reverse of rk4_stages, for sub-steps
-    whose end cotangents are ``lam_end`` (..., N) and stage Jacobians ``J`` (..., 4, N, N):
-    mu_i = b_i h lambda + a_i h J_{i+1}^T mu_{i+1}; returns (..., 4, N)."""
+    """One RK4 sub-step backwards, the reverse of ``rk4.rk4_stages``: from the cotangent
+    ``lam_end`` (N,) of its end state and its stage Jacobians ``J`` (4, N, M), the
+    stages' cotangents ``mu_i = dL/dk_i = b_i h lambda + a_i h J_{i+1}^T mu_{i+1}`` (4, N)
+    and ``w = sum_i J_i^T mu_i`` (M,). The start state's cotangent is ``lam_end +
+    w[:N]`` (= A^T lam_end for the sub-step's Jacobian A, which is never formed); columns
+    of ``J`` past N (the held input's ``df/du``) give the input's cotangent, ``w[N:]``.
+    Each ``J_i^T mu_i`` is computed once: it is both a term of ``w`` and what
+    ``mu_{i-1}`` needs."""
+    N = lam_end.shape[0]
     mu = [(rk4.RK4_B[3] * h) * lam_end]
+    p = _tmv(J[3], mu[0])
+    w = p
     for i in (2, 1, 0):
-        mu.insert(0, (rk4.RK4_B[i] * h) * lam_end + (rk4.RK4_A[i] * h)
-                  * jnp.einsum("...ij,...i->...j", J[..., i + 1, :, :], mu[0]))
-    return jnp.stack(mu, axis=-2)
+        mu.insert(0, (rk4.RK4_B[i] * h) * lam_end + (rk4.RK4_A[i] * h) * p[:N])
+        p = _tmv(J[i], mu[0])
+        w = w + p
+    return jnp.stack(mu), w
 
 
 trajectory.defvjp(_fwd, _bwd, symbolic_zeros=True)
