@@ -1,4 +1,5 @@
-"""Command line: ``hydrojax {demo, simulate, verify, sweep, make-log, fit, info}`` (argparse).
+"""Command line: ``hydrojax {demo, simulate, verify, sweep, make-log, fit, info, plant}``
+(argparse).
 ``--json`` prints exactly one JSON object on stdout; progress and logs go to stderr."""
 
 import argparse
@@ -12,6 +13,7 @@ import threading
 import time
 
 from hydrojax import cli_checks as checks
+from hydrojax import cli_plant
 from hydrojax.adaptive import RTOL as ADAPTIVE_RTOL
 from hydrojax.integrate import SAMPLE_DT, SUBSTEPS
 
@@ -103,39 +105,39 @@ def _emit(args, obj, human):
 
 
 def cmd_info(args):
-    from hydrojax.params import default_params
     from hydrojax.plant_report import report
 
-    rep = {"reading": args.reading, **report(default_params(args.reading))}
+    plant = cli_plant.from_args(args)
+    rep = {**plant.identity, **report(plant.params)}
     _emit(args, rep, _lines(rep))
     return 0
 
 
-def _run_teleop(kind, model, rhos, alpha_in, duration, derivative="exact", sampled=True,
-                reading=None, rig="ideal", log=None, substeps=SUBSTEPS, method="rk4",
-                rtol=ADAPTIVE_RTOL):
+def _run_teleop(kind, model, rhos, alpha_in, duration, plant, derivative="exact", sampled=True,
+                rig="ideal", log=None, substeps=SUBSTEPS, method="rk4", rtol=ADAPTIVE_RTOL):
     """Simulate the digging task at each rho: one jitted program of rho, stored between
     runs (``cli_programs``), its runs side by side on the cores (a ``vmap`` over the
     demo's two rho compiled 1.6x slower, and ran 1.5-1.9x slower than two runs side by
-    side). Returns the controller and, per rho, (rho, trajectory, signals, metrics, setup)."""
+    side). ``plant``: a ``cli_plant.Plant``. Returns the controller and, per rho, (rho,
+    trajectory, signals, metrics, setup)."""
     import jax
     import jax.numpy as jnp
 
-    from hydrojax import cli_programs, teleop
+    from hydrojax import cli_programs, paths, teleop
 
     ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative, sampled=sampled)
+    rig_ = cli_plant.rig_of(rig, plant)
     config = dict(kind=kind, model=model, derivative=derivative, sampled=sampled,
-                  reading=reading, rig=rig, alpha_in=float(alpha_in), duration=float(duration),
+                  plant=paths.fingerprint((plant.params, rig_)), rig=rig,
+                  alpha_in=float(alpha_in), duration=float(duration),
                   substeps=int(substeps), method=method, rtol=float(rtol))
 
     def build():
         import dataclasses
 
-        from hydrojax.params import DEFAULT_READING, INCH, default_params
+        from hydrojax.params import INCH
 
-        base = teleop.make_setup(ctrl, params=default_params(reading or DEFAULT_READING),
-                                 alpha=alpha_in * INCH,
-                                 rig=_rig(rig))
+        base = teleop.make_setup(ctrl, params=plant.params, alpha=alpha_in * INCH, rig=rig_)
 
         def one(rho):
             s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
@@ -157,21 +159,20 @@ def cmd_simulate(args):
     from hydrojax import teleop
 
     t0 = time.perf_counter()
+    plant = cli_plant.from_args(args)
     law = "continuous" if args.continuous else "sampled"
     _log(args, f"simulating {args.controller} ({args.model} model, {law} law), rho = "
                f"{args.rho}, {args.duration} s of the {args.scenario} task ...")
     ctrl, runs = _run_teleop(args.controller, args.model, [args.rho], args.alpha,
-                             args.duration, sampled=not args.continuous,
-                             reading=args.reading, rig=args.rig,
+                             args.duration, plant, sampled=not args.continuous, rig=args.rig,
                              log=lambda m: _log(args, "  " + m), substeps=args.substeps,
                              method=args.method, rtol=args.rtol)
     rho, traj, sig, met, _ = runs[0]
     step = ({"substeps": args.substeps} if args.method == "rk4" else {"rtol": args.rtol})
     summary = {"controller": args.controller, "model": args.model, "rho": rho,
                "law": ctrl.law, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
-               "method": args.method, **step,
-               "reading": args.reading, "rig": args.rig,
-               **teleop.summary(traj, metrics_=met), "wall_s": time.perf_counter() - t0}
+               "method": args.method, **step, **plant.identity, "rig": args.rig,
+               **_run_summary(traj, met), "wall_s": time.perf_counter() - t0}
     if args.out:
         np.savez(args.out, t=np.asarray(traj.t), q=np.asarray(traj.y.q),
                  x=np.asarray(traj.y.slave.x), P1=np.asarray(traj.y.slave.P1),
@@ -180,7 +181,21 @@ def cmd_simulate(args):
                  E=np.asarray(sig["E"]), ledger=np.asarray(traj.y.ledger))
         summary["out"] = args.out
     _emit(args, summary, _lines(summary))
+    if not summary["finite"]:
+        print(f"hydrojax simulate: diverged: {summary['reason']}", file=sys.stderr)
     return 0 if summary["finite"] else 1
+
+
+def _run_summary(traj, met):
+    """``teleop.summary`` of a run, with ``status`` (``ok`` or ``diverged``) and, for a
+    diverged run, its ``reason``."""
+    from hydrojax import teleop
+
+    out = teleop.summary(traj, metrics_=met)
+    out["status"] = "ok" if out["finite"] else "diverged"
+    if not out["finite"]:
+        out["reason"] = teleop.divergence_reason(out["diverged_at_s"])
+    return out
 
 
 def _preload_plotting():
@@ -194,15 +209,15 @@ def _preload_plotting():
 
 
 def cmd_demo(args):
-    from hydrojax import teleop
 
+    plant = cli_plant.from_args(args)
     os.makedirs(args.out, exist_ok=True)
     _log(args, "hydrojax demo: digging task, 2nd-order locked-system controller "
                "(perfect model), alpha = 5 in/rad, rho = 12 and 18 ...")
     t0 = time.perf_counter()
     plotting = threading.Thread(target=_preload_plotting, daemon=True)
     plotting.start()
-    _, runs = _run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration,
+    _, runs = _run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration, plant,
                           rig=args.rig, log=lambda m: _log(args, "  " + m),
                           substeps=args.substeps)
     plotting.join()
@@ -210,11 +225,12 @@ def cmd_demo(args):
 
     rows, figs_in = [], []
     for rho, traj, sig, met, setup in runs:
-        rows.append({"rho": rho, **teleop.summary(traj, metrics_=met)})
+        rows.append({"rho": rho, **_run_summary(traj, met)})
         figs_in.append((rho, traj, sig, setup))
     figs = plots.digging_figures(figs_in, args.out)
     summary = {"scenario": "digging", "controller": "locked2", "model": "perfect",
-               "law": "sampled", "substeps": args.substeps, "rig": args.rig,
+               "law": "sampled", "substeps": args.substeps, **plant.identity,
+               "rig": args.rig,
                "alpha_in_per_rad": 5.0, "runs": rows, "figures": figs,
                "finite": all(r["finite"] for r in rows), "wall_s": time.perf_counter() - t0}
     with open(os.path.join(args.out, "summary.json"), "w") as f:
@@ -226,14 +242,16 @@ def cmd_demo(args):
 def _verify_subsystem(args):
     from hydrojax.passivity import adversary, certificate
 
-    cert = certificate.certificate(args.subsystem, n=args.samples)
-    out = {"target": args.subsystem, "certificate": cert}
+    plant = cli_plant.from_args(args)
+    cert = certificate.certificate(args.subsystem, n=args.samples, params=plant.params)
+    out = {"target": args.subsystem, **plant.identity, "certificate": cert}
     violated = not cert["passive"]
     margin, unit = cert["tolerance"] - cert["max_excess"], "W"
     witness = {"pointwise": cert["witness"]} if violated else None
     if args.subsystem in ("valve", "valve-unpassified") and args.steps > 0:
         _log(args, f"adversary: {args.steps} optax steps on {args.subsystem} ...")
-        adv = adversary.adversary(args.subsystem, steps=args.steps, seed=args.seed)
+        adv = adversary.adversary(args.subsystem, steps=args.steps, seed=args.seed,
+                                  params=plant.params)
         out["adversary"] = {k: adv[k] for k in ("worst", "refined", "tolerance", "violation")}
         margin, unit = adv["refined"] + adv["tolerance"], "J"
         if adv["violation"]:
@@ -250,9 +268,10 @@ def _verify_controller(args):
     from hydrojax import compiler, plots, teleop
     from hydrojax.passivity import ledger, verify
 
+    plant = cli_plant.from_args(args)
     sampled = not args.continuous
     ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
-    setup = teleop.make_setup(ctrl, alpha=args.alpha * 0.0254)
+    setup = teleop.make_setup(ctrl, params=plant.params, alpha=args.alpha * 0.0254)
     if args.valve_feedback != 1.0:
         p = setup.params
         setup = setup._replace(params=dataclasses.replace(
@@ -265,7 +284,7 @@ def _verify_controller(args):
     runs = [dict(r, **v.to_json()) for r, v in zip(rows, verdicts)]
     order = {"passive": 0, "numerical-leak": 1, "nearly-passive": 2, "violation": 3}
     worst = max(runs, key=lambda r: (order[r["verdict"]], -r["margin"]))
-    out = {"target": args.controller, "model": args.model, "law": ctrl.law,
+    out = {"target": args.controller, "model": args.model, "law": ctrl.law, **plant.identity,
            "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT, "horizon_s": args.duration,
            "supply": args.supply, "verdict": worst["verdict"], "margin": worst["margin"],
            "margin_unit": "J", "ledger_residual": max(r["ledger_residual"] for r in runs),
@@ -289,7 +308,27 @@ def cmd_verify(args):
     out["wall_s"] = time.perf_counter() - t0
     human = _lines({k: v for k, v in out.items() if k not in ("runs", "certificate")})
     _emit(args, out, human)
-    return 0 if out["verdict"] in ("passive", "nearly-passive") else 1
+    if out["verdict"] in ("passive", "nearly-passive"):
+        return 0
+    print(f"hydrojax verify: {_verify_why(out)}", file=sys.stderr)
+    return 1
+
+
+def _verify_why(out):
+    """One line: which runs are not passive, and why."""
+    bad = [r for r in out.get("runs", []) if r["verdict"] not in ("passive", "nearly-passive")]
+    if not bad:
+        return (f"{out['target']}: {out['verdict']}: the storage rose above its supply by "
+                f"{-out['margin']:.3g} {out['margin_unit']} beyond the tolerance")
+    parts = []
+    for r in bad:
+        where = f"rho = {r['rho']:g}" if "rho" in r else out["target"]
+        if r["verdict"] == "diverged" or not r.get("finite", True):
+            parts.append(f"{where}: diverged")
+        else:
+            parts.append(f"{where}: {r['verdict']}, margin {r['margin']:.3g} J")
+    return (f"{out['target']} ({out['law']} law) is not passive at {len(bad)} of "
+            f"{len(out['runs'])} runs: " + "; ".join(parts))
 
 
 def cmd_sweep(args):
@@ -303,9 +342,10 @@ def cmd_sweep(args):
     from hydrojax.params import INCH
 
     t0 = time.perf_counter()
+    plant = cli_plant.from_args(args)
     sampled = not args.continuous
     ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
-    setup = teleop.make_setup(ctrl, alpha=args.alpha * INCH)
+    setup = teleop.make_setup(ctrl, params=plant.params, alpha=args.alpha * INCH)
     axes = dict([sweep.parse_axis("rho=" + args.rho)] + [sweep.parse_axis(g)
                                                           for g in args.gains])
     if args.random:
@@ -325,6 +365,7 @@ def cmd_sweep(args):
                       progress=_counted(args, len(design)), layout=args.layout,
                       substeps=args.substeps)
     out = {"controller": args.controller, "model": args.model, "law": ctrl.law,
+           **plant.identity,
            "axes": list(design.names), "points": len(design), "batch": args.chunk,
            "layout": args.layout, "substeps": args.substeps,
            "devices": nd, "processes": jax.process_count(), "rows": table.rows}
@@ -343,6 +384,13 @@ def cmd_sweep(args):
         human += "\n" + "\n".join("  ".join(f"{k}={_plain(r.get(k))}" for k in cols if k in r)
                                    for r in table.rows[:50])
     _emit(args, out, human)
+    if bad:
+        names = list(design.names)
+        pts = ", ".join("(" + ", ".join(f"{n.removeprefix('gains.')}={r[n]:.4g}" for n in names)
+                        + ")" for r in bad[:8]) + (", ..." if len(bad) > 8 else "")
+        why = bad[0].get("reason", "the state went non-finite")
+        print(f"hydrojax sweep: {len(bad)} of {len(design)} points diverged: {pts}; {why}",
+              file=sys.stderr)
     return 0 if not bad else 1
 
 
@@ -363,12 +411,21 @@ def cmd_make_log(args):
     from hydrojax import logs, synthetic_logs
 
     t0 = time.perf_counter()
-    _log(args, f"make-log: {args.scenario}, noise {args.noise}, {args.bits} bits, "
-               f"{args.rate:g} Hz -> {args.out} ...")
-    log = synthetic_logs.make(args.scenario, duration=args.duration, seed=args.seed,
-                              noise=args.noise, bits=args.bits, rate=args.rate)
+    plant = cli_plant.from_args(args)
+    rig = cli_plant.rig_of(args.rig, plant)
+    if rig is not None and (args.noise or args.bits):
+        raise ValueError(f"--noise/--bits: --rig {args.rig} measures through the rig's "
+                         "sensors (their noise and quanta); leave --noise and --bits out")
+    sensors = (f"the {args.rig} rig's sensors" if rig is not None
+               else f"noise {args.noise}, {args.bits} bits")
+    _log(args, f"make-log: {args.scenario}, {sensors}, {args.rate:g} Hz -> {args.out} ...")
+    log = synthetic_logs.make(args.scenario, params=plant.params, rig=rig,
+                              duration=args.duration, seed=args.seed, noise=args.noise,
+                              bits=args.bits, rate=args.rate)
+    log.meta.update(plant.identity)
     logs.write(log, args.out)
-    out = {"out": args.out, "scenario": args.scenario, "rows": int(log.t.shape[0]),
+    out = {"out": args.out, "scenario": args.scenario, **plant.identity, "rig": args.rig,
+           "rows": int(log.t.shape[0]),
            "columns": ["t"] + sorted(log.signals), "rate_hz": args.rate,
            "truth": sorted(log.meta["truth"]), "wall_s": time.perf_counter() - t0}
     _emit(args, out, _lines(out))
@@ -378,8 +435,7 @@ def cmd_make_log(args):
 def cmd_fit(args):
     import numpy as np
 
-    from hydrojax import logs, plots
-    from hydrojax.params import default_params
+    from hydrojax import logs, paths, plots
 
     try:
         from identification import inertia, parameters, trajectory, valve
@@ -388,6 +444,7 @@ def cmd_fit(args):
               "repository (pip install -e .)", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
+    plant = cli_plant.from_args(args)
     log = logs.read(args.log)
     groups = [g.strip() for g in args.params.split(",") if g.strip()]
     kinds = {"valve-prbs": (valve, ("valve", "actuator")),
@@ -405,7 +462,7 @@ def cmd_fit(args):
     bad = [g for g in groups if g not in allowed]
     if bad:
         raise ValueError(f"--params: {bad[0]!r}: a {scenario} log identifies {allowed}")
-    nominal = default_params()
+    nominal = plant.params
     start = nominal
     if args.start_scale != 1.0:
         for path in parameters.paths_of(groups):
@@ -422,12 +479,16 @@ def cmd_fit(args):
     res = module.fit(log, nominal, start=start, groups=groups, method=args.method,
                      steps=args.steps, checkpoint=args.checkpoint, progress=progress)
     shown.close()
-    out = res.to_json()
+    out = {**plant.identity, "log": args.log, **res.to_json()}
     out["wall_s"] = time.perf_counter() - t0
     truth = log.meta.get("truth")
-    if truth:
+    unidentified = list(res.identifiability.get("unidentifiable", []))
+    out["unidentified"] = unidentified
+    if truth:  # over the entries the log determines (the others are listed as unidentified)
         rel = {}
         for name, v in res.values.items():
+            if name in unidentified:
+                continue
             path, _, i = name.partition("[")
             tv = np.asarray(truth[path], dtype=float).ravel()[int(i[:-1]) if i else 0]
             rel[name] = abs(v - tv) / abs(tv) if tv != 0 else abs(v)
@@ -447,18 +508,36 @@ def cmd_fit(args):
             out["figures"] = [plots.forces_figure(np.arange(len(FL)) * log.dt, FL,
                                                   np.asarray(model),
                                                   os.path.join(args.plot, "forces.png"))]
+    if args.out:
+        fitted = res.params
+        for name in unidentified:  # the log does not determine them: the nominal stays
+            fitted = paths.put(fitted, name, paths.get(nominal, name))
+        meta = {"log": args.log, "log_sha256": _file_sha256(args.log), "scenario": scenario,
+                "groups": groups, "method": args.method, "status": res.status,
+                "nominal_plant": plant.identity["plant"] or f"reading {plant.identity['reading']}",
+                "nominal_plant_sha256": plant.identity["plant_sha256"] or "",
+                "values": {k: v for k, v in res.values.items() if k not in unidentified},
+                "std_err": res.std_err, "std_err_robust": res.std_err_robust or {},
+                "unidentified": unidentified}
+        from hydrojax import plant as plant_file
+
+        plant_file.save(fitted, args.out, plant.rig, base=plant.identity["reading"],
+                        description=f"fitted to {args.log} ({', '.join(groups)})", fit=meta)
+        out["out"] = args.out
+        out["out_sha256"] = plant_file.read(args.out).sha256
     _log(args, f"fit: {res.status}: {res.message}")
     _emit(args, out, _lines(out))
     return 0
 
 
-def _rig(name):
-    """The ``--rig`` choice as a ``hydrojax.rig.Rig`` (None: ideal sensors)."""
-    if name == "ideal":
-        return None
-    from hydrojax import rig
+def _file_sha256(path):
+    import hashlib
 
-    return rig.thesis_rig()
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def build_parser():
@@ -469,24 +548,33 @@ def build_parser():
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     common.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    on = argparse.ArgumentParser(add_help=False)  # the machine a command runs on
+    on.add_argument("--plant", default=None, type=checks.in_file(".toml"), metavar="FILE",
+                    help="a plant file (hydrojax plant init; docs/your-rig.md); default: the "
+                         "thesis's backhoe")
+    on.add_argument("--reading", default=None, choices=list(READINGS),
+                    help=f"without --plant: the reading of Table 3.2 (default: "
+                         f"{DEFAULT_READING}; docs/modelling.md)")
+    rig_help = ("sensors and valve: ideal (default), the thesis rig's noise, quantisation "
+                "and valve deadband (hydrojax.rig.thesis_rig), or the plant file's [rig]")
 
     substeps_help = ("RK4 sub-steps per 1 ms sample (default %(default)s). The kinematic "
                      "loop's one-sample error is 3e-7 of each state's range at 10, 6e-6 at "
                      "3, 2e-5 at 2 (docs/results.md, forward_sampled)")
 
-    d = sub.add_parser("demo", parents=[common], help="run the main job and write figures")
+    d = sub.add_parser("demo", parents=[common, on], help="run the main job and write figures")
     d.add_argument("--out", default="hydrojax-demo", type=checks.out_dir,
                    help="output folder (default: %(default)s)")
     d.add_argument("--duration", type=checks.seconds, default=12.0, help="simulated seconds")
-    d.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
-                   help="sensors and valve: ideal (default) or the rig's")
+    d.add_argument("--rig", default="ideal", choices=["ideal", "thesis", "plant"],
+                   help=rig_help)
     d.add_argument("--substeps", type=checks.count(1), default=DEMO_SUBSTEPS,
                    help="RK4 sub-steps per 1 ms sample (default %(default)s: the locked2 "
                         "loop's one-sample error is 3.5e-7 of each state's range at 3, 2e-8 "
                         "at 10; docs/results.md, cold_start)")
     d.set_defaults(func=cmd_demo)
 
-    s = sub.add_parser("simulate", parents=[common], help="simulate the teleoperator")
+    s = sub.add_parser("simulate", parents=[common, on], help="simulate the teleoperator")
     s.add_argument("--controller", required=True, choices=["kinematic", "locked4", "locked2"])
     s.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
     s.add_argument("--rho", type=checks.positive, default=12.0, help="power scaling (W/W)")
@@ -505,15 +593,12 @@ def build_parser():
                         "(hydrojax.adaptive)")
     s.add_argument("--rtol", type=checks.fraction, default=ADAPTIVE_RTOL,
                    help="relative tolerance of --method adaptive (default %(default)g)")
-    s.add_argument("--reading", default=DEFAULT_READING, choices=list(READINGS),
-                   help="reading of Table 3.2 (default: %(default)s; docs/modelling.md)")
-    s.add_argument("--rig", default="ideal", choices=["ideal", "thesis"],
-                   help="sensors and valve: ideal (default), or the rig's noise, "
-                        "quantisation and valve deadband (hydrojax.rig.thesis_rig)")
+    s.add_argument("--rig", default="ideal", choices=["ideal", "thesis", "plant"],
+                   help=rig_help)
     s.add_argument("--substeps", type=checks.count(1), default=SUBSTEPS, help=substeps_help)
     s.set_defaults(func=cmd_simulate)
 
-    v = sub.add_parser("verify", parents=[common],
+    v = sub.add_parser("verify", parents=[common, on],
                        help="numerical passivity verdict for a controller or a subsystem")
     g = v.add_mutually_exclusive_group(required=True)
     g.add_argument("--controller", choices=["kinematic", "locked4", "locked2"])
@@ -544,7 +629,7 @@ def build_parser():
                    help="write ledger and supply figures here")
     v.set_defaults(func=cmd_verify)
 
-    w = sub.add_parser("sweep", parents=[common],
+    w = sub.add_parser("sweep", parents=[common, on],
                        help="batched sweep over rho, gains, parameters and model mismatch")
     w.add_argument("--controller", required=True, choices=["kinematic", "locked4", "locked2"])
     w.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
@@ -583,7 +668,7 @@ def build_parser():
     w.add_argument("--process-id", type=int, default=0)
     w.set_defaults(func=cmd_sweep)
 
-    m = sub.add_parser("make-log", parents=[common],
+    m = sub.add_parser("make-log", parents=[common, on],
                        help="write a synthetic log with its generating parameters as truth")
     m.add_argument("--scenario", required=True, choices=["valve-prbs", "poses", "digging"])
     m.add_argument("--out", required=True, type=checks.out_file(".csv", ".npz"),
@@ -596,9 +681,13 @@ def build_parser():
                    help="sample rate (Hz), a divisor of 1000")
     m.add_argument("--duration", type=checks.seconds, default=None, help="simulated seconds")
     m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--rig", default="ideal", choices=["ideal", "thesis", "plant"],
+                   help="ideal: the --noise/--bits measurement model (default); thesis or "
+                        "plant: each channel read through that rig's sensors (noise, quanta)")
     m.set_defaults(func=cmd_make_log)
 
-    f = sub.add_parser("fit", parents=[common], help="fit model parameters to a log")
+    f = sub.add_parser("fit", parents=[common, on], help="fit model parameters to a log "
+                                                          "(--plant: the nominal plant)")
     f.add_argument("--log", required=True, type=checks.in_file(".csv", ".npz"),
                    help="a .csv or .npz log (docs/identification.md)")
     f.add_argument("--params", required=True,
@@ -611,14 +700,20 @@ def build_parser():
                    help="checkpoint .npz (resumes if present)")
     f.add_argument("--plot", default=None, type=checks.out_dir,
                    help="write the Bode / force figure here")
+    f.add_argument("--out", default=None, type=checks.out_file(".toml"), metavar="FITTED.toml",
+                   help="write the nominal plant with the fitted values in place, and the "
+                        "fit's standard errors and log hash as metadata")
     f.set_defaults(func=cmd_fit)
 
-    i = sub.add_parser("info", parents=[common],
-                       help="default parameters' physics: holding loads, valve bandwidth, modes")
-    i.add_argument("--reading", default=DEFAULT_READING, choices=list(READINGS),
-                   help="reading of Table 3.2 (default: %(default)s; docs/modelling.md)")
+    i = sub.add_parser("info", parents=[common, on],
+                       help="the plant's physics: holding loads, valve bandwidth, modes")
     i.set_defaults(func=cmd_info)
+    cli_plant.add_parser(sub, common).set_defaults(func=cmd_plant)
     return ap
+
+
+def cmd_plant(args):
+    return cli_plant.cmd_plant(args, _emit, _lines, _plain)
 
 
 # state and logged signals per sample (TeleopState's 32 floats, the signals' ~10), and the

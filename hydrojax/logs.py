@@ -39,7 +39,6 @@ lengths.
 import csv
 import dataclasses
 import json
-import math
 import os
 import re
 import zipfile
@@ -47,20 +46,10 @@ from typing import Any
 
 import numpy as np
 
-from hydrojax.params import INCH, LBF, LBF_IN, PSI
+from hydrojax.params import PSI
+from hydrojax.units import LOG_UNITS
 
-UNITS = {
-    "angle": {"rad": 1.0, "deg": math.pi / 180},
-    "rate": {"radps": 1.0, "degps": math.pi / 180},
-    "length": {"m": 1.0, "mm": 1e-3, "in": INCH},
-    "speed": {"mps": 1.0, "ins": INCH},
-    "pressure": {"Pa": 1.0, "kPa": 1e3, "MPa": 1e6, "bar": 1e5, "psi": PSI},
-    "volt": {"V": 1.0},
-    "vrate": {"Vps": 1.0},
-    "torque": {"Nm": 1.0, "lbfin": LBF_IN},
-    "force": {"N": 1.0, "lbf": LBF},
-    "time": {"s": 1.0},
-}
+UNITS = LOG_UNITS  # hydrojax.units: the table the plant file shares
 QUANTITIES = {"q": "angle", "qd": "rate", "x": "length", "xd": "speed", "P": "pressure",
               "xv": "volt", "U": "volt", "Fx": "vrate", "Tq": "torque", "Fq": "torque",
               "Fe": "force", "FL": "force"}

@@ -380,6 +380,13 @@ _LINKS3 = ("boom", "stick", "bucket")
 _SLAVE = ("stick", "bucket")
 
 
+def passifying_gain(Omega1, A1, Ps):
+    """The default Gamma of ``ValveParams`` (V/(s N)): the pressure feedback ``Gamma FL`` of
+    (3.17) equals a full-scale command at stall, ``Omega1 * XV_FULL_SCALE / (A1 Ps)``."""
+    return (np.asarray(Omega1, dtype=float) * XV_FULL_SCALE
+            / (np.asarray(A1, dtype=float) * np.asarray(Ps, dtype=float)))
+
+
 def default_valve(links=_SLAVE) -> ValveParams:
     n = len(links)
     A1 = in2_to_m2([_TABLE_3_1["A1_in2"][k] for k in links])
@@ -389,7 +396,7 @@ def default_valve(links=_SLAVE) -> ValveParams:
         KQ=np.full(n, 1.85 * INCH),
         Omega1=Omega1,
         Omega12=np.full(n, 280.0),
-        Gamma=Omega1 * XV_FULL_SCALE / (A1 * Ps),
+        Gamma=passifying_gain(Omega1, A1, Ps),
         Ps=Ps,
     )
 

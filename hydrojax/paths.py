@@ -8,6 +8,7 @@ A trailing ``[i]`` addresses one entry of a per-link array (``valve.KQ[0]``: the
 """
 
 import dataclasses
+import hashlib
 import re
 
 import jax
@@ -94,3 +95,15 @@ def _put_unvalidated(node, parts, value):
         return _replace(node, **{parts[0]: new})  # a dict, or a dataclass JAX doesn't know
     children[_fields(node).index(parts[0])] = new
     return jax.tree_util.tree_unflatten(treedef, children)
+
+
+def fingerprint(tree):
+    """sha256 (hex) of a pytree's structure and leaf values: the identity of a parameter
+    set compiled into a program as constants."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    h = hashlib.sha256(str(treedef).encode())
+    for x in leaves:
+        a = np.asarray(x)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hydrojax import compiler, integrate, paths, teleop
+from hydrojax.controllers import bondgraph
 from hydrojax.passivity import cascade as pcascade
 from hydrojax.passivity import verify
 
@@ -172,6 +173,17 @@ def check(setup, design):
                          "estimate; use one or the other")
 
 
+def _placed_where_swept(setup, names):
+    """An axis on ``gains.KE`` or ``gains.BE`` moves values that are otherwise placed from
+    the plant: the base setup's placed values are written in first (the other entries of
+    the moved gain keep them for every point)."""
+    g = setup.gains
+    if isinstance(g, bondgraph.BondgraphGains) and (g.KE is None or g.BE is None) and any(
+            paths.split(n)[0] in ("gains.KE", "gains.BE") for n in names):
+        setup = setup._replace(gains=bondgraph.place(g, setup.estimate))
+    return setup
+
+
 def apply(setup, names, v, model="perfect"):
     """The setup at one design point ``v`` (traced; ``names`` canonical).
 
@@ -268,13 +280,7 @@ _KEEP = 4
 
 def _setup_key(setup):
     """Hashable identity of a setup's values (they are compiled in as constants)."""
-    leaves, tree = jax.tree_util.tree_flatten(setup)
-    h = hashlib.sha256()
-    for x in leaves:
-        a = np.asarray(x)
-        h.update(f"{a.dtype}{a.shape}".encode())
-        h.update(a.tobytes())
-    return tree, h.hexdigest()
+    return jax.tree_util.tree_structure(setup), paths.fingerprint(setup)
 
 
 def _evaluator(controller, setup, names, duration, substeps, refine, passivity, E0, supply,
@@ -327,6 +333,9 @@ def _rows(design, lo, m, r0, r1, controller, duration, substeps, refine, n_valid
             row["rho"] = row["gains.rho"]
         row.update({k: (np.asarray(v[j]).tolist()) for k, v in m.items()})
         row["finite"] = bool(m["finite"][j])
+        row["status"] = "ok" if row["finite"] else "diverged"
+        if not row["finite"]:
+            row["reason"] = teleop.divergence_reason(float(m["diverged_at_s"][j]))
         if r1 is not None:
             fine_ok = all(np.all(np.isfinite(np.asarray(a[j]))) for a in (r1.supply, r1.storage))
             if row["finite"] and fine_ok:
@@ -381,7 +390,7 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
         raise ValueError(f"sweep: duration: expected a positive time (s), got {duration!r}")
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ValueError(f"sweep: chunk: expected a positive integer, got {chunk!r}")
-    setup = setup or teleop.make_setup(controller)
+    setup = _placed_where_swept(setup or teleop.make_setup(controller), design.names)
     check(setup, design)
     devices = list(devices or jax.devices())
     nd = len(devices)

@@ -19,6 +19,10 @@ channel's kind (``SENSOR_NOISE``, SI: LVDT strokes 25 µm, encoders 1e-4 rad, pr
 transducers 1 psi, load cells 5 N, …; ``noise = 1`` is a realistic bench, 0 is clean;
 seeded), uniform quantisation to ``bits`` over each channel's range (0 = none), and
 decimation to ``rate`` Hz (a divisor of the 1 kHz simulation rate).
+
+With a ``rig`` (``hydrojax.rig.Rig``: a plant file's ``[rig]`` table, or the thesis's),
+each channel is read through that rig's sensor instead: its noise and its quantum
+(``rig_channel``). Commands (U, Fx) carry neither.
 """
 
 import dataclasses
@@ -28,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hydrojax import compiler, integrate, logs, teleop
+from hydrojax import rig as rig_
 from hydrojax.models import backhoe, slave
 from hydrojax.params import INCH, default_params
 
@@ -108,8 +113,42 @@ def _digging(setup, duration, key):
     return tr.t, cols, {"rho": s.gains.rho, "alpha_m_per_rad": s.gains.alpha}
 
 
-def make(scenario, *, params=None, duration=None, seed=0, noise=0.0, bits=0, rate=1000.0):
-    """A ``logs.Log`` of the scenario (module docstring)."""
+def rig_channel(name, rig, params, dt):
+    """``(noise std, quantum)`` (SI) of log column ``name`` read through ``rig``'s sensors:
+    encoders (quantum), stroke sensors, pressure transducers and spool LVDTs (noise and
+    quantum), stroke rates as the filtered differences of the strokes
+    (``rig.velocity_noise``), the torque sensor's noise, the load force FL as
+    ``A1 P1 - A2 P2`` of two transducers (noise ``sqrt(A1^2 + A2^2)`` times theirs);
+    commands (U, Fx) and computed forces (Fe) none."""
+    q, kind, _, _ = logs.parse_column(name)
+    link = int("".join(c for c in name.split("_")[0] if c.isdigit()) or 1) - 1
+    f = {k: float(getattr(rig, k)) for k in ("encoder", "stroke", "stroke_noise", "pressure",
+                                             "pressure_noise", "spool", "spool_noise",
+                                             "torque_noise", "filter_tau")}
+    if q == "q":
+        return 0.0, f["encoder"]
+    if q == "x":
+        return f["stroke_noise"], f["stroke"]
+    if q == "xd":
+        return float(rig_.velocity_noise(f["stroke"], f["stroke_noise"], dt,
+                                         f["filter_tau"])), 0.0
+    if q == "P":
+        return f["pressure_noise"], f["pressure"]
+    if q == "xv":
+        return f["spool_noise"], f["spool"]
+    if q == "Tq":
+        return f["torque_noise"], 0.0
+    if q == "FL":
+        a = params.actuator
+        A = float(np.hypot(np.asarray(a.A1)[link], np.asarray(a.A2)[link]))
+        return A * np.hypot(f["pressure_noise"], f["pressure"] / np.sqrt(12.0)), 0.0
+    return 0.0, 0.0
+
+
+def make(scenario, *, params=None, rig=None, duration=None, seed=0, noise=0.0, bits=0,
+         rate=1000.0):
+    """A ``logs.Log`` of the scenario (module docstring); ``rig``: read every channel
+    through that rig's sensors (``rig_channel``) instead of ``noise`` and ``bits``."""
     if scenario not in SCENARIOS:
         raise ValueError(f"make: scenario: expected one of {SCENARIOS}, got {scenario!r}")
     for name, v in (("noise", noise), ("bits", bits)):
@@ -133,18 +172,26 @@ def make(scenario, *, params=None, duration=None, seed=0, noise=0.0, bits=0, rat
         v = np.asarray(v)[::step]
         for j in range(v.shape[1]):
             name = pattern.format(j + 1)
-            sigma = noise * SENSOR_NOISE[logs.parse_column(name)[1]]
-            signals[name] = _measure(v[:, j], rng, sigma, bits)
+            if rig is None:
+                sigma, quantum = noise * SENSOR_NOISE[logs.parse_column(name)[1]], 0.0
+            else:
+                sigma, quantum = rig_channel(name, rig, params, integrate.SAMPLE_DT)
+            signals[name] = _measure(v[:, j], rng, sigma, bits, quantum)
     if scenario == "digging":
         meta["controller"] = {"kind": "locked2", "model": "perfect"}
     meta = dict(meta, scenario=scenario, seed=seed, noise=noise, bits=bits, rate_hz=rate,
                 duration_s=duration, truth=truth(params))
+    if rig is not None:
+        meta["rig"] = {f.name: float(np.asarray(getattr(rig, f.name)))
+                       for f in dataclasses.fields(rig)}
     return logs.from_si(np.asarray(t)[::step], signals, _plain(meta))
 
 
-def _measure(v, rng, sigma, bits):
+def _measure(v, rng, sigma, bits, quantum=0.0):
     if sigma > 0:
         v = v + sigma * rng.standard_normal(v.shape)
+    if quantum > 0:
+        v = np.round(v / quantum) * quantum
     if bits > 0:
         lo, hi = float(np.min(v)), float(np.max(v))
         q = (hi - lo) / (2**bits - 1) if hi > lo else 0.0

@@ -576,7 +576,8 @@ def metrics(traj, setup):
     ``hydrojax simulate``'s JSON): coordination error E = alpha q - x (in) max |E| and RMS,
     the locked-system force ``rho Tq - alpha Fe`` min/max/range (N m: alpha is in m/rad, so
     it is a torque on the joystick's axes), the peak chamber pressure (psi), min over t of
-    the supply integral (J), the initial storage (J)."""
+    the supply integral (J), the initial storage (J), ``finite`` and ``diverged_at_s``, the
+    time of the first sample with a non-finite state (NaN for a finite run)."""
     from hydrojax.params import INCH, PSI
 
     sig = signals(traj, setup)
@@ -593,7 +594,21 @@ def metrics(traj, setup):
         "supply_integral_min": jnp.min(sig["supply_integral"]),
         "initial_storage": sig["W"][0],
         "finite": traj.finite,
+        "diverged_at_s": _diverged_at(traj),
     }
+
+
+def _diverged_at(traj):
+    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf.reshape(leaf.shape[0], -1)), axis=1)
+                            for leaf in jax.tree_util.tree_leaves(traj.y)]), axis=0)
+    first = jnp.argmin(ok)
+    return jnp.where(jnp.all(ok), jnp.nan, traj.t[first])
+
+
+def divergence_reason(t):
+    """The ``reason`` of a diverged run that went non-finite at ``t`` (s)."""
+    return (f"the state went non-finite at t = {t:.3f} s: the sampled law lost stability "
+            "(see docs/teleoperation.md, 'Coordination gains')")
 
 
 def summary(traj, setup=None, *, metrics_=None):

@@ -49,15 +49,22 @@ estimated parameter pytree (``estimate``), plus the robust terms ``ge s(E')`` an
 ``gx s(z)`` with smooth signs of width ``width`` ("nearly passive", (5.58)).
 """
 
+import dataclasses
+import math
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from hydrojax import linalg, smooth
+from hydrojax.integrate import SAMPLE_DT
 from hydrojax.linalg import T, mm, mv
 from hydrojax.models import actuator, backhoe, joystick, valve
 from hydrojax.params import check_field, pytree_dataclass
+
+#: the fastest coordination pole the placement allows (rad/s): a tenth of the Nyquist
+#: frequency of the 1 kHz sampled law, where its hold adds ~9 degrees of lag
+W_MAX = 0.1 * math.pi / SAMPLE_DT
 
 
 @pytree_dataclass
@@ -68,39 +75,89 @@ class BondgraphGains:
     z1 (0 = the thesis's locked systems; a design freedom of (5.15)/(5.27)), and the
     smooth-sign ``width``.
 
-    Default KE, BE: placed for the calibrated plant at the demo pose and rho = 12 (diag ME
-    = 65 kg stick, 7.5 kg bucket) as ``KE = ME_ii w^2``, ``BE = 2 zeta ME_ii w`` with
-    w = 100 rad/s, zeta = 0.75. ME's off-diagonal term (11 kg) moves the poles of (5.13)
-    ``ME E'' + BE E' + KE E = 0`` to -203, -100 and -49 +- 65j rad/s: the fastest at
-    32 Hz, below the ~60 Hz hydraulic modes and far below the 1 kHz sample rate. ME scales
-    with rho (6.3 / 0.7 kg at rho = 1), so at rho = 1 the same gains put a pole at
-    -3300 rad/s, past the sampled law's Nyquist frequency (pi/T = 3142 rad/s): re-place
-    them for small rho (tested: ``test_default_coordination_gains_place_the_poles``).
+    ``KE``, ``BE`` left as None (the default) are placed from the controller's plant
+    estimate (``coordination_gains``): the coordination error dynamics (5.13)
+    ``ME E'' + BE E' + KE E = 0`` get the natural frequency ``wE`` (rad/s) and damping
+    ratio ``zetaE`` on ME's diagonal at the strokes ``pose`` (m), with ``wE`` lowered so
+    that the fastest pole, moved by ME's off-diagonal coupling, stays below ``w_max``
+    (rad/s; default ``W_MAX``, a tenth of the 1 kHz law's Nyquist frequency). ME grows
+    with rho, so the gains follow rho and the plant; docs/teleoperation.md ("Coordination
+    gains") states the rule. Given values are used as they are.
     """
 
     alpha: Any = 5.0 * 0.0254
     rho: Any = 12.0
-    KE: Any = (6.5e5, 7.5e4)
-    BE: Any = (9.8e3, 1.1e3)
+    KE: Any = None
+    BE: Any = None
     ge: Any = (0.0, 0.0)
     gx: Any = (0.0, 0.0)
     Kz: Any = (0.0, 0.0)
     width: Any = 1e-3
+    wE: Any = 100.0
+    zetaE: Any = 0.75
+    w_max: Any = W_MAX
+    pose: Any = (5.0 * 0.0254, 3.0 * 0.0254)
+
+    _optional = ("KE", "BE")
 
     def _validate(self):
         check_field(self, "alpha", low=0.0, shape=())
         check_field(self, "rho", low=0.0, shape=())
         for n in ("KE", "BE"):
-            check_field(self, n, low=0.0, shape=(2,))
+            if getattr(self, n) is not None:
+                check_field(self, n, low=0.0, shape=(2,))
         for n in ("ge", "gx", "Kz"):
             check_field(self, n, low=0.0, strict=False, shape=(2,))
-        check_field(self, "width", low=0.0, shape=())
+        for n in ("width", "wE", "zetaE", "w_max"):
+            check_field(self, n, low=0.0, shape=())
+        check_field(self, "pose", shape=(2,))
 
 
 def psi_matrix(Mq, Mx, alpha, rho):
     """Psi = alpha (rho Mx^-1 Mq + alpha^2 I)^-1 (5.3), corrected (see module doc)."""
     n = Mq.shape[0]
     return alpha * linalg.inv(rho * mm(linalg.inv(Mx), Mq) + alpha**2 * jnp.eye(n))
+
+
+def coordination_inertia(Mq, Mx, Psi, alpha, rho):
+    """ME = rho Psi^T Mq Psi + (alpha Psi^T - I) Mx (alpha Psi - I) (5.5)."""
+    A = alpha * Psi - jnp.eye(Psi.shape[0])
+    return rho * mm(mm(T(Psi), Mq), Psi) + mm(mm(T(A), Mx), A)
+
+
+def coordination_gains(est, g):
+    """``(KE, BE)`` of (5.12)-(5.13): the given ones, or those placed from the estimate's
+    ME(rho) at the strokes ``g.pose`` (``BondgraphGains``). With ``D = diag(ME)`` and
+    ``KE = w^2 D``, ``BE = 2 zetaE w D``, the modes of (5.13) are
+    ``s^2 + 2 zetaE w lam s + w^2 lam = 0`` for the eigenvalues ``lam`` of ``ME^-1 D``, the
+    largest ``1/(1 - |k|)`` with ``k = ME12/sqrt(ME11 ME22)``; ``w = min(wE, w_max/f)``
+    where ``f w`` is that mode's fastest pole. Traceable (rho and the plant may be
+    batched)."""
+    if g.KE is not None and g.BE is not None:
+        return g.KE, g.BE
+    x = jnp.asarray(g.pose, dtype=float)
+    q = x / g.alpha
+    Mq = joystick.mass_matrix(q, est.joystick)
+    Mx = backhoe.mass_matrix(x, est.backhoe)
+    ME = coordination_inertia(Mq, Mx, psi_matrix(Mq, Mx, g.alpha, g.rho), g.alpha, g.rho)
+    D = jnp.diagonal(ME)
+    k = jnp.abs(ME[0, 1]) / jnp.sqrt(D[0] * D[1])
+    lam = 1.0 / (1.0 - k)
+    zeta = jnp.asarray(g.zetaE)
+    over = lam * zeta**2 >= 1.0
+    root = jnp.sqrt(jnp.where(over, lam**2 * zeta**2 - lam, 1.0))
+    f = jnp.where(over, lam * zeta + root, jnp.sqrt(lam))
+    w = jnp.minimum(g.wE, g.w_max / f)
+    KE = w**2 * D if g.KE is None else g.KE
+    BE = 2.0 * zeta * w * D if g.BE is None else g.BE
+    return KE, BE
+
+
+def place(g, est):
+    """``g`` with the placed ``KE``, ``BE`` written in (concrete values, for a sweep axis
+    that moves one of them)."""
+    KE, BE = coordination_gains(est, g)
+    return dataclasses.replace(g, KE=jnp.asarray(KE), BE=jnp.asarray(BE))
 
 
 def decomposition(q, qd, x, xd, est, g):
@@ -119,7 +176,7 @@ def decomposition(q, qd, x, xd, est, g):
     Psi, Psid = jax.jvp(psi_of, (q, x), (qd, xd))
     ML = rho * Mq + a**2 * Mx
     A = a * Psi - I
-    ME = rho * mm(mm(T(Psi), Mq), Psi) + mm(mm(T(A), Mx), A)
+    ME = coordination_inertia(Mq, Mx, Psi, a, rho)
     PsiinvT = T(linalg.inv(Psi))
     Ed = a * qd - xd
     qLd = qd - mv(Psi, Ed)
@@ -147,8 +204,9 @@ def coordination_torque(q, qd, x, xd, FL, Tq, Fe_env, est, g, dec=None):
     E = a * q - x
     TE = Tq - mv(a * jnp.eye(2) - dec["PsiinvT"], Fe) / rho
     Ed = dec["Ed"]
+    KE, BE = coordination_gains(est, g)
     inner = (mv(dec["CEL"], dec["qLd"]) - mv(a * T(dec["Psi"]) - jnp.eye(2), FL)
-             - g.KE * E - g.BE * Ed - g.ge * smooth.sign(Ed, g.width))
+             - KE * E - BE * Ed - g.ge * smooth.sign(Ed, g.width))
     return -TE + mv(dec["PsiinvT"], inner) / rho
 
 

@@ -62,8 +62,7 @@ def _objective(t, S, W, kind):
 # --- valve block -------------------------------------------------------------------------
 
 
-def _valve_run(theta, cfg, substeps):
-    p = default_params()
+def _valve_run(theta, cfg, substeps, p):
     v, a, sm = p.valve, p.actuator, p.smoothing
     omega = 2 * jnp.pi * cfg["f_max"] * jnp.arange(1, cfg["n_freq"] + 1) / cfg["n_freq"]
     c = _normalise(theta["coef"])  # channels: cmd (2), P1 (2), P2 (2)
@@ -116,23 +115,25 @@ def _closed_loop_target(target):
     return isinstance(target, tuple) and len(target) == 2
 
 
-def _runner(target, cfg):
+def _runner(target, cfg, params=None):
     if _closed_loop_target(target):
         controller, setup = target
         return lambda th, sub: _loop_run(th, cfg, sub, controller, setup)
     if target not in ("valve", "valve-unpassified"):
         raise ValueError("adversary: target: expected 'valve', 'valve-unpassified' or a "
                          f"(Controller, Setup) pair, got {target!r}")
-    return lambda th, sub: _valve_run(th, cfg, sub)
+    p = params or default_params()
+    return lambda th, sub: _valve_run(th, cfg, sub, p)
 
 
 def adversary(target, *, seed=0, steps=40, restarts=8, lr=0.2, n_freq=6, f_max=20.0,
               bound=None, duration=0.5, objective="extraction", E0_max=0.05 * INCH,
-              substeps=None, progress=None):
+              substeps=None, progress=None, params=None):
     """Minimise the objective over bounded inputs (module docstring). ``bound``: the
     command bound (V/s) for the valve, ``(Tq bound (N m), Fe bound (N))`` for a closed
     loop. Returns a dict with ``worst`` (J), ``violation`` (bool), ``tolerance`` (J),
-    ``history`` (objective per step) and ``witness`` (replay with ``replay``)."""
+    ``history`` (objective per step) and ``witness`` (replay with ``replay``). ``params``:
+    the plant of a valve target (default: ``default_params()``)."""
     if objective not in OBJECTIVES:
         raise ValueError(f"adversary: objective: expected one of {OBJECTIVES}, got "
                          f"{objective!r}")
@@ -147,7 +148,7 @@ def adversary(target, *, seed=0, steps=40, restarts=8, lr=0.2, n_freq=6, f_max=2
                f_max=float(f_max), bound=bound, duration=float(duration),
                objective=objective, E0_max=float(E0_max), seed=int(seed),
                substeps=int(substeps))
-    run = _runner(target, cfg)
+    run = _runner(target, cfg, params)
     channels = 4 if loop else 6
     if not (isinstance(restarts, int) and restarts >= 1):
         raise ValueError(f"adversary: restarts: expected a positive integer, got {restarts!r}")

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from hydrojax import environment, linalg, teleop
-from hydrojax.controllers import kinematic
+from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.models import actuator, backhoe, joystick, valve
 
 
@@ -81,7 +81,7 @@ def locked_storages(X, t, controller, setup):
               + 0.5 * jnp.sum(delta1 * info["z1"]**2)
               + 0.5 * jnp.sum(est.valve.KQ / est.valve.Gamma * info["z"]**2))
     coordination = (0.5 * linalg.quad(dec["Ed"], dec["ME"], dec["Ed"])
-                    + 0.5 * jnp.sum(g.KE * E**2))
+                    + 0.5 * jnp.sum(bondgraph.coordination_gains(est, g)[0] * E**2))
     return {"locked": locked, "coordination": coordination}
 
 
