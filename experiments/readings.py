@@ -12,10 +12,9 @@ and frictional entry (psi, phi, delta) of the US-customary reading, from the lit
 - the locked-force ranges (thesis: Fig. 7.6 about +-15 N, Fig. 7.8 about +-1.5 N) and the
   kinematic haptic torque's range (Fig. 7.4: about 0 to 1.5 N m).
 
-The locked laws' coordination gains are placed for each scale's arm the way the defaults
-are for the calibrated one (``KE = ME_ii w^2``, ``BE = 2 zeta ME_ii w``, w = 100 rad/s,
-zeta = 0.75, ME at the demo pose, rho = 12), so a column is that arm under its own design,
-not the calibrated arm's gains on another arm.
+The locked laws' coordination gains are placed from each scale's own ME(rho)
+(``bondgraph.coordination_gains``; docs/teleoperation.md, "Coordination gains"), so a
+column is that arm under its own design, not the calibrated arm's gains on another arm.
 
 Writes experiments/out/readings.json. Run: ``python -m experiments.readings``.
 """
@@ -23,15 +22,12 @@ Writes experiments/out/readings.json. Run: ``python -m experiments.readings``.
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from experiments._common import OUT, log, write_json
 from hydrojax import plant_report, teleop
 from hydrojax.controllers import bondgraph
 from hydrojax.params import READINGS, default_params
-
-OMEGA, ZETA = 100.0, 0.75  # the coordination poles the default gains are placed at
 
 SCALES = (1.0, 10.0, 30.0, READINGS["calibrated"], 300.0)
 DURATION = 6.0
@@ -45,14 +41,9 @@ def scaled_plant(k):
 
 
 def placed_gains(p):
-    """BondgraphGains with KE, BE placed for plant ``p``'s ME at the demo pose."""
-    c = teleop.Controller(kind="locked2")
-    s = teleop.make_setup(c, params=p)
-    X = teleop.initial_state(s)
-    d = bondgraph.decomposition(X.q, X.qd, X.slave.x, X.slave.xd, p, s.gains)
-    me = np.diag(np.asarray(d["ME"]))
-    return dataclasses.replace(s.gains, KE=jnp.asarray(me * OMEGA**2),
-                               BE=jnp.asarray(2 * ZETA * me * OMEGA))
+    """BondgraphGains with KE, BE placed for plant ``p``'s ME(rho)."""
+    s = teleop.make_setup(teleop.Controller(kind="locked2"), params=p)
+    return bondgraph.place(s.gains, p)
 
 
 def main(out_dir=OUT, scales=SCALES, duration=DURATION):

@@ -154,6 +154,7 @@ def parse_axis(text):
 def check(setup, design):
     """Every axis addresses a leaf of ``setup`` and its extreme values are accepted by the
     leaf's dataclass (``ValueError`` naming the axis and the field)."""
+    setup = _placed_where_swept(setup, design.names)
     for k, name in enumerate(design.names):
         lo, hi = design.values[:, k].min(), design.values[:, k].max()
         if name.startswith("mismatch."):
@@ -193,6 +194,7 @@ def apply(setup, names, v, model="perfect"):
     the estimate is rebuilt from it as ``model`` says (``"perfect"``: the plant itself,
     ``"imperfect"``: ``mismatched_estimate(plant)``, the thesis's (5.39) defaults)."""
     factors = {}
+    setup = _placed_where_swept(setup, names)
     for k, name in enumerate(names):
         if name.startswith("mismatch."):
             factors[name.partition(".")[2]] = v[k]
@@ -334,8 +336,10 @@ def _rows(design, lo, m, r0, r1, controller, duration, substeps, refine, n_valid
         row.update({k: (np.asarray(v[j]).tolist()) for k, v in m.items()})
         row["finite"] = bool(m["finite"][j])
         row["status"] = "ok" if row["finite"] else "diverged"
-        if not row["finite"]:
-            row["reason"] = teleop.divergence_reason(float(m["diverged_at_s"][j]))
+        if row["finite"]:
+            row["diverged_at_s"] = None
+        else:
+            row["reason"] = teleop.divergence_reason(row["diverged_at_s"])
         if r1 is not None:
             fine_ok = all(np.all(np.isfinite(np.asarray(a[j]))) for a in (r1.supply, r1.storage))
             if row["finite"] and fine_ok:

@@ -164,7 +164,12 @@ def test_cli_fit_reports_truth_errors_and_figures(tmp_path, capsys):
             "truth_rel_error", "status", "message", "whiteness_p"} <= set(out)
     assert out["status"] in ("converged", "max_steps") and out["message"]
     assert out["truth_rel_error"]["backhoe.psi[1]"] < 0.05
-    assert out["truth_rel_error"]["backhoe.psi[2]"] == pytest.approx(0.3)  # locked boom
+    # the locked boom's psi3 is not identified: listed, kept at its start, left out of
+    # the truth errors
+    assert "backhoe.psi[2]" in out["unidentified"]
+    assert "backhoe.psi[2]" not in out["truth_rel_error"]
+    psi3 = float(hj.default_params().backhoe.psi[2])
+    assert out["params"]["backhoe.psi[2]"] == pytest.approx(1.3 * psi3, rel=1e-6)
     assert (tmp_path / "forces.png").stat().st_size > 0
     assert cli.main(["fit", "--log", str(log), "--params", "valve", "--quiet"]) == 2
 

@@ -15,14 +15,15 @@ LAYERS = (
     ("hydrojax.params",),
     ("hydrojax.smooth", "hydrojax.trig", "hydrojax.linalg", "hydrojax.paths", "hydrojax.soa",
      "hydrojax.rk4", "hydrojax.adaptive", "hydrojax.adjoint", "hydrojax.integrate",
-     "hydrojax.logs"),
+     "hydrojax.units", "hydrojax.logs"),
     ("hydrojax.models",),
-    ("hydrojax.environment", "hydrojax.rig"),
+    ("hydrojax.environment", "hydrojax.rig", "hydrojax.plant"),
     ("hydrojax.controllers",),
     ("hydrojax.teleop", "hydrojax.plant_report", "hydrojax.slave_demo"),
     ("hydrojax.passivity", "hydrojax.synthetic_logs"),
     ("hydrojax.sweep", "identification", "hydrojax.plots"),
-    ("hydrojax.cli", "hydrojax.cli_checks", "hydrojax.cli_programs"),
+    ("hydrojax.cli", "hydrojax.cli_checks", "hydrojax.cli_programs",
+     "hydrojax.cli_plant"),
 )
 
 

@@ -162,7 +162,7 @@ def test_coarse_step_is_a_numerical_leak():
 def test_imperfect_model_is_nearly_passive_with_delta_shrinking():
     """Theorems 7/9: an over-estimated friction (part of TE) makes the imperfect-model
     controller inject energy at a rate delta that shrinks with the model error eps. Shown
-    on the literal arm, with its own coordination gains (docs/teleoperation.md, finding 1):
+    on the literal arm, with the gains it was studied with (docs/teleoperation.md, finding 1):
     on the calibrated arm a 10-40 % over-estimate injects nothing measurable within 1 s
     (passive), and 2-5x over-estimates are violations whose rate shrinks with eps."""
     c = teleop.Controller(kind="locked2", model="imperfect", sampled=False)

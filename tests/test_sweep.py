@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from hydrojax import paths, sweep, teleop
+from hydrojax.controllers import bondgraph
 
 # The fast tests sweep the kinematic controller: the sweep's machinery does not depend on the
 # law, and its closed loop compiles ~5x faster than the locked 2nd-order one, which the slow
@@ -66,7 +67,10 @@ def test_apply_builds_the_setup_of_a_point():
     got = jax.jit(lambda v: sweep.apply(s, names, v))(np.array([7.0, 0.05, 300.0, 0.9]))
     p = paths.put(s.params, "valve.KQ[1]", 0.05)
     exact = dict(friction=1.0, volume=1.0, flow=1.0)  # factors not swept stay exact
-    want = s._replace(params=p, gains=dataclasses.replace(s.gains, rho=7.0, BE=(300.0, 300.0)),
+    # an axis on BE writes the base setup's placed KE in (placed at its rho, 12; compiled,
+    # as the sweep's is)
+    placed = jax.jit(bondgraph.place)(s.gains, s.estimate)
+    want = s._replace(params=p, gains=dataclasses.replace(placed, rho=7.0, BE=(300.0, 300.0)),
                       estimate=teleop.mismatched_estimate(p, inertia=0.9, **exact))
     _same_tree(got, want)
     # a swept plant carries its estimate with it: perfect model = the swept plant itself

@@ -81,32 +81,89 @@ def test_coordination_law_gives_5_13_pointwise(setup2, rng):
         qdd = joystick.acceleration(q, qd, Fq, Tq, p.joystick)
         xdd = backhoe.acceleration(x, xd, FL, Fe, p.backhoe, p.smoothing)
         d = bondgraph.decomposition(q, qd, x, xd, p, g)
+        KE, BE = bondgraph.coordination_gains(p, g)
         E, Ed, Edd = g.alpha * q - x, d["Ed"], g.alpha * qdd - xdd
-        r = d["ME"] @ Edd + d["CE"] @ Ed + g.BE * Ed + g.KE * E
-        return jnp.max(jnp.abs(r)) / (jnp.max(jnp.abs(g.KE * E)) + jnp.max(jnp.abs(FL)))
+        r = d["ME"] @ Edd + d["CE"] @ Ed + BE * Ed + KE * E
+        return jnp.max(jnp.abs(r)) / (jnp.max(jnp.abs(KE * E)) + jnp.max(jnp.abs(FL)))
 
     assert float(jnp.max(jax.jit(jax.vmap(residual))(q, qd, x, xd, FL, Tq, Fe))) < 1e-10
 
 
-def _coordination_poles(setup, rho):
-    X = teleop.initial_state(setup)
-    g = dataclasses.replace(setup.gains, rho=jnp.asarray(rho))
-    d = bondgraph.decomposition(X.q, X.qd, X.slave.x, X.slave.xd, setup.params, g)
+def _coordination_poles(params, gains, rho, x=None):
+    """Poles of (5.13) linearised at strokes ``x`` (default: the placement pose)."""
+    g = dataclasses.replace(gains, rho=jnp.asarray(rho))
+    x = jnp.asarray(g.pose if x is None else x)
+    q = x / g.alpha
+    d = bondgraph.decomposition(q, jnp.zeros(2), x, jnp.zeros(2), params, g)
     ME = np.asarray(d["ME"])
-    K, B = np.diag(np.asarray(g.KE)), np.diag(np.asarray(g.BE))
+    KE, BE = bondgraph.coordination_gains(params, g)
+    K, B = np.diag(np.asarray(KE)), np.diag(np.asarray(BE))
     A = np.block([[np.zeros((2, 2)), np.eye(2)],
                   [-np.linalg.solve(ME, K), -np.linalg.solve(ME, B)]])
     return np.linalg.eigvals(A)
 
 
-def test_default_coordination_gains_place_the_poles(setup2):
-    """BondgraphGains' KE, BE at the demo pose: at rho = 12 the poles of (5.13) are stable,
-    slower than the ~60 Hz hydraulic modes (365 rad/s) and than 1 kHz sampling; at rho = 1
-    (ME ten times smaller) the fastest passes the sampled law's Nyquist frequency pi/T."""
-    lam = _coordination_poles(setup2, 12.0)
-    assert np.all(lam.real < -20.0)
-    assert 150.0 < np.abs(lam).max() < 2 * np.pi * 58.0, lam
-    assert np.abs(_coordination_poles(setup2, 1.0)).max() > np.pi / 1e-3
+def _big_arm():
+    from hydrojax.params import default_params
+
+    p = default_params()
+    b = p.backhoe
+    return dataclasses.replace(p, backhoe=dataclasses.replace(
+        b, phi=b.phi * 4.0, psi=b.psi * 6.0, lengths=b.lengths * 1.4))
+
+
+@pytest.mark.parametrize("which", ["thesis", "big arm"])
+def test_placed_coordination_gains_keep_the_poles_below_w_max(setup2, which):
+    """The placement rule (docs/teleoperation.md, "Coordination gains"): for every rho in
+    [1, 24], on the thesis's arm and on a heavier, longer one, the poles of (5.13) at the
+    placement pose are stable, damped, and no faster than w_max (a tenth of the 1 kHz law's
+    Nyquist frequency); where w_max does not bind, the slower pole pair sits at wE."""
+    p = setup2.params if which == "thesis" else _big_arm()
+    g = setup2.gains
+    assert g.KE is None and g.BE is None
+    for rho in np.linspace(1.0, 24.0, 12):
+        lam = _coordination_poles(p, g, rho)
+        assert np.all(lam.real < 0), (rho, lam)
+        assert np.abs(lam).max() <= float(g.w_max) * (1 + 1e-9), (rho, lam)
+        assert np.abs(lam).min() <= float(g.wE) * (1 + 1e-9), (rho, lam)
+    # at rho = 12 on the thesis's arm the bound does not bind: w = wE, as the constant gains
+    # the thesis's arm was tuned with (KE ~ 6.5e5, 7.5e4 N/m)
+    KE, _ = bondgraph.coordination_gains(setup2.params, dataclasses.replace(g, rho=12.0))
+    np.testing.assert_allclose(np.asarray(KE), [6.5e5, 7.5e4], rtol=0.05)
+
+
+def test_given_coordination_gains_are_used_as_given(setup2):
+    g = dataclasses.replace(setup2.gains, KE=jnp.array([1e4, 2e4]), BE=jnp.array([3.0, 4.0]))
+    KE, BE = bondgraph.coordination_gains(setup2.params, g)
+    assert np.asarray(KE).tolist() == [1e4, 2e4] and np.asarray(BE).tolist() == [3.0, 4.0]
+
+
+def test_placed_gains_follow_rho_and_are_differentiable(setup2):
+    """ME grows with rho, and so do the placed gains; their derivative in rho is finite
+    and matches a central difference."""
+    def ke(rho):
+        return bondgraph.coordination_gains(
+            setup2.params, dataclasses.replace(setup2.gains, rho=rho))[0][1]
+
+    k1, k12 = float(ke(1.0)), float(ke(12.0))
+    assert k12 > 2 * k1
+    dk = float(jax.grad(ke)(jnp.asarray(6.0)))
+    h = 1e-4
+    fd = (float(ke(6.0 + h)) - float(ke(6.0 - h))) / (2 * h)
+    assert np.isfinite(dk) and abs(dk - fd) <= 1e-5 * abs(fd)
+
+
+@pytest.mark.parametrize("kind", ["locked2", "locked4"])
+def test_sampled_locked_laws_stay_finite_at_rho_1(kind):
+    """At rho = 1 the constant gains tuned for rho = 12 put a coordination pole past the
+    1 kHz law's Nyquist frequency and the sampled law diverged; the placed gains keep it
+    finite and coordinated."""
+    c = teleop.Controller(kind=kind, model="imperfect")
+    base = teleop.make_setup(c)
+    s = base._replace(gains=dataclasses.replace(base.gains, rho=jnp.asarray(1.0)))
+    tr = jax.jit(lambda s: teleop.simulate(c, s, 1.5))(s)
+    assert bool(tr.finite)
+    assert float(jnp.max(jnp.abs(teleop.coordination_error(tr, s)))) < 0.1 * INCH
 
 
 @pytest.mark.slow  # a sampled locked2 loop of its own
@@ -268,14 +325,9 @@ def _imperfect_digging(kind):
 @pytest.mark.parametrize("kind", ["kinematic", "locked2", "locked4"])
 def test_imperfect_model_digging_is_coordinated_for_rho_1_to_24(kind):
     e, fin = _imperfect_digging(kind)
-    if kind != "kinematic":
-        # the default KE, BE are placed for rho = 12; at rho = 1 ME is 10x smaller, a
-        # coordination pole passes the Nyquist frequency and the sampled locked laws diverge
-        # (docs/teleoperation.md, finding 1; test_default_coordination_gains_place_the_poles)
-        assert not fin[0] and fin[1:].all(), fin
-        e = e[1:]
-    else:
-        assert fin.all(), fin
+    # the coordination gains are placed from ME(rho) (docs/teleoperation.md, "Coordination
+    # gains"): every law is finite over rho in [1, 24]
+    assert fin.all(), fin
     # coordinated within the thesis's bound for each law (0.5 in kinematic, 0.1 in locked)
     assert e.max() < (0.5 if kind == "kinematic" else 0.1) * INCH
 

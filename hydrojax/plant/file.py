@@ -12,7 +12,8 @@ valve deadband (``hydrojax.rig.Rig``). Each value carries its unit::
 
 Units come from ``hydrojax.units`` (the log schema's tables plus the plant's compound
 kinds); ``save`` writes SI. Per-link entries hold one value per teleoperated link
-[stick, bucket], the backhoe's per-joint entries one per joint [boom, stick, bucket].
+[stick, bucket] (a single number sets both), the backhoe's per-joint entries one per
+joint [boom, stick, bucket].
 
 Decisions, stated once:
 
@@ -197,6 +198,10 @@ def _number_array(raw, key, entry, path):
     if not np.all(np.isfinite(arr)):
         raise _err(path, f"{key}: value: expected finite numbers, got {arr.tolist()}")
     shapes = [entry.shape] if entry.shape is not None else [(), (2,)]
+    if entry.shape == (2,) and arr.ndim == 0:  # one number: the same on every link
+        return np.full((2,), float(arr))
+    if entry.shape == (2,):
+        shapes = [(), (2,)]
     if arr.shape not in shapes:
         want = " or ".join("a single number" if s == () else f"a list of {s[0]} numbers"
                            for s in shapes)
@@ -233,8 +238,8 @@ def _entry_value(item, key, entry, path):
 def _build(cls, base, values, where, path):
     try:
         return dataclasses.replace(base, **values) if values else base
-    except ValueError as e:
-        raise _err(path, f"[{where}] {e}") from None
+    except ValueError as e:  # the dataclass names its field; the file's key is group.field
+        raise _err(path, str(e).replace(f"{cls.__name__}.", f"{where}.", 1)) from None
 
 
 def parse(text: str, path: str = "<string>") -> PlantFile:
@@ -277,13 +282,12 @@ def parse(text: str, path: str = "<string>") -> PlantFile:
     nominal = default_params(base)
     groups = {}
     for group in PARAM_GROUPS:
-        v = dict(values.get(group, {}))
-        if group == "valve" and "Gamma" not in v:
-            a = values.get("actuator", {})
-            v["Gamma"] = passifying_gain(v.get("Omega1", nominal.valve.Omega1),
-                                         a.get("A1", nominal.actuator.A1),
-                                         v.get("Ps", nominal.valve.Ps))
-        groups[group] = _build(SCHEMA[group][0], getattr(nominal, group), v, group, path)
+        groups[group] = _build(SCHEMA[group][0], getattr(nominal, group),
+                               values.get(group, {}), group, path)
+    if "Gamma" not in values.get("valve", {}):  # validated Omega1, A1, Ps: the rule is finite
+        v = groups["valve"]
+        groups["valve"] = dataclasses.replace(v, Gamma=passifying_gain(
+            v.Omega1, groups["actuator"].A1, v.Ps))
     try:
         params = Params(**groups)
     except ValueError as e:
