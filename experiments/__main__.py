@@ -1,5 +1,5 @@
 """``python -m experiments [--skip NAME ...]``: every figure script (experiments/out/*.json,
-*.png), then the claims table into README.md and docs/results.md. The benchmarks run
+*.png), then the claims table into docs/results.md. The benchmarks run
 separately (``python -m experiments.benchmarks``): they want a quiet machine."""
 
 import argparse

@@ -1,11 +1,11 @@
-"""The results section of README.md and docs/results.md, generated from the JSON files the
+"""The results table of docs/results.md, generated from the JSON files the
 experiment scripts and the benchmarks write under experiments/out/ (never typed by hand).
 
 Each thesis claim is set beside the simulated number, with a verdict computed from the
 numbers by the rule stated in its row, and — where they disagree — the reason (the
 findings of docs/teleoperation.md). Run after the scripts (``python -m experiments``
 runs them all, then this): ``python -m experiments.claims [--check]``; ``--check`` exits 1
-if README.md or docs/results.md is not what the JSON files give.
+if docs/results.md is not what the JSON files give.
 """
 
 import json
@@ -361,7 +361,7 @@ def _splice(text, block):
 def targets(out_dir=OUT):
     block = markdown(out_dir)
     out = {}
-    for rel in ("README.md", os.path.join("docs", "results.md")):
+    for rel in (os.path.join("docs", "results.md"),):
         path = os.path.join(ROOT, rel)
         with open(path) as f:
             old = f.read()

@@ -509,9 +509,13 @@ def cmd_fit(args):
                                                   np.asarray(model),
                                                   os.path.join(args.plot, "forces.png"))]
     if args.out:
-        fitted = res.params
-        for name in unidentified:  # the log does not determine them: the nominal stays
-            fitted = paths.put(fitted, name, paths.get(nominal, name))
+        # the nominal plant with the identified entries in place: the fit's own settings
+        # (the PRBS test's open valve, feedback = 0) and the entries the log does not
+        # determine keep their nominal values
+        fitted = nominal
+        for name, v in res.values.items():
+            if name not in unidentified:
+                fitted = paths.put(fitted, name, v)
         meta = {"log": args.log, "log_sha256": _file_sha256(args.log), "scenario": scenario,
                 "groups": groups, "method": args.method, "status": res.status,
                 "nominal_plant": plant.identity["plant"] or f"reading {plant.identity['reading']}",

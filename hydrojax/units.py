@@ -40,6 +40,8 @@ PLANT_UNITS = {
     "moment_arm": {"m/rad": 1.0, "in/rad": INCH},
     "acceleration": {"m/s^2": 1.0, "in/s^2": INCH},
     "rate": {"rad/s": 1.0, "deg/s": math.pi / 180},
+    "torque": {"N*m": 1.0, "lbf*in": LBF_IN, "lbf*ft": 12 * LBF_IN},
+    "force": {"N": 1.0, "kN": 1e3, "lbf": LBF},
 }
 
 #: every kind; where a kind is in both tables the plant's spelling comes first

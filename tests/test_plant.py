@@ -267,3 +267,94 @@ def test_fuzzed_files_read_or_raise_a_plant_file_error(cut, mutate, drop):
         return
     leaves = jax.tree_util.tree_leaves((pf.params, pf.rig))
     assert all(np.all(np.isfinite(np.asarray(x, dtype=float))) for x in leaves)
+
+
+# --- fit --out: the fitted plant reaches every other command ---------------------------
+
+
+@pytest.fixture(scope="module")
+def rig_and_log(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rig")
+    rig_toml, log = d / "rig.toml", d / "poses.npz"
+    assert main(["plant", "init", "--out", str(rig_toml), "--set", "valve.Ps=13.79e6",
+                 "--set", "backhoe.phi[0]=9.0", "--set", "backhoe.coulomb[0]=80",
+                 "--quiet"]) == 0
+    assert main(["make-log", "--plant", str(rig_toml), "--scenario", "poses", "--out",
+                 str(log), "--seed", "3", "--duration", "8", "--quiet"]) == 0
+    return d, rig_toml, log
+
+
+def test_fit_out_writes_the_nominal_with_the_identified_entries(rig_and_log, capsys):
+    d, rig_toml, log = rig_and_log
+    capsys.readouterr()
+    fitted = d / "fitted.toml"
+    assert main(["fit", "--plant", str(rig_toml), "--log", str(log), "--params",
+                 "inertia,friction", "--start-scale", "1.3", "--out", str(fitted),
+                 "--json", "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["plant"] == str(rig_toml) and out["out"] == str(fitted)
+    assert max(out["truth_rel_error"].values()) < 0.01
+    pf, nominal = plant.read(fitted), plant.read(rig_toml)
+    assert out["out_sha256"] == pf.sha256
+    assert abs(pf.params.backhoe.phi[0] / 9.0 - 1) < 0.01
+    # the entries the log cannot identify keep their nominal values, and are listed
+    assert set(out["unidentified"]) == {"backhoe.phi[2]", "backhoe.psi[2]",
+                                        "backhoe.coulomb[0]", "backhoe.viscous[0]"}
+    assert pf.fit["unidentified"] == out["unidentified"]
+    assert pf.params.backhoe.psi[2] == nominal.params.backhoe.psi[2]
+    # only the fitted groups' entries differ from the nominal plant
+    assert {r["key"] for r in plant.diff(nominal, pf)} <= {
+        "backhoe.phi", "backhoe.psi", "backhoe.coulomb", "backhoe.viscous"}
+    meta = pf.fit
+    assert meta["log"] == str(log) and len(meta["log_sha256"]) == 64
+    assert meta["nominal_plant"] == str(rig_toml)
+    assert meta["nominal_plant_sha256"] == nominal.sha256
+    for k in meta["values"]:
+        assert k not in out["unidentified"] and meta["std_err"][k] > 0
+        assert meta["std_err_robust"][k] > 0
+    # and every command reads it, naming it
+    assert main(["info", "--plant", str(fitted), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["plant"] == str(fitted) and info["plant_sha256"] == pf.sha256
+
+
+def test_fit_out_of_the_prbs_test_keeps_the_valves_feedback(tmp_path, capsys):
+    """The PRBS test runs the valve open (feedback 0); the fitted plant keeps the plant's
+    passified valve (feedback 1), only KQ, Omega1, Omega12 move."""
+    log, fitted = tmp_path / "prbs.npz", tmp_path / "fitted.toml"
+    assert main(["make-log", "--scenario", "valve-prbs", "--out", str(log), "--duration", "2",
+                 "--quiet"]) == 0
+    assert main(["fit", "--log", str(log), "--params", "valve", "--start-scale", "1.1",
+                 "--steps", "3", "--out", str(fitted), "--quiet"]) == 0
+    capsys.readouterr()
+    pf = plant.read(fitted)
+    assert float(pf.params.valve.feedback) == 1.0
+    ref = plant.read(plant.save(default_params(), tmp_path / "ref.toml"))
+    assert {r["key"] for r in plant.diff(ref, pf)} == {"valve.KQ", "valve.Omega1",
+                                                       "valve.Omega12"}
+
+
+@pytest.mark.slow  # the whole tutorial: about 4 minutes
+def test_your_rig_tutorial_runs_end_to_end(tmp_path):
+    """examples/your_rig.py (docs/your-rig.md): the fits recover the machine's identified
+    entries within 3 %, the fitted plant predicts the machine's sweep within 5 %, and the
+    2nd-order law is passive on it, continuous and sampled."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).parent.parent / "examples" / "your_rig.py"
+    spec = importlib.util.spec_from_file_location("your_rig", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--out", str(tmp_path), "--json"]) == 0
+    out = json.loads((tmp_path / "your_rig.json").read_text())
+    identified = {k: v for k, v in out["fitted_rel_error"].items()
+                  if k not in out["unidentified"]}
+    assert identified and max(identified.values()) < 0.03, identified
+    assert max(out["data_sheet_rel_error"].values()) > 0.2  # the fits had work to do
+    assert out["sweep_worst_E_rel_error"] < 0.05
+    assert out["sweep_worst_force_range_rel_error"] < 0.05
+    assert all(p["status"] == ["ok", "ok"] for p in out["sweep"])
+    assert {v["verdict"] for v in out["verify"].values()} == {"passive"}
+    for fig in out["figures"]:
+        assert os.path.getsize(fig) > 10_000

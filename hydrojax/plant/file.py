@@ -112,7 +112,7 @@ SCHEMA = {
         "psi": Entry("inertia", (3,), "inertias psi1, psi2, psi3 of Table 3.2 (3.23); "
                      "psi3 enters only Mx11"),
         "coulomb": Entry("torque", (3,), f"Coulomb friction magnitude, -delta_1,3,5 of "
-                         f"Table 3.2; {JOINTS}", "lbfin"),
+                         f"Table 3.2; {JOINTS}", "lbf*in"),
         "viscous": Entry("viscous_torque", (3,), f"viscous friction, delta_2,4,6 of Table "
                          f"3.2; {JOINTS}"),
         "lengths": Entry("length", (3,), f"link lengths l (3.23); {JOINTS}", "in"),
@@ -394,6 +394,9 @@ def write_text_atomic(path, text):
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make the file private
         with os.fdopen(fd, "w") as f:
             f.write(text)
             f.flush()
