@@ -266,3 +266,26 @@ def test_sweep_chunks_and_layout_default_by_size(argv, chunk, layout):
     args = build_parser().parse_args(["sweep", "--controller", "locked2", *argv])
     _check_size(args)
     assert (args.chunk, args.layout) == (chunk, layout)
+
+
+def test_sweep_exit_1_says_which_points_diverged_and_why(capsys):
+    """Coordination gains far past what 1 kHz sampling holds: every point diverges; the
+    rows say so with a reason, and stderr has one line naming the points."""
+    rc = main(["sweep", "--controller", "locked2", "--rho", "6,12", "--gains", "KE[0]=1e9",
+               "--duration", "0.3", "--no-passivity", "--json", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 1
+    rows = json.loads(cap.out)["rows"]
+    assert [r["status"] for r in rows] == ["diverged", "diverged"]
+    assert all(r["reason"] and r["diverged_at_s"] < 0.3 for r in rows)
+    err = cap.err.strip().splitlines()
+    assert len(err) == 1 and "diverged" in err[0] and "rho" in err[0], err
+
+
+def test_verify_exit_1_says_why(capsys):
+    rc = main(["verify", "--subsystem", "valve-unpassified", "--samples", "256", "--steps", "0",
+               "--json", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 1 and json.loads(cap.out)["certificate"]["passive"] is False
+    err = cap.err.strip().splitlines()
+    assert len(err) == 1 and "valve-unpassified" in err[0], err
