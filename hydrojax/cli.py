@@ -174,11 +174,13 @@ def cmd_simulate(args):
                "method": args.method, **step, **plant.identity, "rig": args.rig,
                **_run_summary(traj, met), "wall_s": time.perf_counter() - t0}
     if args.out:
-        np.savez(args.out, t=np.asarray(traj.t), q=np.asarray(traj.y.q),
-                 x=np.asarray(traj.y.slave.x), P1=np.asarray(traj.y.slave.P1),
-                 P2=np.asarray(traj.y.slave.P2), xv=np.asarray(traj.y.slave.xv),
-                 Tq=np.asarray(sig["Tq"]), Fe=np.asarray(sig["Fe"]),
-                 E=np.asarray(sig["E"]), ledger=np.asarray(traj.y.ledger))
+        from hydrojax import atomic
+
+        atomic.savez(args.out, t=np.asarray(traj.t), q=np.asarray(traj.y.q),
+                     x=np.asarray(traj.y.slave.x), P1=np.asarray(traj.y.slave.P1),
+                     P2=np.asarray(traj.y.slave.P2), xv=np.asarray(traj.y.slave.xv),
+                     Tq=np.asarray(sig["Tq"]), Fe=np.asarray(sig["Fe"]),
+                     E=np.asarray(sig["E"]), ledger=np.asarray(traj.y.ledger))
         summary["out"] = args.out
     _emit(args, summary, _lines(summary))
     if not summary["finite"]:
@@ -233,8 +235,9 @@ def cmd_demo(args):
                "rig": args.rig,
                "alpha_in_per_rad": 5.0, "runs": rows, "figures": figs,
                "finite": all(r["finite"] for r in rows), "wall_s": time.perf_counter() - t0}
-    with open(os.path.join(args.out, "summary.json"), "w") as f:
-        json.dump(_finite_json(summary), f, indent=2)
+    from hydrojax import atomic
+
+    atomic.write_json(os.path.join(args.out, "summary.json"), _finite_json(summary), indent=2)
     _emit(args, summary, _lines(summary))
     return 0 if summary["finite"] else 1
 
@@ -335,7 +338,12 @@ def cmd_sweep(args):
     from hydrojax import sweep  # touches no JAX backend: initialize_distributed may follow
 
     if args.coordinator:
-        sweep.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+        try:
+            sweep.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+        except Exception as e:  # JAX's own errors: unreachable host, port in use, ...
+            raise ValueError(f"--coordinator: {args.coordinator}: could not join the "
+                             f"sweep's processes ({type(e).__name__}: {e})".splitlines()[0]
+                             ) from None
     import jax
 
     from hydrojax import plots, teleop
@@ -379,8 +387,8 @@ def cmd_sweep(args):
              + (f"; written to {args.out}" if args.out else "")
              + (f"; {len(bad)} not finite" if bad else ""))
     if not args.json:
-        cols = list(design.names) + ["max_abs_coordination_error_in", "margin",
-                                            "verdict"]
+        cols = list(design.names) + ["status", "max_abs_coordination_error_in", "margin",
+                                     "verdict"]
         human += "\n" + "\n".join("  ".join(f"{k}={_plain(r.get(k))}" for k in cols if k in r)
                                    for r in table.rows[:50])
     _emit(args, out, human)
@@ -572,7 +580,8 @@ def build_parser():
     d.add_argument("--duration", type=checks.seconds, default=12.0, help="simulated seconds")
     d.add_argument("--rig", default="ideal", choices=["ideal", "thesis", "plant"],
                    help=rig_help)
-    d.add_argument("--substeps", type=checks.count(1), default=DEMO_SUBSTEPS,
+    d.add_argument("--substeps", type=checks.count(1, checks.LIMITS["substeps"]),
+                   default=DEMO_SUBSTEPS,
                    help="RK4 sub-steps per 1 ms sample (default %(default)s: the locked2 "
                         "loop's one-sample error is 3.5e-7 of each state's range at 3, 2e-8 "
                         "at 10; docs/results.md, cold_start)")
@@ -599,7 +608,8 @@ def build_parser():
                    help="relative tolerance of --method adaptive (default %(default)g)")
     s.add_argument("--rig", default="ideal", choices=["ideal", "thesis", "plant"],
                    help=rig_help)
-    s.add_argument("--substeps", type=checks.count(1), default=SUBSTEPS, help=substeps_help)
+    s.add_argument("--substeps", type=checks.count(1, checks.LIMITS["substeps"]),
+                   default=SUBSTEPS, help=substeps_help)
     s.set_defaults(func=cmd_simulate)
 
     v = sub.add_parser("verify", parents=[common, on],
@@ -625,10 +635,11 @@ def build_parser():
     v.add_argument("--valve-feedback", type=float, default=1.0,
                    help="fraction of the valve's passifying feedback Gamma FL (1 = (3.17), "
                         "0 = unpassified (3.16): a deliberately broken controller)")
-    v.add_argument("--samples", type=checks.count(1), default=4096, help="certificate samples")
-    v.add_argument("--steps", type=checks.count(0), default=30,
+    v.add_argument("--samples", type=checks.count(1, checks.LIMITS["samples"]), default=4096,
+                   help="certificate samples")
+    v.add_argument("--steps", type=checks.count(0, checks.LIMITS["steps"]), default=30,
                    help="adversary optimiser steps")
-    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--seed", type=checks.seed, default=0)
     v.add_argument("--plot", default=None, type=checks.out_dir,
                    help="write ledger and supply figures here")
     v.set_defaults(func=cmd_verify)
@@ -642,9 +653,10 @@ def build_parser():
                    help="more axes: a gain (KE[0]=1e4:4e4:4), a plant parameter "
                         "(params.valve.KQ=0.04,0.05) or a model mismatch "
                         "(mismatch.inertia=0.8:1:3); SPEC = START:STOP:N or V1,V2,…")
-    w.add_argument("--random", type=int, default=0, metavar="N",
+    w.add_argument("--random", type=checks.count(0, checks.LIMITS["points"]), default=0,
+                   metavar="N",
                    help="N Latin-hypercube points over the axes' ranges instead of the grid")
-    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--seed", type=checks.seed, default=0)
     w.add_argument("--alpha", type=checks.positive, default=5.0,
                    help="kinematic scaling (in/rad)")
     w.add_argument("--duration", type=checks.seconds, default=3.0,
@@ -652,14 +664,15 @@ def build_parser():
     w.add_argument("--continuous", action="store_true",
                    help="the continuous-time law of the theorems (default: the 1 kHz sampled "
                         "law, as the rig ran it)")
-    w.add_argument("--chunk", type=int, default=0,
+    w.add_argument("--chunk", type=checks.count(0, checks.LIMITS["chunk"]), default=0,
                    help="points per batched call (default: a quarter of the points, at most "
                         f"{_CHUNK_MAX}, so that progress shows)")
     w.add_argument("--layout", default="auto", choices=["auto", "soa", "array"],
                    help="batch layout: soa vectorises across points (faster for chunks of "
                         f"{_SOA_FROM}+); array compiles ~2.5x faster (small sweeps); auto "
                         "(default) picks by the chunk")
-    w.add_argument("--substeps", type=checks.count(1), default=SUBSTEPS, help=substeps_help)
+    w.add_argument("--substeps", type=checks.count(1, checks.LIMITS["substeps"]),
+                   default=SUBSTEPS, help=substeps_help)
     w.add_argument("--out", default=None, type=checks.out_dir,
                    help="folder for chunk files and sweep.csv/json; rerun to resume")
     w.add_argument("--plot", action="store_true", help="write figures into --out")
@@ -668,8 +681,10 @@ def build_parser():
     w.add_argument("--devices", type=int, default=0, help="use the first N devices (0: all)")
     w.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="multi-process sweep: jax.distributed coordinator address")
-    w.add_argument("--num-processes", type=int, default=1)
-    w.add_argument("--process-id", type=int, default=0)
+    w.add_argument("--num-processes", type=checks.count(1, checks.LIMITS["processes"]),
+                   default=1, help="processes of a multi-process sweep (with --coordinator)")
+    w.add_argument("--process-id", type=checks.count(0, checks.LIMITS["processes"] - 1),
+                   default=0, help="this process's index, from 0 (with --coordinator)")
     w.set_defaults(func=cmd_sweep)
 
     m = sub.add_parser("make-log", parents=[common, on],
@@ -677,14 +692,14 @@ def build_parser():
     m.add_argument("--scenario", required=True, choices=["valve-prbs", "poses", "digging"])
     m.add_argument("--out", required=True, type=checks.out_file(".csv", ".npz"),
                    help="a .csv or .npz path")
-    m.add_argument("--noise", type=checks.nonnegative, default=0.0,
+    m.add_argument("--noise", type=checks.nonnegative, default=0.0,  # bounded in main
                    help="sensor noise, in units of a typical sensor's (1 = realistic)")
-    m.add_argument("--bits", type=checks.count(0), default=0,
+    m.add_argument("--bits", type=checks.count(0, checks.LIMITS["bits"]), default=0,
                    help="quantisation bits (0: none)")
     m.add_argument("--rate", type=checks.positive, default=1000.0,
                    help="sample rate (Hz), a divisor of 1000")
     m.add_argument("--duration", type=checks.seconds, default=None, help="simulated seconds")
-    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--seed", type=checks.seed, default=0)
     m.add_argument("--rig", default="ideal", choices=["ideal", "thesis", "plant"],
                    help="ideal: the --noise/--bits measurement model (default); thesis or "
                         "plant: each channel read through that rig's sensors (noise, quanta)")
@@ -697,8 +712,11 @@ def build_parser():
     f.add_argument("--params", required=True,
                    help="comma list of valve, actuator, inertia, friction, all")
     f.add_argument("--method", default="lm", choices=["lm", "gauss-newton", "adam", "lbfgs"])
-    f.add_argument("--steps", type=checks.count(1), default=50, help="iterations at most")
-    f.add_argument("--start-scale", type=checks.positive, default=1.0,
+    f.add_argument("--steps", type=checks.count(1, checks.LIMITS["steps"]), default=50,
+                   help="iterations at most")
+    f.add_argument("--start-scale", type=checks.at_most("a factor",
+                                                         checks.LIMITS["start_scale"]),
+                   default=1.0,
                    help="start from the Table 3.1-3.2 values times this factor")
     f.add_argument("--checkpoint", default=None, type=checks.out_file(".npz"),
                    help="checkpoint .npz (resumes if present)")
@@ -743,6 +761,49 @@ _CHUNK_MAX = 256  # the batch at which the SoA sweep reaches its per-point speed
 _SOA_FROM = 64  # below this chunk, the array layout's faster compile outweighs SoA's speed
 
 
+def _check_arguments(args):
+    """What argparse cannot check alone: durations too short to mean anything, flags that
+    would be ignored, axes given twice. ``ValueError`` naming the flag."""
+    duration = getattr(args, "duration", None)
+    if duration is not None and args.command != "fit":
+        verdict = args.command == "verify"
+        least = checks.MIN_SAMPLES["verdict" if verdict else "run"]
+        if round(duration / SAMPLE_DT) < least:
+            raise ValueError(f"--duration: expected at least {least * SAMPLE_DT:g} s ({least} "
+                             f"samples of the 1 kHz law{', for a verdict' if verdict else ''})"
+                             f", got {duration:g}")
+    if args.command == "make-log" and args.noise > checks.LIMITS["noise"]:
+        raise ValueError(f"--noise: expected at most {checks.LIMITS['noise']:g} (units of a "
+                         f"typical sensor's noise), got {args.noise:g}")
+    if args.command == "fit" and not [g for g in args.params.split(",") if g.strip()]:
+        raise ValueError("--params: expected a comma list of valve, actuator, inertia, "
+                         "friction or all, got an empty one")
+    if args.command == "sweep":
+        if args.coordinator is None and (args.num_processes != 1 or args.process_id != 0):
+            raise ValueError("--num-processes/--process-id: only with --coordinator HOST:PORT "
+                             "(a multi-process sweep)")
+        if args.coordinator is not None:
+            host, sep, port = args.coordinator.rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise ValueError(f"--coordinator: expected HOST:PORT (e.g. 10.0.0.1:1234), got "
+                                 f"{args.coordinator!r}")
+            if args.process_id >= args.num_processes:
+                raise ValueError(f"--process-id: expected 0 to {args.num_processes - 1} (one "
+                                 f"per process of --num-processes), got {args.process_id}")
+        from hydrojax import sweep
+
+        seen = {}
+        for flag, text in [("--rho", "rho=" + args.rho)] + [("--gains", g) for g in args.gains]:
+            name = sweep.canonical(text.partition("=")[0].strip())
+            base = name.split("[")[0]
+            clash = [n for n in seen if n == name or n == base or n.split("[")[0] == name]
+            if clash:
+                raise ValueError(f"{flag}: axis {name!r} given twice (also by "
+                                 f"{seen[clash[0]]}{' as ' + clash[0] if clash[0] != name else ''})"
+                                 f"; --rho is the gains.rho axis")
+            seen[name] = flag
+
+
 def _check_size(args):
     """Refuse, before any work, a run whose memory the machine does not have."""
     duration = getattr(args, "duration", None) or 0.0
@@ -753,6 +814,8 @@ def _check_size(args):
         checks.check_memory("--duration", per_run * runs)
     elif args.command == "verify" and args.controller:
         checks.check_memory("--duration", per_run * len(args.rho) * 3)  # step and step/2
+    elif args.command == "verify":  # a certificate: ~1.9 kB per sample (262144: 0.49 GB)
+        checks.check_memory("--samples", args.samples * 2000)
     elif args.command == "sweep":
         points = args.random or math.prod(_axis_points(a) for a in ["rho=" + args.rho]
                                           + list(args.gains))
@@ -790,6 +853,7 @@ def main(argv=None):
                   "integers", file=sys.stderr)
             return 2
     try:
+        _check_arguments(args)
         _check_size(args)
     except ValueError as e:
         print(f"hydrojax {args.command}: {e}", file=sys.stderr)

@@ -26,12 +26,34 @@ def _number(text, what):
     return v
 
 
+#: the ceilings every size on the command line is checked against before any work
+#: (docs/cli.md, "Limits")
+LIMITS = {"duration_s": 3600.0, "substeps": 1000, "samples": 1_000_000, "chunk": 4096,
+          "bits": 32, "seed": 2**32 - 1, "steps": 100_000, "processes": 1024,
+          "noise": 1000.0, "start_scale": 1000.0, "points": 1_000_000}
+#: the fewest 1 kHz samples a run must have to mean anything (verify: a verdict)
+MIN_SAMPLES = {"run": 10, "verdict": 100}
+
+
 def seconds(text):
-    """A finite duration > 0 (s)."""
+    """A finite duration > 0 (s), at most ``LIMITS["duration_s"]``."""
     v = _number(text, "a finite number of seconds > 0")
     if v <= 0:
         raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text!r}")
+    if v > LIMITS["duration_s"]:
+        raise argparse.ArgumentTypeError(f"expected at most {LIMITS['duration_s']:g} s (an "
+                                         f"hour of simulated time), got {text!r}")
     return v
+
+
+def at_most(kind, limit):
+    """A finite number > 0 and at most ``limit`` (``kind`` names it in the message)."""
+    def check(text):
+        v = positive(text)
+        if v > limit:
+            raise argparse.ArgumentTypeError(f"expected {kind} at most {limit:g}, got {text!r}")
+        return v
+    return check
 
 
 def positive(text):
@@ -56,18 +78,24 @@ def fraction(text):
     return v
 
 
-def count(low):
-    """An integer >= ``low``."""
+def count(low, high=None):
+    """An integer in ``[low, high]`` (``high``: none when None)."""
     def check(text):
-        what = f"expected an integer >= {low}, got {text!r}"
+        what = (f"expected an integer >= {low}" if high is None else
+                f"expected an integer from {low} to {high}") + f", got {text!r}"
         try:
             v = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(what) from None
-        if v < low:
+        if v < low or (high is not None and v > high):
             raise argparse.ArgumentTypeError(what)
         return v
     return check
+
+
+def seed(text):
+    """A random seed: an integer from 0 to 2**32 - 1 (numpy's and JAX's range)."""
+    return count(0, LIMITS["seed"])(text)
 
 
 def _writable_parent(path):

@@ -28,7 +28,9 @@ count from 1. Other columns are allowed when their unit suffix is known (``_V``,
 Metadata (``Log.meta``, a JSON object): free, but ``truth`` (parameter name -> value, SI)
 is what ``hydrojax make-log`` writes and ``hydrojax fit`` compares against. In a CSV it is
 the first line, ``# {json}``; in an NPZ the 0-d string array ``__meta__`` (NPZ files are
-read with ``allow_pickle=False``).
+read with ``allow_pickle=False``). ``write`` adds ``rows`` and ``sha256`` (of the columns'
+values) and ``read`` checks them, so a file cut short or altered is refused; a log without
+them (your own) is read as it is.
 
 Validation (``LogError``, a ``ValueError``, always naming the column): missing ``t`` or a
 required column, duplicate column, unknown unit or a unit of the wrong kind, NaN/inf,
@@ -38,6 +40,7 @@ lengths.
 
 import csv
 import dataclasses
+import io
 import json
 import os
 import re
@@ -203,22 +206,56 @@ def _raw_columns(log):
     return cols
 
 
+def _digest(cols):
+    """SHA-256 of the columns' names and float64 values, in name order: what a log's
+    metadata records so that reading it finds a truncated or altered file."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(cols):
+        h.update(name.encode() + b"\0")
+        h.update(np.ascontiguousarray(np.asarray(cols[name], dtype="<f8")).tobytes())
+    return h.hexdigest()
+
+
 def write(log, path):
-    """Write a ``Log`` as CSV or NPZ (by extension), in its own units."""
+    """Write a ``Log`` as CSV or NPZ (by extension), in its own units, whole or not at all
+    (``hydrojax.atomic``). The metadata gains ``rows`` and ``sha256`` (of the columns), which
+    ``read`` checks."""
+    from hydrojax import atomic
+
     cols = _raw_columns(log)
+    meta = {**log.meta, "rows": len(log.t), "sha256": _digest(cols)}
     ext = os.path.splitext(path)[1].lower()
     if ext == ".npz":
-        np.savez(path, __meta__=np.asarray(json.dumps(log.meta)), **cols)
+        atomic.savez(path, __meta__=np.asarray(json.dumps(meta)), **cols)
     elif ext == ".csv":
-        with open(path, "w", newline="") as f:
-            f.write("# " + json.dumps(log.meta) + "\n")
-            w = csv.writer(f)
-            w.writerow(list(cols))
-            for row in zip(*cols.values()):
-                w.writerow([repr(float(v)) for v in row])
+        buf = io.StringIO()
+        buf.write("# " + json.dumps(meta) + "\n")
+        w = csv.writer(buf)
+        w.writerow(list(cols))
+        for row in zip(*cols.values()):
+            w.writerow([repr(float(v)) for v in row])
+        atomic.write_text(path, buf.getvalue())
     else:
         raise LogError(f"log: path {path!r}: expected a .csv or .npz file")
     return path
+
+
+def _check_recorded(cols, meta, path):
+    """A log whose metadata records its row count and checksum (``write``) must match them:
+    a file cut short or edited is refused. A log without them is read as it is."""
+    n = len(next(iter(cols.values()), ()))
+    rows = meta.get("rows")
+    if rows is not None and rows != n:
+        raise LogError(f"log: path {path!r}: {n} rows, but its metadata records {rows} (the "
+                       f"file is truncated or was edited; rewrite it, or drop 'rows' and "
+                       f"'sha256' from its metadata to read it as it is)")
+    digest = meta.get("sha256")
+    if digest is not None and digest != _digest(cols):
+        raise LogError(f"log: path {path!r}: its values do not match the checksum its "
+                       f"metadata records (the file was altered; drop 'rows' and 'sha256' "
+                       f"from its metadata to read it as it is)")
 
 
 def _meta(text, path):
@@ -264,7 +301,14 @@ def read(path, required=()):
             with np.load(path, allow_pickle=False) as z:
                 cols = {k: z[k] for k in z.files if k != "__meta__"}
                 meta_text = str(z["__meta__"]) if "__meta__" in z.files else None
-        except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
+        except ValueError as e:
+            if "allow_pickle" not in str(e):
+                raise LogError(f"log: path {path!r}: not a readable .npz archive (truncated "
+                               f"or corrupt: {type(e).__name__}: {e})") from None
+            raise LogError(f"log: path {path!r}: holds a pickled (object) array, which "
+                           f"hydrojax does not load (unpickling can run code); save the "
+                           f"columns as numeric arrays") from None
+        except (zipfile.BadZipFile, EOFError, OSError, KeyError) as e:
             raise LogError(f"log: path {path!r}: not a readable .npz archive (truncated or "
                            f"corrupt: {type(e).__name__}: {e})") from None
         if meta_text is not None:
@@ -297,6 +341,7 @@ def read(path, required=()):
         cols = {h: data[:, j] for j, h in enumerate(header)}
     else:
         raise LogError(f"log: path {path!r}: expected a .csv or .npz file")
+    _check_recorded(cols, meta, path)
     try:
         log = validate(cols, required)
     except LogError as e:  # the schema's message, with the file it is about

@@ -4,6 +4,7 @@ through pyplot, so they need no display and leave the caller's backend alone."""
 import numpy as np
 from matplotlib.figure import Figure
 
+from hydrojax import atomic
 from hydrojax.params import INCH
 
 
@@ -57,7 +58,7 @@ def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png
     fig.suptitle(f"Displacements during digging (cf. Fig. {figs[0]})")
     _margins(fig, left=0.08, right=0.99, wspace=0.3, hspace=0.12)
     p = os.path.join(out_dir, names[0])
-    fig.savefig(p, dpi=110)
+    atomic.savefig(fig, p, dpi=110)
     paths.append(p)
 
     label = {"locked_force": "ρTq − αFe (N m)", "Fq": "haptic Fq (N m)"}.get(force, force)
@@ -76,7 +77,7 @@ def digging_figures(runs, out_dir, names=("displacements.png", "locked_force.png
     fig.suptitle(f"{title} during digging (cf. Fig. {figs[1]})")
     _margins(fig, left=0.13, right=0.98, hspace=0.15)
     p = os.path.join(out_dir, names[1])
-    fig.savefig(p, dpi=110)
+    atomic.savefig(fig, p, dpi=110)
     paths.append(p)
     return paths
 
@@ -99,7 +100,7 @@ def ledger_figure(led, path):
     ax.legend(fontsize=6, loc="upper left")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic.savefig(fig, path, dpi=120)
     return path
 
 
@@ -117,7 +118,7 @@ def supply_figure(rec, path, label="∫ s dτ"):
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic.savefig(fig, path, dpi=120)
     return path
 
 
@@ -139,7 +140,7 @@ def bode_figure(omega, H_data, fits, path, title="valve: U -> xv"):
     for a in ax:
         a.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic.savefig(fig, path, dpi=120)
     return path
 
 
@@ -155,7 +156,7 @@ def forces_figure(t, measured, modelled, path):
     np.atleast_1d(ax)[0].legend(fontsize=7)
     np.atleast_1d(ax)[-1].set_xlabel("time (s)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic.savefig(fig, path, dpi=120)
     return path
 
 
@@ -164,6 +165,7 @@ def sweep_figures(table, design, out_dir, prefix="sweep"):
     value of a second axis when it takes at most 6 values; otherwise (a random design)
     points coloured by the second axis — and for a full 2-D grid a heatmap of the worst
     link's max |E| over the two axes, as ``<prefix>_metrics.png``, ``<prefix>_heatmap.png``.
+    Diverged points have no metrics: red dotted lines (a red x on the heatmap) mark them.
     Returns the written paths."""
     import os
 
@@ -197,24 +199,33 @@ def sweep_figures(table, design, out_dir, prefix="sweep"):
             fig.colorbar(sc, ax=a, label=names[1])
         a.set_ylabel(label)
         a.grid(alpha=0.3)
+    diverged = [r for r in table.rows if r.get("status") == "diverged"]
+    for i, r in enumerate(diverged):  # no metrics: a red line where each one lies
+        for a in ax[:, 0]:
+            a.axvline(r[names[0]], color="tab:red", ls=":", lw=1,
+                      label="diverged" if i == 0 and a is ax[0, 0] else None)
     ax[0, 0].legend(fontsize=6)
     ax[-1, 0].set_xlabel(names[0])
     fig.tight_layout()
     paths = [os.path.join(out_dir, f"{prefix}_metrics.png")]
-    fig.savefig(paths[0], dpi=110)
+    atomic.savefig(fig, paths[0], dpi=110)
     if len(names) == 2:
         u0, u1 = np.unique(design.values[:, 0]), second
         if len(u0) * len(u1) == len(design) and len(u0) > 1 < len(u1):
             Z = np.full((len(u0), len(u1)), np.nan)
-            E = [max(r["max_abs_coordination_error_in"]) for r in table.rows]
+            E = [np.nan if r["max_abs_coordination_error_in"] is None else
+                 max(r["max_abs_coordination_error_in"]) for r in table.rows]
             Z[np.searchsorted(u0, design.values[:, 0]),
               np.searchsorted(u1, design.values[:, 1])] = E
             fig, a = _subplots(figsize=(6, 4.5))
             m = a.pcolormesh(u1, u0, Z, shading="nearest")
             fig.colorbar(m, ax=a, label="max |E| over links (in)")
+            for r in table.rows:
+                if r.get("status") == "diverged":
+                    a.plot(r[names[1]], r[names[0]], "x", color="tab:red", ms=8)
             a.set_xlabel(names[1])
             a.set_ylabel(names[0])
             fig.tight_layout()
             paths.append(os.path.join(out_dir, f"{prefix}_heatmap.png"))
-            fig.savefig(paths[-1], dpi=110)
+            atomic.savefig(fig, paths[-1], dpi=110)
     return paths

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import compiler, integrate, paths, teleop
+from hydrojax import atomic, compiler, integrate, paths, teleop
 from hydrojax.controllers import bondgraph
 from hydrojax.passivity import cascade as pcascade
 from hydrojax.passivity import verify
@@ -227,11 +227,15 @@ class Table:
         return np.array([r[name] for r in self.rows])
 
     def flat(self):
-        """Rows with per-link lists spread over ``<name>_1``, ``<name>_2`` columns."""
+        """Rows with per-link lists spread over ``<name>_1``, ``<name>_2`` columns (empty
+        for a diverged row's None)."""
+        widths = {k: len(v) for r in self.rows for k, v in r.items() if isinstance(v, list)}
         out = []
         for r in self.rows:
             f = {}
             for k, v in r.items():
+                if v is None and k in widths:
+                    v = [None] * widths[k]
                 if isinstance(v, list):
                     f.update({f"{k}_{j + 1}": x for j, x in enumerate(v)})
                 else:
@@ -241,19 +245,18 @@ class Table:
 
     def to_csv(self, path):
         import csv
+        import io
 
         flat = self.flat()
         cols = list(dict.fromkeys(k for r in flat for k in r))
-        with open(path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=cols)
-            w.writeheader()
-            w.writerows(flat)
-        return path
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=cols)
+        w.writeheader()
+        w.writerows(flat)
+        return atomic.write_text(path, buf.getvalue())
 
     def to_json(self, path):
-        with open(path, "w") as f:
-            json.dump({"rows": self.rows}, f, indent=1)
-        return path
+        return atomic.write_json(path, {"rows": self.rows}, indent=1)
 
 
 def sharded(fn, devices):
@@ -339,6 +342,7 @@ def _rows(design, lo, m, r0, r1, controller, duration, substeps, refine, n_valid
         if row["finite"]:
             row["diverged_at_s"] = None
         else:
+            row = teleop.null_if_diverged(row)
             row["reason"] = teleop.divergence_reason(row["diverged_at_s"])
         if r1 is not None:
             fine_ok = all(np.all(np.isfinite(np.asarray(a[j]))) for a in (r1.supply, r1.storage))
@@ -364,11 +368,32 @@ def _spec(controller, design, setup, duration, substeps, refine, passivity, E0, 
             "supply": supply, "chunk": chunk, "digest": digest}
 
 
-def _write_atomic(path, obj):
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f)
-    os.replace(tmp, path)
+def _read_json(path, what):
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"sweep: {path}: {what} cannot be read ({type(e).__name__}: {e}); "
+                         f"delete it to recompute") from None
+
+
+def _read_chunk(path, design, lo, hi):
+    """A finished chunk's rows, checked against the design: one row per point, in order,
+    at the point's axis values."""
+    rows = _read_json(path, "a finished chunk")
+    if not (isinstance(rows, list) and len(rows) == hi - lo
+            and all(isinstance(r, dict) for r in rows)):
+        got = f"{len(rows)} rows" if isinstance(rows, list) else type(rows).__name__
+        raise ValueError(f"sweep: {path}: a finished chunk holds {got}, expected {hi - lo} "
+                         f"rows (points {lo} to {hi - 1}); delete it to recompute")
+    for j, r in enumerate(rows):
+        want = design.point(lo + j)
+        if any(not isinstance(r.get(k), (int, float)) or not np.isclose(r[k], v, rtol=1e-12,
+                                                                        atol=0)
+               for k, v in want.items()):
+            raise ValueError(f"sweep: {path}: row {j} is not point {lo + j} of this sweep "
+                             f"({want}); delete it to recompute")
+    return rows
 
 
 def _progress_stderr(done, total, elapsed):
@@ -406,14 +431,13 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
         os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
         spec_path = os.path.join(out, "spec.json")
         if os.path.exists(spec_path):
-            with open(spec_path) as f:
-                old = json.load(f)
+            old = _read_json(spec_path, "the sweep's spec")
             if old != spec:
                 diff = sorted(k for k in spec if old.get(k) != spec[k])
                 raise ValueError(f"sweep: out: {out!r} holds a different sweep (differs in "
                                  f"{', '.join(diff)}); use another folder or delete it")
         elif writer:
-            _write_atomic(spec_path, spec)
+            atomic.write_json(spec_path, spec)
     fn = None
     rows, t0, computed = [], time.perf_counter(), 0
     n_chunks = -(-len(design) // chunk)
@@ -428,8 +452,7 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
         lo, hi = k * chunk, min((k + 1) * chunk, len(design))
         path = chunk_path[k]
         if done[k]:
-            with open(path) as f:
-                rows += json.load(f)
+            rows += _read_chunk(path, design, lo, hi)
         else:
             if stop_after is not None and computed >= stop_after:
                 break
@@ -442,7 +465,7 @@ def run(controller, design, duration, *, setup=None, chunk=256, out=None, passiv
             m, r0, r1 = fn(vals)
             new = _rows(design, lo, m, r0, r1, controller, duration, substeps, refine, hi - lo)
             if path is not None and writer:
-                _write_atomic(path, new)
+                atomic.write_json(path, new)
             rows += new
             computed += 1
         if progress:

@@ -611,9 +611,27 @@ def divergence_reason(t):
             "(see docs/teleoperation.md, 'Coordination gains')")
 
 
+def null_if_diverged(row):
+    """``row`` (a dict of ``metrics`` as lists) with every metric but ``finite`` and
+    ``diverged_at_s`` set to None when the run diverged: its numbers describe a state that
+    blew up, not the run."""
+    if row.get("finite", True):
+        return row
+    keep = ("finite", "diverged_at_s")
+    return {k: (None if k in _METRICS and k not in keep else v) for k, v in row.items()}
+
+
+_METRICS = ("max_abs_coordination_error_in", "rms_coordination_error_in",
+            "locked_force_min_Nm", "locked_force_max_Nm", "locked_force_range_Nm",
+            "peak_pressure_psi", "supply_integral_min", "initial_storage", "finite",
+            "diverged_at_s")
+
+
 def summary(traj, setup=None, *, metrics_=None):
     """The JSON fields of ``hydrojax simulate`` (DESIGN.md; ``metrics`` as lists), without
-    wall_s. ``metrics_``: ``metrics(traj, setup)`` when it is already computed."""
+    wall_s; a diverged run's metrics are None (``null_if_diverged``). ``metrics_``:
+    ``metrics(traj, setup)`` when it is already computed."""
     m = metrics(traj, setup) if metrics_ is None else metrics_
-    return {"duration_s": float(traj.t[-1] - traj.t[0]), "steps": int(traj.t.shape[0] - 1),
-            **{k: v.tolist() for k, v in m.items()}}
+    return null_if_diverged({"duration_s": float(traj.t[-1] - traj.t[0]),
+                             "steps": int(traj.t.shape[0] - 1),
+                             **{k: v.tolist() for k, v in m.items()}})

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from hydrojax import runtime
+from hydrojax import atomic, runtime
 from identification.parameters import get
 
 METHODS = ("lm", "gauss-newton", "adam", "lbfgs")
@@ -88,11 +88,9 @@ class FitResult:
 
 
 def _save(path, z, it, history, extra, fingerprint):
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, z=np.asarray(z), iteration=it, history=np.asarray(history, dtype=float),
-             fingerprint=np.asarray(fingerprint),
-             **{f"state_{i}": np.asarray(v) for i, v in enumerate(extra)})
-    os.replace(tmp, path)  # never a half-written checkpoint
+    atomic.savez(path, z=np.asarray(z), iteration=it, history=np.asarray(history, dtype=float),
+                 fingerprint=np.asarray(fingerprint),
+                 **{f"state_{i}": np.asarray(v) for i, v in enumerate(extra)})
 
 
 def _load(path, fingerprint, n):

@@ -170,7 +170,40 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
     assert "--out" in _one_line_error(capsys, sim + ["--out", str(tmp_path / "no/dir/r.npz")])
     for bad in ("inf", "nan", "-1", "0", "abc"):
         assert "--duration" in _one_line_error(capsys, sim + ["--duration", bad])
-    assert "GiB" in _one_line_error(capsys, sim + ["--duration", "1e7"])
+    assert "at most 3600 s" in _one_line_error(capsys, sim + ["--duration", "1e7"])
+    assert "at least 0.01 s" in _one_line_error(capsys, sim + ["--duration", "1e-9"])
+    assert "at least 0.1 s" in _one_line_error(capsys, ["verify", "--controller", "kinematic",
+                                                        "--duration", "0.001"])
+    for argv, flag in ((["make-log", "--scenario", "poses", "--out", str(tmp_path / "l.npz"),
+                         "--duration", "1e9"], "--duration"),
+                       (sim + ["--substeps", "1000000000"], "--substeps"),
+                       (["sweep", "--controller", "kinematic", "--chunk", "100000000"],
+                        "--chunk"),
+                       (["verify", "--subsystem", "slave", "--samples", "1000000000"],
+                        "--samples"),
+                       (["verify", "--subsystem", "slave", "--seed", "99999999999999999999"],
+                        "--seed"),
+                       (["make-log", "--scenario", "poses", "--out", str(tmp_path / "l.npz"),
+                         "--seed", "-1"], "--seed"),
+                       (["make-log", "--scenario", "poses", "--out", str(tmp_path / "l.npz"),
+                         "--bits", "100000"], "--bits"),
+                       (["make-log", "--scenario", "poses", "--out", str(tmp_path / "l.npz"),
+                         "--noise", "1e308"], "--noise"),
+                       (["sweep", "--controller", "kinematic", "--coordinator", "nohost",
+                         "--num-processes", "2"], "--coordinator"),
+                       (["sweep", "--controller", "kinematic", "--num-processes", "0"],
+                        "--num-processes"),
+                       (["sweep", "--controller", "kinematic", "--num-processes", "2"],
+                        "--num-processes"),
+                       (["sweep", "--controller", "kinematic", "--gains", "rho=1:2:3"],
+                        "given twice"),
+                       (["sweep", "--controller", "kinematic", "--gains", "KE=1,2",
+                         "KE[0]=3,4"], "given twice"),
+                       (["fit", "--log", str(tmp_path / "l.npz"), "--params", ""], "--params"),
+                       (["fit", "--log", str(tmp_path / "l.npz"), "--params", "inertia",
+                         "--start-scale", "1e300"], "--start-scale")):
+        (tmp_path / "l.npz").write_bytes(b"PK")  # fit's --log must exist to reach the check
+        assert flag in _one_line_error(capsys, argv), argv
     for bad in ("0", "2.5", "x"):
         assert "--substeps" in _one_line_error(capsys, sim + ["--substeps", bad])
         assert "--substeps" in _one_line_error(capsys, ["sweep", "--controller", "kinematic",

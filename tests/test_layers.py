@@ -15,7 +15,7 @@ LAYERS = (
     ("hydrojax.params",),
     ("hydrojax.smooth", "hydrojax.trig", "hydrojax.linalg", "hydrojax.paths", "hydrojax.soa",
      "hydrojax.rk4", "hydrojax.adaptive", "hydrojax.adjoint", "hydrojax.integrate",
-     "hydrojax.units", "hydrojax.logs"),
+     "hydrojax.units", "hydrojax.logs", "hydrojax.atomic"),
     ("hydrojax.models",),
     ("hydrojax.environment", "hydrojax.rig", "hydrojax.plant"),
     ("hydrojax.controllers",),

@@ -20,7 +20,8 @@ def test_round_trip_keeps_si_values_units_and_metadata(tmp_path, ext):
     path = logs.write(a, str(tmp_path / f"log{ext}"))
     b = logs.read(path)
     np.testing.assert_array_equal(a.t, b.t)
-    assert a.units == b.units and a.meta == b.meta
+    # the metadata, plus what write records (rows, checksum)
+    assert a.units == b.units and b.meta == {**a.meta, "rows": 6, "sha256": b.meta["sha256"]}
     for k in a.signals:
         np.testing.assert_allclose(b[k], a[k], rtol=1e-15, atol=0)
     assert b["x1_in"][0] == pytest.approx(2 * INCH) and b["q1_deg"][0] == pytest.approx(
@@ -85,8 +86,44 @@ def test_csv_specific_errors(tmp_path):
 def test_npz_is_read_without_pickle(tmp_path):
     path = tmp_path / "obj.npz"
     np.savez(path, t=T, x1_m=np.array([object()] * 6, dtype=object))
-    with pytest.raises(ValueError):  # numpy refuses: allow_pickle=False
+    with pytest.raises(ValueError, match="pickled"):  # numpy refuses: allow_pickle=False
         logs.read(str(path))
+
+
+@pytest.mark.parametrize("ext", [".csv", ".npz"])
+def test_a_written_log_records_its_rows_and_checksum(tmp_path, ext):
+    """``write`` records the row count and a checksum; a file cut short or altered is
+    refused naming the file; without them (a user's own log) it is read as it is."""
+    import json
+
+    log = logs.from_si(T, {"x1_m": np.linspace(0, 1, len(T))}, meta={"who": "test"})
+    path = str(tmp_path / f"log{ext}")
+    logs.write(log, path)
+    back = logs.read(path)
+    assert back.meta["rows"] == len(T) and len(back.meta["sha256"]) == 64
+    np.testing.assert_array_equal(back.signals["x1_m"], log.signals["x1_m"])
+    if ext == ".csv":
+        lines = open(path).read().splitlines()
+        open(path, "w").write("\n".join(lines[:-2]) + "\n")  # cut at a line boundary
+        with pytest.raises(logs.LogError, match=f"{len(T) - 2} rows, but its metadata"):
+            logs.read(path)
+        lines[3] = lines[3].replace(lines[3].split(",")[1], "0.123")  # one value edited
+        open(path, "w").write("\n".join(lines) + "\n")
+        with pytest.raises(logs.LogError, match="checksum"):
+            logs.read(path)
+        meta = json.loads(lines[0][1:])
+        del meta["rows"], meta["sha256"]
+        lines[0] = "# " + json.dumps(meta)
+        open(path, "w").write("\n".join(lines) + "\n")  # a user's own log: read as it is
+        assert logs.read(path).signals["x1_m"][1] == 0.123
+    else:
+        with np.load(path) as z:
+            cols = {k: z[k] for k in z.files}
+        cols["x1_m"] = cols["x1_m"][:-1]
+        cols["t"] = cols["t"][:-1]
+        np.savez(path, **cols)
+        with pytest.raises(logs.LogError, match="metadata records"):
+            logs.read(path)
 
 
 # --- synthetic logs (hydrojax make-log) --------------------------------------------------

@@ -18,9 +18,7 @@ from hydrojax.plant.file import (
     read,
     save,
     with_entries,
-    write_text_atomic,
 )
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "PlantFile", "PlantFileError", "diff", "dumps",
-           "entries", "entry_of", "load", "parse", "read", "save", "with_entries",
-           "write_text_atomic"]
+           "entries", "entry_of", "load", "parse", "read", "save", "with_entries"]

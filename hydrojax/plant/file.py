@@ -38,12 +38,11 @@ import hashlib
 import math
 import os
 import sys
-import tempfile
 from typing import Any
 
 import numpy as np
 
-from hydrojax import paths, units
+from hydrojax import atomic, paths, units
 from hydrojax import rig as rig_
 from hydrojax.params import (
     DEFAULT_READING,
@@ -387,35 +386,13 @@ def _plain(obj):
     return obj
 
 
-def write_text_atomic(path, text):
-    """Write ``text`` to ``path`` through a temporary file in the same folder, renamed into
-    place: a failure leaves the old file, or none."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=folder)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make the file private
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def save(params: Params, path, rig=None, *, base: str = DEFAULT_READING,
          description: str = "", fit: dict | None = None) -> str:
     """Write ``params`` (and ``rig``) as a complete plant file (``dumps``), atomically;
     returns the path. ``load(save(p, path)) == p`` bit for bit."""
     text = dumps(params, rig, base=base, description=description, fit=fit)
     parse(text, os.fspath(path))  # what is written must read back
-    return write_text_atomic(path, text)
+    return atomic.write_text(path, text)
 
 
 # --- edits and comparisons ------------------------------------------------------------------
