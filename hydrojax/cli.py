@@ -896,9 +896,43 @@ def entry():
     demo's 8 s rerun (docs/results.md, "cold_start"). Only the console script does this:
     ``main`` called from Python leaves the host program's collector alone."""
     gc.freeze()
+    _answer_ctrl_c()
     code = main()
     gc.freeze()
     return code
+
+
+_WAKEUP = None
+
+
+def _answer_ctrl_c(grace_s=2.0):
+    """Ctrl-C within ``grace_s`` seconds, even inside a compiled computation.
+
+    Python runs its SIGINT handler (the KeyboardInterrupt ``main`` answers with exit 130)
+    only between bytecodes, so not while XLA runs a long simulation. The C-level handler
+    also writes to a wakeup socket; a watcher thread (XLA releases the GIL) ends the process
+    with the same one-line message and exit 130 if ``main`` has not done so ``grace_s``
+    after the signal. Files are written whole or not at all (``hydrojax.atomic``), so
+    nothing is left half-written."""
+    import signal
+    import socket
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    global _WAKEUP
+    r, w = _WAKEUP = socket.socketpair()  # kept: a collected socket would close the fd
+    w.setblocking(False)
+    signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
+
+    def watch():
+        while r.recv(1) != bytes([signal.SIGINT]):
+            pass
+        time.sleep(grace_s)
+        command = sys.argv[1] if len(sys.argv) > 1 else ""
+        print(f"hydrojax {command}: stopped".replace("  ", " "), file=sys.stderr, flush=True)
+        os._exit(130)
+
+    threading.Thread(target=watch, name="hydrojax-ctrl-c", daemon=True).start()
 
 
 if __name__ == "__main__":

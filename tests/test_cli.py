@@ -322,3 +322,27 @@ def test_verify_exit_1_says_why(capsys):
     assert rc == 1 and json.loads(cap.out)["certificate"]["passive"] is False
     err = cap.err.strip().splitlines()
     assert len(err) == 1 and "valve-unpassified" in err[0], err
+
+
+@pytest.mark.slow  # waits for a long computation to start
+@pytest.mark.parametrize("wait_s", [8.0, 30.0])  # tracing (Python) / inside XLA's run
+def test_ctrl_c_stops_a_long_run_within_seconds(tmp_path, wait_s):
+    import os
+    import signal
+    import time
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = tmp_path / "long.npz"
+    code = ("import sys; from hydrojax.cli import entry; sys.argv = ['hydrojax', 'make-log', "
+            f"'--scenario', 'digging', '--duration', '3000', '--out', {str(out)!r}, "
+            "'--quiet']; raise SystemExit(entry())")
+    p = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "PYTHONPATH": root},
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(wait_s)
+    t0 = time.perf_counter()
+    p.send_signal(signal.SIGINT)
+    err = p.communicate(timeout=60)[1]
+    assert p.returncode == 130 and time.perf_counter() - t0 < 5.0
+    assert err.strip().splitlines() == ["hydrojax make-log: stopped"], err
+    assert os.listdir(tmp_path) == []
