@@ -311,6 +311,9 @@ def test_sweep_exit_1_says_which_points_diverged_and_why(capsys):
     rows = json.loads(cap.out)["rows"]
     assert [r["status"] for r in rows] == ["diverged", "diverged"]
     assert all(r["reason"] and r["diverged_at_s"] < 0.3 for r in rows)
+    # no numbers from a state that blew up
+    assert all(r["max_abs_coordination_error_in"] is None and r["margin"] is None
+               if "margin" in r else r["max_abs_coordination_error_in"] is None for r in rows)
     err = cap.err.strip().splitlines()
     assert len(err) == 1 and "diverged" in err[0] and "rho" in err[0], err
 

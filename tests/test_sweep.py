@@ -168,6 +168,17 @@ def test_chunked_sweep_resumes_to_the_same_table(tmp_path, small_design, small_t
     assert "max_abs_coordination_error_in_2" in header and "verdict" in header
     with pytest.raises(ValueError, match="holds a different sweep"):
         sweep.run(CTRL, small_design, 2 * T, chunk=2, out=out, layout=LAYOUT)
+    # a finished chunk that does not hold its points, or cannot be read, is named
+    good = open(first).read()
+    for bad, match in (("[]", "holds 0 rows, expected 2"), ('[{"x": 1', "cannot be read"),
+                       (json.dumps(json.loads(good)[::-1]), "row 0 is not point 0")):
+        open(first, "w").write(bad)
+        with pytest.raises(ValueError, match=match) as e:
+            sweep.run(CTRL, small_design, T, chunk=2, out=out, layout=LAYOUT)
+        assert first in str(e.value)
+    open(os.path.join(out, "spec.json"), "w").write("{")
+    with pytest.raises(ValueError, match="spec.json: the sweep's spec cannot be read"):
+        sweep.run(CTRL, small_design, T, chunk=2, out=out, layout=LAYOUT)
 
 
 _SHARDED = textwrap.dedent("""
