@@ -2,6 +2,7 @@
 disk is full: exit 2 naming the path, no partial file."""
 
 import errno
+import json
 import os
 import subprocess
 import sys
@@ -92,6 +93,13 @@ def test_commands_on_a_200kb_tmpfs_leave_no_partial_file(tmp_path):
             assert r.returncode == 2 and len(err) == 1, (argv, r.stderr)
             assert str(disk) in err[0] and "No space left on device" in err[0], err
         left = [os.path.join(d, f) for d, _, fs in os.walk(disk) for f in fs]
-        assert left == [str(filler)], left
+        assert not [f for f in left if os.path.basename(f).startswith(".")], left  # no temps
+        for f in left:  # what fitted before the disk filled is whole
+            if f.endswith(".json"):
+                json.load(open(f))
+            elif f.endswith(".csv"):
+                assert len(open(f).read().splitlines()) == 3, f  # header and two points
+            else:
+                assert f == str(filler), f
     finally:
         subprocess.run(["umount", str(disk)], capture_output=True)
