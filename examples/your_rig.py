@@ -18,7 +18,7 @@ docs/your-rig.md, in this process (``hydrojax.cli.main``), and writes into ``--o
 4. ``your_rig.json`` (every number below) and the figures ``fit_errors.png`` and
    ``sweep_prediction.png``.
 
-Run: ``python examples/your_rig.py [--out your_rig_out] [--json]`` (about 5 minutes on
+Run: ``python examples/your_rig.py [--out your_rig_out] [--json]`` (2-4 minutes on
 2 cores).
 """
 
