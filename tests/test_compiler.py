@@ -34,11 +34,20 @@ print(json.dumps(dict(before=before, after=after, cfg_same=cfg == {
 """
 
 
-def _probe():
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    p = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
-                       text=True, check=True)
+def _probe(**extra):
+    """The probe in a fresh interpreter, its environment free of the settings it checks
+    (plus ``extra``)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_ENABLE_X64")}
+    p = subprocess.run([sys.executable, "-c", _PROBE], env={**env, **extra},
+                       capture_output=True, text=True, check=True)
     return json.loads(p.stdout)
+
+
+def test_a_users_x64_setting_is_kept():
+    """JAX_ENABLE_X64=1 in the environment (as many JAX users keep it): importing hydrojax
+    leaves it on, and float64 is there without hydrojax.configure()."""
+    r = _probe(JAX_ENABLE_X64="1")
+    assert r["x64"] is True and r["cfg_same"] and r["err"] is None
 
 
 def test_import_changes_no_global_state():
