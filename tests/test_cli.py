@@ -301,6 +301,35 @@ def test_sweep_chunks_and_layout_default_by_size(argv, chunk, layout):
     assert (args.chunk, args.layout) == (chunk, layout)
 
 
+def test_sweep_exit_1_names_the_diverged_points(capsys, monkeypatch):
+    """The message of exit 1, from rows as the sweep gives them (its program stubbed)."""
+    from hydrojax import sweep, teleop
+
+    def run(ctrl, design, duration, **kw):
+        rows = []
+        for j in range(len(design)):
+            r = {**design.point(j), "rho": design.values[j, 0], "finite": j == 0,
+                 "max_abs_coordination_error_in": [1e-4, 2e-4], "diverged_at_s": 0.2}
+            r = teleop.null_if_diverged(r)
+            r["status"] = "ok" if j == 0 else "diverged"
+            if j:
+                r["reason"] = teleop.divergence_reason(0.2)
+            rows.append(r)
+        return sweep.Table(rows)
+
+    monkeypatch.setattr(sweep, "run", run)
+    rc = main(["sweep", "--controller", "locked2", "--rho", "6,12,18", "--no-passivity",
+               "--json", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 1
+    rows = json.loads(cap.out)["rows"]
+    assert rows[1]["max_abs_coordination_error_in"] is None
+    assert cap.err.strip().splitlines() == [
+        "hydrojax sweep: 2 of 3 points diverged: (rho=12), (rho=18); "
+        + teleop.divergence_reason(0.2)]
+
+
+@pytest.mark.slow  # compiles a sweep
 def test_sweep_exit_1_says_which_points_diverged_and_why(capsys):
     """Coordination gains far past what 1 kHz sampling holds: every point diverges; the
     rows say so with a reason, and stderr has one line naming the points."""

@@ -1,5 +1,6 @@
 """Every fenced Python block of README.md and docs/*.md runs as pasted, alone, in a fresh
-interpreter (in an empty folder: what it writes stays there)."""
+interpreter (in an empty folder: what it writes stays there). Under ``-m slow``: each
+compiles a closed loop or a fit of its own."""
 
 import os
 import re
@@ -20,9 +21,8 @@ def _blocks():
             text = f.read()
         for m in re.finditer(r"^```python\n(.*?)^```", text, re.S | re.M):
             line = text[:m.start()].count("\n") + 1
-            slow = rel != "README.md"  # README's must run in the quick loop; the docs' are longer
-            out.append(pytest.param(m.group(1), id=f"{rel}:{line}",
-                                    marks=[pytest.mark.slow] if slow else []))
+            # each compiles a closed loop or a fit in a fresh interpreter: 30 s to minutes
+            out.append(pytest.param(m.group(1), id=f"{rel}:{line}", marks=[pytest.mark.slow]))
     return out
 
 

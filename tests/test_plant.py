@@ -318,6 +318,7 @@ def test_fit_out_writes_the_nominal_with_the_identified_entries(rig_and_log, cap
     assert info["plant"] == str(fitted) and info["plant_sha256"] == pf.sha256
 
 
+@pytest.mark.slow  # compiles the PRBS output-error fit
 def test_fit_out_of_the_prbs_test_keeps_the_valves_feedback(tmp_path, capsys):
     """The PRBS test runs the valve open (feedback 0); the fitted plant keeps the plant's
     passified valve (feedback 1), only KQ, Omega1, Omega12 move."""

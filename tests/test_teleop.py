@@ -153,7 +153,7 @@ def test_placed_gains_follow_rho_and_are_differentiable(setup2):
     assert np.isfinite(dk) and abs(dk - fd) <= 1e-5 * abs(fd)
 
 
-@pytest.mark.parametrize("kind", ["locked2", "locked4"])
+@pytest.mark.parametrize("kind", ["locked2", pytest.param("locked4", marks=pytest.mark.slow)])
 def test_sampled_locked_laws_stay_finite_at_rho_1(kind):
     """At rho = 1 the constant gains tuned for rho = 12 put a coordination pole past the
     1 kHz law's Nyquist frequency and the sampled law diverged; the placed gains keep it
