@@ -13,7 +13,8 @@ compilation cache (``HYDROJAX_CACHE_DIR=off``) nothing is stored.
 The file is named by a hash of everything the program depends on: the source of the
 ``hydrojax`` and ``identification`` packages, the jax and jaxlib versions, the backend and
 the CPU's instruction-set flags (an executable is machine code), the program's name and
-key (the command's settings), the inputs' shapes and dtypes, and the compiler options. A
+key (the command's settings), the inputs' shapes and dtypes, the compiler options and
+``XLA_FLAGS`` (an executable compiled under other flags may lack the kernels it calls). A
 missing, unreadable or stale file is rebuilt; a folder that cannot be written is skipped;
 if the executable cannot be serialised (a program that calls back into Python, as
 diffrax's checks in ``method="adaptive"`` do), the program runs compiled as usual. The
@@ -81,7 +82,7 @@ def _digest(name, key, leaves, in_tree, batched):
              jax.default_backend(), _machine(), bool(jax.config.jax_enable_x64), name,
              repr(key),
              str(in_tree), [(tuple(a.shape), str(a.dtype)) for a in leaves],
-             sorted(compiler.options(batched).items()))
+             sorted(compiler.options(batched).items()), os.environ.get("XLA_FLAGS", ""))
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:32]
 
 

@@ -36,12 +36,16 @@ def jax_leaves(tree):
     return jax.tree_util.tree_leaves(tree)
 
 
-@pytest.mark.parametrize("change", ["key", "name", "shape"])
-def test_another_key_name_or_shape_is_another_program(tmp_path, change):
+@pytest.mark.parametrize("change", ["key", "name", "shape", "XLA_FLAGS"])
+def test_another_key_name_or_shape_is_another_program(tmp_path, change, monkeypatch):
+    """... and so is one compiled under other XLA_FLAGS: its executable may call kernels
+    that a process with other flags does not have ("Function ... not found")."""
     calls = []
     cli_programs.stored("f", _build(calls), 1, folder=str(tmp_path))(*ARGS)
     name, key, args = "f", 1, ARGS
-    if change == "key":
+    if change == "XLA_FLAGS":
+        monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    elif change == "key":
         key = 2
     elif change == "name":
         name = "g"
