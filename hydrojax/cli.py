@@ -867,6 +867,8 @@ def main(argv=None):
     cache = None if jax.config.jax_compilation_cache_dir else checks.cache_dir()
     hydrojax.configure(compilation_cache=cache)
     try:
+        global _RUNNING
+        _RUNNING = args
         return args.func(args)
     except ValueError as e:  # bad input: our messages name the field; no traceback
         print(f"hydrojax {args.command}: {e}", file=sys.stderr)
@@ -876,14 +878,19 @@ def main(argv=None):
               file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        resumable = {"sweep": getattr(args, "out", None), "fit": getattr(args, "checkpoint",
-                                                                          None)}.get(args.command)
-        done = getattr(args, "points_done", None)
-        print(f"hydrojax {args.command}: stopped"
-              + (f" after {done[0]} of {done[1]} points" if done else "")
-              + (f"; the work so far is in {resumable}: rerun the same command to resume"
-                 if resumable else ""), file=sys.stderr)
+        print(_stopped(args), file=sys.stderr)
         return 130
+
+
+def _stopped(args):
+    """The one line of an interrupted command: how far it got and how to resume."""
+    resumable = {"sweep": getattr(args, "out", None), "fit": getattr(args, "checkpoint",
+                                                                      None)}.get(args.command)
+    done = getattr(args, "points_done", None)
+    return (f"hydrojax {args.command}: stopped"
+            + (f" after {done[0]} of {done[1]} points" if done else "")
+            + (f"; the work so far is in {resumable}: rerun the same command to resume"
+               if resumable else ""))
 
 
 def entry():
@@ -903,34 +910,47 @@ def entry():
 
 
 _WAKEUP = None
+_RUNNING = None  # the command ``main`` runs: what an interrupt reports
+_STOPPING = threading.Lock()
 
 
-def _answer_ctrl_c(grace_s=2.0):
-    """Ctrl-C within ``grace_s`` seconds, even inside a compiled computation.
+def _stop_now(code=130):
+    """Print the interrupted command's line and end the process at once. Unwinding a
+    KeyboardInterrupt through XLA's threads can abort the process (SIGABRT); files are
+    written whole or not at all (``hydrojax.atomic``), so ending it loses nothing half-done."""
+    if not _STOPPING.acquire(blocking=False):
+        return
+    if _RUNNING is not None:
+        line = _stopped(_RUNNING)
+    else:
+        line = f"hydrojax {sys.argv[1] if len(sys.argv) > 1 else ''}: stopped".replace("  ", " ")
+    print(line, file=sys.stderr, flush=True)
+    os._exit(code)
 
-    Python runs its SIGINT handler (the KeyboardInterrupt ``main`` answers with exit 130)
-    only between bytecodes, so not while XLA runs a long simulation. The C-level handler
-    also writes to a wakeup socket; a watcher thread (XLA releases the GIL) ends the process
-    with the same one-line message and exit 130 if ``main`` has not done so ``grace_s``
-    after the signal. Files are written whole or not at all (``hydrojax.atomic``), so
-    nothing is left half-written."""
+
+def _answer_ctrl_c():
+    """Ctrl-C ends the console script within a moment, even inside a compiled computation.
+
+    Python runs its SIGINT handler only between bytecodes, so not while XLA runs a long
+    simulation; the C-level handler also writes to a wakeup socket, and a watcher thread
+    (XLA releases the GIL) reads it. Whichever runs first prints the one-line message and
+    exits with 130 (``_stop_now``)."""
     import signal
     import socket
 
-    if threading.current_thread() is not threading.main_thread():
-        return
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        return  # not the main thread, or the caller ignores or handles SIGINT itself
     global _WAKEUP
     r, w = _WAKEUP = socket.socketpair()  # kept: a collected socket would close the fd
     w.setblocking(False)
     signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
+    signal.signal(signal.SIGINT, lambda signum, frame: _stop_now())
 
     def watch():
         while r.recv(1) != bytes([signal.SIGINT]):
             pass
-        time.sleep(grace_s)
-        command = sys.argv[1] if len(sys.argv) > 1 else ""
-        print(f"hydrojax {command}: stopped".replace("  ", " "), file=sys.stderr, flush=True)
-        os._exit(130)
+        _stop_now()
 
     threading.Thread(target=watch, name="hydrojax-ctrl-c", daemon=True).start()
 
