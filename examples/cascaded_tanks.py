@@ -13,7 +13,7 @@ Model (levels x1, x2 in sensor volts, time in seconds)::
     y   = min(x2, 10 V)
 
 * Each outflow is Torricelli's law ``q = Cd a sqrt(2 g h)``: the same square-root orifice
-  law as a valve's flow in the thesis, eqs. (3.3)-(3.7) (``hydrojax/models/valve.py``),
+  law as a valve's flow in the thesis, eqs. (3.3)-(3.7) (``hydrojax/plant/models/valve.py``),
   with the head ``rho g h`` in place of the pressure drop. ``k1``, ``k2`` lump ``Cd a
   sqrt(2g) / A`` and the sensor gain; the square root is ``smooth.sqrt_pos``, the valve
   model's regularisation, so the gradient stays finite when a tank runs dry.
@@ -79,7 +79,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hydrojax import smooth  # noqa: E402
+from hydrojax.numerics import smooth  # noqa: E402
 from identification import core, parameters  # noqa: E402
 
 DATA = os.path.join(os.path.dirname(parameters.__file__), "data", "cascaded_tanks.csv")

@@ -37,7 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate
+from hydrojax.numerics import integrate
+from hydrojax.numerics.solvers import RK4
 from identification import parameters, shooting
 
 DT, SUBSTEPS = 0.01, 4
@@ -76,8 +77,8 @@ def output(s, p):
 
 
 def simulate(p, s0, F, f=field):
-    return integrate.simulate(f, jnp.asarray(s0, dtype=float), p, jnp.asarray(F),
-                              dt=DT, substeps=SUBSTEPS).y
+    return integrate.simulate(f, jnp.asarray(s0, dtype=float), p, jnp.asarray(F), dt=DT,
+                              solver=RK4(SUBSTEPS)).y
 
 
 def make_log(seed=0, seconds=20.0):

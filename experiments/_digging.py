@@ -11,8 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import signal as sps
 
-from hydrojax import environment, plots, sweep, teleop
-from hydrojax.params import INCH
+from hydrojax import teleop
+from hydrojax.cli import plots
+from hydrojax.io.units import INCH
+from hydrojax.plant import environment
+from hydrojax.studies import sweep
 
 ALPHA = 5.0 * INCH  # m/rad, chapter 7
 HIGHPASS_HZ = 10.0  # above the operator's digging motion (< 1 Hz), below the valve (≈ 50 Hz)

@@ -14,7 +14,7 @@ import numpy as np
 
 import hydrojax as hj
 from experiments._common import scaled
-from hydrojax import synthetic_logs
+from hydrojax.studies import synthetic_logs
 from identification import inertia, trajectory, valve
 
 

@@ -19,7 +19,7 @@ exact Lie derivatives at each sample instant, held over the sample).
   ``speedup_vs_scipy`` is if anything too low.
 
 Accuracy: the max over samples and physical states of |y - y_ref| / range(y_ref), the
-range taken over the whole reference (``benchmarks.rel_error``).
+range taken over the whole reference (``experiments._accuracy.rel_error``).
 
 ``sweep_e2e``: what a sweep user waits for. ``hydrojax sweep`` of 256 points (16 rho x 16
 of the model's inertia mismatch) of the 30 s task, compile and I/O included, in a fresh
@@ -44,7 +44,9 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from experiments._common import alternating, log
-from hydrojax import compiler, integrate, rk4, teleop
+from hydrojax import teleop
+from hydrojax.numerics import compiler, integrate, rk4
+from hydrojax.numerics.solvers import RK4
 
 ACCURACY = 1e-5  # one-sample (local) error, relative to each state's range
 GLOBAL_NOTE = ("error of the whole 30 s run against the reference: not an accuracy test. "
@@ -61,7 +63,7 @@ def _problem(kind=KIND, rho=None, inertia=None):
     ctrl = teleop.Controller(kind=kind)
     setup = teleop.make_setup(ctrl)
     if rho is not None or inertia is not None:
-        from hydrojax import sweep
+        from hydrojax.studies import sweep
 
         names = (("gains.rho",) if rho is not None else ()) + (
             ("mismatch.inertia",) if inertia is not None else ())
@@ -136,12 +138,12 @@ class ScipyLoop:
 def _diffrax_loop(ctrl, seconds, substeps):
     import diffrax as dfx
 
-    from experiments.benchmarks import _RK4
+    from experiments._accuracy import diffrax_rk4
 
     n = int(round(seconds / integrate.SAMPLE_DT))
     dt = integrate.SAMPLE_DT
     law = teleop.sampled_control(ctrl)
-    solver = _RK4.make()
+    solver = diffrax_rk4()
 
     def run(setup):
         term = dfx.ODETerm(lambda t, y, u: teleop.field(t, y, u, (ctrl, setup)))
@@ -188,7 +190,7 @@ def _local_error(loop, ref, windows, n_win, method, rtol, atol):
 def local_error(ends, ref, ks):
     """max over samples k in ``ks`` and physical states of |end_k - ref_{k+1}| / range(ref),
     ``end_k``: one sample from ``ref_k``."""
-    from experiments.benchmarks import rel_error_scaled
+    from experiments._accuracy import rel_error_scaled
 
     nxt = jax.tree_util.tree_map(lambda a: a[np.asarray(ks) + 1], ref)
     return rel_error_scaled(ends, nxt, ref)
@@ -249,10 +251,10 @@ def forward_sampled_section(seconds=30.0, accuracy=ACCURACY, quick=False):
     n = int(round(seconds / integrate.SAMPLE_DT))
 
     def sim(S):  # the setup as constants, as a user's one run (and diffrax's and scipy's)
-        f = compiler.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=S).y)
+        f = compiler.jit(lambda: teleop.simulate(ctrl, setup, seconds, solver=RK4(S)).y)
         return lambda s=None: f()
 
-    from experiments.benchmarks import rel_error
+    from experiments._accuracy import rel_error
 
     R = 8 * integrate.SUBSTEPS
     log(f"forward_sampled: {seconds:g} s, {ctrl.kind} sampled law; reference at {R} "
@@ -349,7 +351,7 @@ def reference_scale(seconds):
     scipy's atol per component is rtol times this, as in ``forward_sampled``."""
     ctrl, setup = _problem()
     f = compiler.jit(lambda: teleop.simulate(ctrl, setup, seconds,
-                                             substeps=8 * integrate.SUBSTEPS).y)
+                                             solver=RK4(8 * integrate.SUBSTEPS)).y)
     return _scale(f()).tolist()
 
 

@@ -28,7 +28,9 @@ import jax
 import jax.numpy as jnp
 
 from experiments._common import alternating, best_of
-from hydrojax import compiler, sweep, teleop
+from hydrojax import teleop
+from hydrojax.numerics import compiler
+from hydrojax.studies import sweep
 
 KIND = "locked2"
 

@@ -25,15 +25,15 @@ Sections (each a function returning a JSON-ready dict):
 ``devices``  1 -> 2 CPU devices at batch 256 (``bench_sweep.devices_section``).
 ``grad``     gradient of a 30 s output-error loss of the hydraulic slave (valve commands
              in, strokes and pressures out) w.r.t. every parameter leaf over the forward
-             run: ``checkpoint="adjoint"`` (the discrete adjoint across time,
-             hydrojax/adjoint.py; the goal's number) beside the scan's checkpointed
+             run: ``adjoint=DiscreteAdjoint()`` (the discrete adjoint across time,
+             hydrojax/numerics/adjoint.py; the goal's number) beside the scan's checkpointed
              reverse mode (the default); the forward-mode Jacobian of the residuals; XLA's
              buffer sizes (arguments + outputs + temporaries) for the adjoint, with and
              without the scan's checkpointing.
 ``grad_closed_loop``  gradient of a 30 s closed-loop output-error loss (the kinematic
              controller's 1 kHz sampled law on the calibrated plant: strokes and chamber
              pressures against a log) w.r.t. every plant parameter leaf, by
-             ``teleop.simulate(checkpoint="adjoint")`` (the discrete adjoint through the
+             ``teleop.simulate(adjoint=DiscreteAdjoint())`` (the discrete adjoint through the
              held law), over the forward run alone, alternating rounds; XLA's buffer sizes
              of the gradient program.
 ``cold_start``  ``hydrojax demo`` from a fresh process with an empty cache folder, then
@@ -75,8 +75,15 @@ from jax.flatten_util import ravel_pytree
 
 import hydrojax as hj
 from experiments import bench_fit, bench_sampled, bench_sweep
+from experiments._accuracy import diffrax_rk4, rel_error
 from experiments._common import OUT, alternating, best_of, log
-from hydrojax import adaptive, compiler, integrate, slave_demo, teleop
+from hydrojax import teleop
+from hydrojax.numerics import adaptive, compiler, integrate
+from hydrojax.numerics.solvers import RK4, Adaptive, Checkpointed, DiscreteAdjoint
+from hydrojax.studies import slave_demo
+
+CHECKPOINTED = Checkpointed()
+STORED = Checkpointed(samples=False, substeps=False)  # no checkpointing
 
 SECTIONS = ("forward_sampled", "forward", "sweep_e2e", "grad_closed_loop", "batch", "devices",
             "fit", "cold_start", "grad", "flops")
@@ -87,29 +94,6 @@ QUICK_AD_RTOLS = (1e-6,)
 
 
 # --- forward ---------------------------------------------------------------------------------
-
-
-def _physical(X):
-    """The states compared for accuracy (not the ledger integrals)."""
-    s = X.slave
-    return [X.q, X.qd, s.x, s.xd, s.P1, s.P2, s.xv, X.fly]
-
-
-def rel_error(Y, Yref):
-    """max over samples and components of |Y - Yref| / range(Yref) (per component)."""
-    return rel_error_scaled(Y, Yref, Yref)
-
-
-def rel_error_scaled(Y, Yref, Yrange):
-    """As ``rel_error``, each component's range taken along ``Yrange`` (a longer reference
-    than the compared window)."""
-    worst = 0.0
-    for a, b, r in zip(_physical(Y), _physical(Yref), _physical(Yrange)):
-        a, b = np.asarray(a).reshape(len(a), -1), np.asarray(b).reshape(len(b), -1)
-        r = np.asarray(r).reshape(len(r), -1)
-        scale = np.maximum(np.ptp(r, axis=0), np.max(np.abs(r), axis=0) * 1e-6 + 1e-300)
-        worst = max(worst, float(np.max(np.abs(a - b) / scale)))
-    return worst
 
 
 class _Timeout(Exception):
@@ -181,28 +165,6 @@ def _scipy_runs(ctrl, setup, seconds, target, cap_s, start=None, rtols=RTOLS, ja
     return rows
 
 
-class _RK4:
-    """diffrax's classical RK4 (the tableau of hydrojax.integrate.rk4_step)."""
-
-    @staticmethod
-    def make():
-        from typing import ClassVar
-
-        import diffrax as dfx
-
-        class RK4(dfx.AbstractERK):
-            tableau: ClassVar[dfx.ButcherTableau] = dfx.ButcherTableau(
-                c=np.array([0.5, 0.5, 1.0]), b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
-                b_error=np.zeros(4),
-                a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])))
-            interpolation_cls: ClassVar = dfx.ThirdOrderHermitePolynomialInterpolation.from_k
-
-            def order(self, terms):
-                return 4
-
-        return RK4()
-
-
 def _diffrax_fn(ctrl, setup, seconds, substeps):
     import diffrax as dfx
 
@@ -210,7 +172,7 @@ def _diffrax_fn(ctrl, setup, seconds, substeps):
     ts = jnp.arange(n + 1) * integrate.SAMPLE_DT
     ctx = (ctrl, setup)
     term = dfx.ODETerm(lambda t, y, args: teleop.field(t, y, None, ctx))
-    solver = _RK4.make()
+    solver = diffrax_rk4()
 
     def run(X0):
         sol = dfx.diffeqsolve(term, solver, t0=0.0, t1=ts[-1],
@@ -234,10 +196,10 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
     setup = teleop.make_setup(ctrl)
 
     def sim(substeps):
-        return compiler.jit(lambda s: teleop.simulate(ctrl, s, seconds, substeps=substeps).y)
+        return compiler.jit(lambda s: teleop.simulate(ctrl, s, seconds, solver=RK4(substeps)).y)
 
     def sim_constants(substeps):
-        f = compiler.jit(lambda: teleop.simulate(ctrl, setup, seconds, substeps=substeps).y)
+        f = compiler.jit(lambda: teleop.simulate(ctrl, setup, seconds, solver=RK4(substeps)).y)
         return lambda s: f()
 
     R = (4 if quick else 8) * integrate.SUBSTEPS
@@ -253,11 +215,13 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
         hj_err = rel_error(run(setup), ref)
         if hj_err <= accuracy:
             break
-    # hydrojax's adaptive step (teleop.simulate(method="adaptive"), the library's atol):
-    # the loosest rtol reaching the accuracy, from loose to tight, one compile (rtol traced);
-    # its step count from one more program (not in quick mode)
-    ad = compiler.jit(lambda r: teleop.simulate(ctrl, setup, seconds, method="adaptive",
-                                                rtol=r).y)
+    # hydrojax's adaptive step (teleop.simulate(solver=Adaptive(rtol)), the library's atol):
+    # the loosest rtol reaching the accuracy, from loose to tight, one compile each (a
+    # tolerance is static); its step count from one more program (not in quick mode)
+    def ad(r):
+        return compiler.jit(lambda s: teleop.simulate(ctrl, s, seconds,
+                                                      solver=Adaptive(rtol=r)).y)(setup)
+
     ad_tried = []
     for rtol in QUICK_AD_RTOLS if quick else AD_RTOLS:
         ad_tried.append({"rtol": rtol, "rel_error": rel_error(ad(rtol), ref)})
@@ -265,10 +229,10 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
             break
     ad_rtol = ad_tried[-1]["rtol"]
     ad_ok = ad_tried[-1]["rel_error"] <= accuracy
-    steps = None if quick else int(compiler.jit(lambda r: adaptive.sample_states(
-        lambda t, X, u, s: teleop.field(t, X, u, (ctrl, s)), teleop.initial_state(setup),
-        setup, int(round(seconds / integrate.SAMPLE_DT)), integrate.SAMPLE_DT,
-        rtol=r)[1])(ad_rtol))
+    steps = None if quick else int(compiler.jit(lambda s: adaptive.sample_states(
+        lambda t, X, u, s: teleop.field(t, X, u, (ctrl, s)), teleop.initial_state(s),
+        s, int(round(seconds / integrate.SAMPLE_DT)), integrate.SAMPLE_DT,
+        solver=Adaptive(rtol=ad_rtol))[1])(setup))
     # Every engine compiles the setup as constants, as a user running one simulation would
     # (diffrax's and scipy's right-hand sides close over it): XLA then folds every
     # parameter-only expression. ``hydrojax_traced_s``: the setup as a traced pytree, as
@@ -348,14 +312,14 @@ def grad_section(seconds=30.0, quick=False):
     n = int(round(seconds / integrate.SAMPLE_DT))
     s0, u = slave_demo.step_inputs(p, n)
 
-    def outputs(params, ck=True):
-        y = hj.simulate(slave_demo.field, s0, params, u, checkpoint=ck).y
-        return jnp.concatenate([y.x / hj.params.INCH, y.P1 / hj.params.PSI,
-                                y.P2 / hj.params.PSI], axis=1)
+    def outputs(params, ck=CHECKPOINTED):
+        y = hj.simulate(slave_demo.field, s0, params, u, adjoint=ck).y
+        return jnp.concatenate([y.x / hj.units.INCH, y.P1 / hj.units.PSI,
+                                y.P2 / hj.units.PSI], axis=1)
 
     data = compiler.jit(outputs)(p) * 1.01  # any log: the cost does not depend on it
 
-    def loss(params, ck=True):
+    def loss(params, ck=CHECKPOINTED):
         return 0.5 * jnp.mean((outputs(params, ck) - data) ** 2)
 
     leaves = [x for x in jax.tree_util.tree_leaves(p) if jnp.issubdtype(
@@ -365,9 +329,11 @@ def grad_section(seconds=30.0, quick=False):
     def compiled(f):  # one compilation serves the timing and XLA's memory analysis
         return compiler.jit(f).lower(p).compile()
 
-    # the goal's reverse mode: the discrete adjoint computed across time (hydrojax/adjoint.py);
+    # the goal's reverse mode: the discrete adjoint computed across time
+    # (hydrojax/numerics/adjoint.py);
     # beside it the scan's own reverse mode, checkpointed (the default; quick: not timed)
-    progs = {"forward": compiled(loss), "adjoint": compiled(jax.grad(lambda q: loss(q, "adjoint")))}
+    progs = {"forward": compiled(loss), "adjoint": compiled(jax.grad(lambda q: loss(q,
+                                                                                    DiscreteAdjoint())))}
     if not quick:
         progs["scan"] = compiled(jax.grad(loss))
     times = alternating(progs, p, rounds=1 if quick else 4)
@@ -378,11 +344,11 @@ def grad_section(seconds=30.0, quick=False):
     # quick: neither the forward-mode Jacobian nor the uncheckpointed gradient (compiles)
     t_jf = None if quick else best_of(compiled(jax.jacfwd(resid)), p, repeat=1)
     mem = {"adjoint": _buffers_gib(adj), True: None if quick else _buffers_gib(rev),
-           False: None if quick else _buffers_gib(compiled(jax.grad(lambda q: loss(q, False))))}
+           False: None if quick else _buffers_gib(compiled(jax.grad(lambda q: loss(q, STORED))))}
     g = adj(p)
     ratio = (lambda t: None if t is None else t / t_fwd)  # noqa: E731
     return {"seconds": seconds, "samples": n, "parameters": n_params,
-            "forward_s": t_fwd, "reverse_mode": "checkpoint='adjoint'", "rounds_s": times,
+            "forward_s": t_fwd, "reverse_mode": "adjoint=DiscreteAdjoint()", "rounds_s": times,
             "reverse_over_forward_per_round": [a / f for a, f in zip(times["adjoint"],
                                                                      times["forward"])],
             "reverse_s": t_adj, "reverse_over_forward": t_adj / t_fwd,
@@ -398,14 +364,14 @@ def grad_closed_loop_section(seconds=30.0, quick=False):
     ctrl = teleop.Controller(kind="kinematic")
     setup = teleop.make_setup(ctrl)
     p = setup.params
-    scale = jnp.array([hj.params.INCH, hj.params.PSI, hj.params.PSI])
+    scale = jnp.array([hj.units.INCH, hj.units.PSI, hj.units.PSI])
 
-    def outputs(params, ck=True):
-        y = teleop.simulate(ctrl, setup._replace(params=params), seconds, checkpoint=ck).y
+    def outputs(params, ck=CHECKPOINTED):
+        y = teleop.simulate(ctrl, setup._replace(params=params), seconds, adjoint=ck).y
         return jnp.concatenate([y.slave.x / scale[0], y.slave.P1 / scale[1],
                                 y.slave.P2 / scale[2]], axis=1)
 
-    def loss(params, data, ck=True):
+    def loss(params, data, ck=CHECKPOINTED):
         y = outputs(params, ck)
         return 0.5 * jnp.mean((y - data) ** 2), y
 
@@ -415,7 +381,7 @@ def grad_closed_loop_section(seconds=30.0, quick=False):
     shape = jax.eval_shape(outputs, p)
     zeros = jnp.zeros(shape.shape, shape.dtype)
     progs = {"forward": compiler.jit(loss).lower(p, zeros).compile(),
-             "adjoint": compiler.jit(jax.grad(lambda q, d: loss(q, d, "adjoint")[0])).lower(
+             "adjoint": compiler.jit(jax.grad(lambda q, d: loss(q, d, DiscreteAdjoint())[0])).lower(
                  p, zeros).compile()}
     # the log: the model's own outputs, 1 % off (the cost does not depend on it), from the
     # timed forward program itself (it returns them: one compilation fewer)
@@ -425,7 +391,7 @@ def grad_closed_loop_section(seconds=30.0, quick=False):
     ratios = [a / f for a, f in zip(times["adjoint"], times["forward"])]
     g = progs["adjoint"](p, data)
     return {"seconds": seconds, "controller": "kinematic (1 kHz sampled law)",
-            "parameters": n_params, "reverse_mode": "teleop.simulate(checkpoint='adjoint')",
+            "parameters": n_params, "reverse_mode": "teleop.simulate(adjoint=DiscreteAdjoint())",
             "rounds_s": times, "forward_s": min(times["forward"]),
             "reverse_s": min(times["adjoint"]),
             "reverse_over_forward": min(times["adjoint"]) / min(times["forward"]),
@@ -499,7 +465,8 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
     def one_substep(rho):  # the same, then one RK4 sub-step of the sample's length / S
         s, X0 = state(rho)
         h = integrate.SAMPLE_DT / S
-        return teleop.simulate(ctrl, s, h, dt=h, substeps=1, checkpoint=False).y
+        return teleop.simulate(ctrl, s, h, dt=h, solver=RK4(1), adjoint=Checkpointed(samples=False,
+                                                                                     substeps=False)).y
 
     batched = bench_sweep._batched(seconds, layout=layout, kind=kind)  # the batch section's
     c_ctrl = cost(controller)
@@ -540,7 +507,7 @@ def _commit():
 def run(sections=SECTIONS, quick=False):
     if quick and "devices" in sections:  # the devices section then runs in this process:
         bench_sweep.two_cpu_devices()      # no second interpreter, JAX and set-up to start
-    from hydrojax.params import DEFAULT_READING
+    from hydrojax.plant.params import DEFAULT_READING
 
     out = {"quick": quick, "jax": jax.__version__, "reading": DEFAULT_READING,
            "jax_devices": [str(d) for d in jax.devices()]}

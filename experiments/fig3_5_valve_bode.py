@@ -15,7 +15,8 @@ import numpy as np
 
 import hydrojax as hj
 from experiments._common import OUT, log, scaled, write_json
-from hydrojax import plots, synthetic_logs
+from hydrojax.cli import plots
+from hydrojax.studies import synthetic_logs
 from identification import valve
 
 THESIS_BANDWIDTH_HZ = 50.0  # §7.1: "a valve command to spool position bandwidth of about 50 Hz"

@@ -16,7 +16,8 @@ import numpy as np
 
 import hydrojax as hj
 from experiments._common import OUT, log, scaled, write_json
-from hydrojax import plots, synthetic_logs
+from hydrojax.cli import plots
+from hydrojax.studies import synthetic_logs
 from identification import inertia
 
 
@@ -40,7 +41,7 @@ def main(duration=40.0, out_dir=OUT):
         t = np.asarray(truth[key], float).ravel()[int(i[:-1]) if i else 0]
         rel[name] = abs(v - t) / abs(t)
     out = {"duration_s": duration, "noise": 1.0, "poses_strokes_in": (np.asarray(
-               data.meta["poses"]["strokes_m"]) / hj.params.INCH).tolist(),
+               data.meta["poses"]["strokes_m"]) / hj.units.INCH).tolist(),
            "iterations": res.iterations, "rel_error": rel,
            "std_err": res.std_err,
            "r2": (1 - np.var(resid, axis=0) / np.var(FL, axis=0)).tolist(),

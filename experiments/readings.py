@@ -25,9 +25,10 @@ import jax
 import numpy as np
 
 from experiments._common import OUT, log, write_json
-from hydrojax import plant_report, teleop
+from hydrojax import teleop
+from hydrojax.cli import plant_report
 from hydrojax.controllers import bondgraph
-from hydrojax.params import READINGS, default_params
+from hydrojax.plant.params import READINGS, default_params
 
 SCALES = (1.0, 10.0, 30.0, READINGS["calibrated"], 300.0)
 DURATION = 6.0

@@ -1,6 +1,6 @@
 """The power scaling rho swept over 1 ... 24 (the thesis runs 12 and 18): per point, the
 coordination error, the locked-system force range, the peak pressures and the passivity
-verdict of ``hydrojax.passivity`` (base and step/2 runs) — ``hydrojax.sweep`` over four
+verdict of ``hydrojax.passivity`` (base and step/2 runs) — ``hydrojax.studies.sweep`` over four
 cases of the digging task:
 
 * the 2nd-order locked system as the thesis ran it, sampled at 1 kHz, perfect and
@@ -18,7 +18,9 @@ import os
 import numpy as np
 
 from experiments._common import OUT, log, write_json
-from hydrojax import plots, sweep, teleop
+from hydrojax import teleop
+from hydrojax.cli import plots
+from hydrojax.studies import sweep
 
 RHO = np.linspace(1.0, 24.0, 12)
 CASES = (  # name, kind, model, sampled, duration (s), points

@@ -1,5 +1,5 @@
 """The coordination errors of the three 1 kHz sampled laws on the rig (§7.1's sensors and
-valve, ``hydrojax.rig.thesis_rig``) beside the thesis's hardware numbers (0.5, 0.1 and
+valve, ``hydrojax.plant.rig.thesis_rig``) beside the thesis's hardware numbers (0.5, 0.1 and
 0.01 in), and each imperfection's share: every controller is run ideal, with the whole rig,
 and with one imperfection at a time (the others off), imperfect model, rho = 12, one
 digging cycle; and with the whole rig scaled by 0.25, 0.5 and 2 (``thesis_rig(scale=...)``),
@@ -16,7 +16,8 @@ import jax
 import numpy as np
 
 from experiments._common import OUT, log, write_json
-from hydrojax import rig, teleop
+from hydrojax import teleop
+from hydrojax.plant import rig
 
 DURATION = 6.0
 THESIS_IN = {"kinematic": 0.5, "locked4": 0.1, "locked2": 0.01}

@@ -1,6 +1,6 @@
 """The closed-loop teleoperator: joystick (3.1) + controller (ch. 4 or 5) + passified
 valves (3.17) + compressible actuators (3.18) + boom-locked backhoe (3.23) + the digging
-environment and operator (``hydrojax.environment``), as one pure vector field, and
+environment and operator (``hydrojax.plant.environment``), as one pure vector field, and
 ``simulate`` returning the trajectory logged at the 1 kHz sample rate.
 
 Controllers (``Controller.kind``): ``kinematic`` (ch. 4), ``locked4`` (4th-order locked
@@ -35,11 +35,13 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hydrojax import adaptive, adjoint, environment, integrate, linalg, rk4, runtime, smooth, soa
-from hydrojax import rig as rig_
 from hydrojax.controllers import bondgraph, kinematic
-from hydrojax.models import actuator, backhoe, joystick, slave, valve
-from hydrojax.params import Params, default_params, pytree_dataclass
+from hydrojax.numerics import adaptive, integrate, linalg, rk4, runtime, smooth, soa, solvers
+from hydrojax.numerics import adjoint as adjoint_
+from hydrojax.plant import environment
+from hydrojax.plant import rig as rig_
+from hydrojax.plant.models import actuator, backhoe, joystick, slave, valve
+from hydrojax.plant.params import Params, default_params, pytree_dataclass
 
 LEDGER = (
     "operator",           # rho q'^T Tq: scaled operator power into the teleoperator (3.25)
@@ -147,7 +149,7 @@ class Controller:
 
 class Setup(NamedTuple):
     """Everything traced: true plant, controller estimates, gains, scenario, and the rig's
-    sensors and valve deadband (``hydrojax.rig.Rig``; None: ideal sensors)."""
+    sensors and valve deadband (``hydrojax.plant.rig.Rig``; None: ideal sensors)."""
 
     params: Params
     estimate: Params
@@ -384,7 +386,7 @@ def make_setup(controller=None, params=None, estimate=None, gains=None, scenario
     """A ``Setup`` with defaults: Tables 3.1-3.2 plant, the controller kind's default gains,
     the digging task, ideal sensors; the estimate is the plant itself for
     ``model="perfect"`` and ``mismatched_estimate(params)`` for ``"imperfect"`` unless given.
-    ``rig``: a ``hydrojax.rig.Rig`` (``rig.thesis_rig()``) for the sampled law's sensors and
+    ``rig``: a ``hydrojax.plant.rig.Rig`` (``rig.thesis_rig()``) for the sampled law's sensors and
     the valve's deadband."""
     controller = controller or Controller()
     params = params or default_params()
@@ -444,40 +446,72 @@ def sampled_control(controller: Controller, dt=integrate.SAMPLE_DT, fd_tau=0.0):
     return control_at
 
 
-def check_layout(layout, where="teleop.simulate"):
-    if layout not in ("array", "soa"):
+LAYOUTS = ("array", "soa")
+
+
+def check_layout(layout: str, where: str = "teleop.simulate") -> None:
+    """Raise ``ValueError`` naming ``where`` unless ``layout`` is one of ``LAYOUTS``."""
+    if layout not in LAYOUTS:
         raise ValueError(f"{where}: layout: expected 'array' or 'soa', got {layout!r}")
 
 
-def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integrate.SAMPLE_DT,
-             substeps=integrate.SUBSTEPS, E0=(0.0, 0.0), fd_tau=0.0, t0=0.0,
-             checkpoint=True, layout="array", method="rk4", rtol=adaptive.RTOL,
-             atol=adaptive.ATOL, max_steps=adaptive.MAX_STEPS):
-    """Simulate the closed loop for ``duration`` s; returns an ``integrate.Trajectory`` of
-    ``TeleopState`` at the sample rate (jit this function with ``controller`` static).
-    ``checkpoint``: as ``integrate.simulate`` (True: samples and RK4 steps; "substep";
-    False; "adjoint": the discrete adjoint of ``hydrojax.adjoint`` through the sampled
-    law, reverse mode only). ``layout="soa"`` runs the sample loop through ``soa.scan`` (every state
-    element a scalar: under ``vmap`` the batch vectorises, ~1.5x the batched throughput;
-    the same result to rounding; sweeps use it) — ``"array"`` is faster for one run. The
-    array layout runs each RK4 step's stages as a loop (``integrate.rk4_step(stage_loop=
-    True)``, the same arithmetic: ~1.5x faster alone) and carries the state as one vector,
-    the ledger apart (``rk4.sample_loop(flat=True)``: ~1.3x faster); the SoA layout
-    inlines the stages (faster batched).
+def check_strategies(controller: Controller, solver, adjoint, layout: str,
+                     where: str = "teleop.simulate") -> None:
+    """Raise ``TypeError`` naming ``where`` for a (controller, solver, adjoint, layout) that
+    does not run together, ``ValueError`` for an unknown layout."""
+    check_layout(layout, where)
+    solvers.check(solver, adjoint, where)
+    if isinstance(solver, solvers.Adaptive):
+        if not controller.continuous:
+            raise TypeError(f"{where}: solver=Adaptive(...) integrates the continuous-time "
+                            "law (Controller(sampled=False)); a sampled law holds its output "
+                            "over each sample, so it runs solver=RK4(substeps)")
+        if layout != "array":
+            raise TypeError(f"{where}: solver=Adaptive(...) runs layout='array'")
+    if isinstance(adjoint, solvers.DiscreteAdjoint):
+        if controller.continuous or controller.derivative == "fd":
+            raise TypeError(f"{where}: adjoint=DiscreteAdjoint() needs the sampled law with "
+                            "exact derivatives (sampled=True, derivative='exact')")
+        if layout != "array":
+            raise TypeError(f"{where}: adjoint=DiscreteAdjoint() runs layout='array'")
 
-    ``method``: ``"rk4"`` (``substeps`` fixed RK4 steps per sample) or, for the
-    continuous-time law only, ``"adaptive"``: an error-controlled step (``hydrojax.adaptive``,
-    diffrax's Tsit5 within ``rtol``/``atol`` per state component, at most ``max_steps``
-    steps), ~10x faster than RK4 at the 16 sub-steps the continuous loop needs for 1e-4
-    of each state's range (docs/results.md, "forward"); ``substeps`` and ``checkpoint`` are
-    then unused (reverse mode runs through diffrax's checkpointed adjoint)."""
+
+def simulate(controller: Controller, setup: Setup, duration: float, *,
+             dt: float = integrate.SAMPLE_DT, solver: solvers.RK4 | solvers.Adaptive =
+             solvers.RK4(), adjoint: solvers.Checkpointed | solvers.DiscreteAdjoint =
+             solvers.Checkpointed(), E0=(0.0, 0.0), fd_tau: float = 0.0, t0: float = 0.0,
+             layout: str = "array") -> integrate.Trajectory:
+    """Simulate the closed loop; jit it with ``controller``, ``solver``, ``adjoint`` and
+    ``layout`` static (they are hashable), the ``setup`` traced.
+
+    Args:
+        controller: the law (``Controller``).
+        setup: plant, estimate, gains, scenario and rig (``make_setup``).
+        duration: the simulated time (s), > 0; rounded to a whole number of samples.
+        dt: the sample period (s) of the law and of the log.
+        solver: ``RK4(substeps)``, or ``Adaptive(rtol, atol, max_steps)`` for the
+            continuous-time law (``Controller(sampled=False)``).
+        adjoint: how reverse mode runs: ``Checkpointed(samples, substeps)``, or
+            ``DiscreteAdjoint()`` for the sampled law with exact derivatives.
+        E0: the initial coordination error alpha q - x (m), per link.
+        fd_tau: the ``fd`` law's derivative filter time constant (s).
+        t0: the start time (s) of the task.
+        layout: ``"array"`` (one run) or ``"soa"`` (``soa.scan``: every state element a
+            scalar, the batched sweep's layout); the same result to rounding.
+
+    Returns:
+        An ``integrate.Trajectory`` of ``TeleopState`` at the sample rate: ``t`` (n + 1,),
+        every leaf of ``y`` with leading axis n + 1, and ``finite``.
+
+    Raises:
+        TypeError: a solver, adjoint, controller and layout that do not run together
+            (``check_strategies``).
+        ValueError: a non-positive ``duration`` or ``dt``, or an unknown ``layout``.
+        RuntimeError: float64 is off (``hydrojax.configure()``).
+    """
     runtime.require_x64("hydrojax.teleop.simulate")
-    check_layout(layout)
-    if method not in ("rk4", "adaptive"):
-        raise ValueError(f"teleop.simulate: method: expected 'rk4' or 'adaptive', got "
-                         f"{method!r}")
-    integrate.check_step(dt, substeps, "teleop.simulate")
-    ck_sub, ck_sample = integrate.check_checkpoint(checkpoint, "teleop.simulate", adjoint=True)
+    check_strategies(controller, solver, adjoint, layout)
+    integrate.check_step(dt, "teleop.simulate")
     if not duration > 0:
         raise ValueError(f"teleop.simulate: duration: expected a positive time (s), got "
                          f"{duration!r}")
@@ -487,31 +521,19 @@ def simulate(controller: Controller, setup: Setup, duration: float, *, dt=integr
     def plant(t, X, u, s):  # the controller is static, the setup traced
         return field(t, X, u, (controller, s))
 
-    if method == "adaptive":
-        if not controller.continuous:
-            raise ValueError("teleop.simulate: method='adaptive' integrates the continuous-"
-                             "time law (Controller(sampled=False)); a sampled law holds its "
-                             "output over each sample, so it runs method='rk4'")
-        if layout != "array" or checkpoint == "adjoint":
-            raise ValueError("teleop.simulate: method='adaptive' runs the array layout, "
-                             "differentiated through diffrax (not checkpoint='adjoint')")
-        adaptive.check_tolerances(rtol, atol, max_steps, "teleop.simulate")
-        ys = adaptive.sample_states(plant, X0, setup, n, dt, t0, rtol, atol, max_steps)[0]
-    elif checkpoint == "adjoint":
-        if controller.continuous or controller.derivative == "fd":
-            raise ValueError("teleop.simulate: checkpoint='adjoint' needs the sampled law "
-                             "with exact derivatives (sampled=True, derivative='exact')")
-        if layout != "array":
-            raise ValueError("teleop.simulate: checkpoint='adjoint' runs the array layout")
-        ys = adjoint.trajectory(plant, X0, setup, None,
-                                adjoint.Config(n, float(dt), substeps, float(t0), UNREAD,
-                                               stage_loop=True, flat=True),
-                                sampled_control(controller, dt))
+    if isinstance(solver, solvers.Adaptive):
+        ys = adaptive.sample_states(plant, X0, setup, n, dt, t0, solver)[0]
+    elif isinstance(adjoint, solvers.DiscreteAdjoint):
+        ys = adjoint_.trajectory(plant, X0, setup, None,
+                                 adjoint_.Config(n, float(dt), solver.substeps, float(t0),
+                                                 UNREAD, stage_loop=True, flat=True),
+                                 sampled_control(controller, dt))
     else:
+        ck_sub, ck_sample = integrate.checkpoint_flags(adjoint)
         law = None if controller.continuous else sampled_control(controller, dt, fd_tau)
         c0 = _fd_init() if controller.derivative == "fd" and law is not None else None
-        ys = rk4.sample_loop(plant, X0, setup, None, n, dt, substeps, t0, ck_sub, ck_sample,
-                             control=law, c0=c0, stage_loop=layout == "array",
+        ys = rk4.sample_loop(plant, X0, setup, None, n, dt, solver.substeps, t0, ck_sub,
+                             ck_sample, control=law, c0=c0, stage_loop=layout == "array",
                              flat=layout == "array", unread=UNREAD,
                              scan=soa.scan if layout == "soa" else jax.lax.scan)
     ys = integrate.stack_with_initial(X0, ys)
@@ -578,7 +600,7 @@ def metrics(traj, setup):
     it is a torque on the joystick's axes), the peak chamber pressure (psi), min over t of
     the supply integral (J), the initial storage (J), ``finite`` and ``diverged_at_s``, the
     time of the first sample with a non-finite state (NaN for a finite run)."""
-    from hydrojax.params import INCH, PSI
+    from hydrojax.io.units import INCH, PSI
 
     sig = signals(traj, setup)
     E = sig["E"] / INCH

@@ -1,6 +1,6 @@
 """Parameter identification on top of hydrojax (docs/identification.md): ``parameters``
 (which leaves of any pytree move, transforms, scaling), ``core`` (LM / Gauss-Newton /
-optax fits, status, checkpoints, standard errors white and robust, whiteness,
+optax fits, status, resume files, standard errors white and robust, whiteness,
 identifiability), ``shooting`` (multiple shooting for any model), ``filters``
 (Savitzky-Golay derivatives), ``valve`` (Fig. 3.5), ``inertia`` (Fig. 3.7)."""
 

@@ -4,13 +4,13 @@ parameter pytree, fitted over a ``parameters.Space``.
 Methods: ``"lm"`` Levenberg–Marquardt and ``"gauss-newton"`` on the forward-mode Jacobian
 (``jax.jacfwd``; for small parameter sets), ``"adam"`` and ``"lbfgs"`` (optax) on the
 reverse-mode gradient. The loss is ``½|r|²``. Runs are deterministic (no randomness), show
-progress through a callback, and checkpoint to an ``.npz`` (z, iteration, history, the
-optimiser's state) every ``checkpoint_every`` iterations; calling ``fit`` again with the same
-checkpoint resumes where it stopped.
+progress through a callback, and save their progress to a resume file (``resume_file``, an
+``.npz``: z, iteration, history, the optimiser's state) every ``save_every`` iterations;
+calling ``fit`` again with the same resume file resumes where it stopped.
 
 Every fit says why it stopped (``FitResult.status``: ``converged``, with the criterion in
 ``message``; ``max_steps``; ``line_search_failed``; ``diverged``; ``not_fitted``). A
-checkpoint carries a fingerprint of its problem (parameter names, residual size, a hash of
+resume file carries a fingerprint of its problem (parameter names, residual size, a hash of
 the residual at the nominal, so of the data) and is refused by a different one. Passing
 the data as ``data=`` (``residual(params, data)``) compiles each problem once: a second fit
 of the same residual function and space on new data, or from a new start, reuses the
@@ -47,7 +47,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from hydrojax import atomic, runtime
+from hydrojax.io import atomic
+from hydrojax.numerics import runtime
 from identification.parameters import get
 
 METHODS = ("lm", "gauss-newton", "adam", "lbfgs")
@@ -101,17 +102,17 @@ def _load(path, fingerprint, n):
                                           key=lambda k: int(k.split("_")[1]))]
             z, it, history = jnp.asarray(f["z"]), int(f["iteration"]), f["history"].tolist()
     except Exception as e:  # truncated, not an npz, missing fields
-        raise ValueError(f"fit: checkpoint {path}: not a readable fit checkpoint "
+        raise ValueError(f"fit: resume_file {path}: not a readable fit resume file "
                          f"({type(e).__name__}); delete it to start afresh") from None
     if got != fingerprint or z.shape != (n,):
-        raise ValueError(f"fit: checkpoint {path}: written by a different problem (its "
+        raise ValueError(f"fit: resume_file {path}: written by a different problem (its "
                          "parameters, residual or data differ); delete it or give another "
                          "path")
     return z, it, history, extra
 
 
 def _fingerprint(space, n_extra, r0):
-    """Names, sizes and the residual at the nominal (so the data): what a checkpoint must
+    """Names, sizes and the residual at the nominal (so the data): what a resume file must
     match to be resumed."""
     r0 = np.asarray(r0, dtype=float)
     scale = float(np.max(np.abs(r0))) if r0.size and np.all(np.isfinite(r0)) else 1.0
@@ -171,7 +172,7 @@ def _leaves_jacobian(space):
 
 
 def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="lm",
-        steps=100, lr=1e-2, tol=1e-12, checkpoint=None, checkpoint_every=1, progress=None,
+        steps=100, lr=1e-2, tol=1e-12, resume_file=None, save_every=1, progress=None,
         n_extra=0, extra0=None, raw=False, jacobian=None):
     """Minimise ``½|residual(params)|²`` over ``space`` (module docstring); ``base``: the
     pytree the frozen parameters come from (default: the space's nominal). The start:
@@ -201,23 +202,26 @@ def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="l
     if not np.all(np.isfinite(r0)):
         raise ValueError(f"fit: the residual is not finite at the start "
                          f"({int(np.sum(~np.isfinite(r0)))} of {r0.size} entries NaN or inf)")
-    fingerprint = checkpoint and _fingerprint(space, n_extra, progs.r(
+    fingerprint = resume_file and _fingerprint(space, n_extra, progs.r(
         jnp.zeros(n + n_extra), data))
     it, history, extra = 0, [], None
-    if checkpoint and os.path.exists(checkpoint):
-        z, it, history, extra = _load(checkpoint, fingerprint, n + n_extra)
+    if resume_file and os.path.exists(resume_file):
+        z, it, history, extra = _load(resume_file, fingerprint, n + n_extra)
     resumed_from = it
     t0 = time.perf_counter()
     run = _least_squares if method in ("lm", "gauss-newton") else _optax
     z, it, history, status, message = run(progs, z, data, it, history, extra, method,
-                                          steps, lr, tol, checkpoint, checkpoint_every,
+                                          steps, lr, tol, resume_file, save_every,
                                           progress, fingerprint)
     r, J = (np.asarray(a) for a in progs.rj(z, data))
     G = np.asarray(progs.G(z))
     std, robust, ident, white = _uncertainty(space, r, J, G)
-    return FitResult(space.values(z[:n]), std, float(0.5 * r @ r), it, history, z[:n],
-                     space.to_params(z[:n], base), ident, method, time.perf_counter() - t0,
-                     resumed_from, z[n:], status, message, robust, white)
+    return FitResult(values=space.values(z[:n]), std_err=std, loss=float(0.5 * r @ r),
+                     iterations=it, history=history, z=z[:n],
+                     params=space.to_params(z[:n], base), identifiability=ident,
+                     method=method, wall_s=time.perf_counter() - t0,
+                     resumed_from=resumed_from, extra=z[n:], status=status, message=message,
+                     std_err_robust=robust, whiteness=white)
 
 
 def _start(space, z0, start):
@@ -241,7 +245,7 @@ def _start(space, z0, start):
     return jnp.asarray(v)
 
 
-def _least_squares(progs, z, data, it, history, extra, method, steps, lr, tol, ckpt,
+def _least_squares(progs, z, data, it, history, extra, method, steps, lr, tol, resume,
                    every, progress, fingerprint):
     lm = method == "lm"
     lam = float(extra[0]) if extra else 1e-3
@@ -282,17 +286,17 @@ def _least_squares(progs, z, data, it, history, extra, method, steps, lr, tol, c
         r, J = progs.rj(z, data)
         if progress:
             progress(it, loss)
-        if ckpt and it % every == 0:
-            _save(ckpt, z, it, history, [lam], fingerprint)
+        if resume and it % every == 0:
+            _save(resume, z, it, history, [lam], fingerprint)
         if rel < tol:
             status, message = "converged", f"relative loss decrease {rel:.3g} < tol {tol:g}"
             break
-    if ckpt:
-        _save(ckpt, z, it, history, [lam], fingerprint)
+    if resume:
+        _save(resume, z, it, history, [lam], fingerprint)
     return z, it, history, status, message
 
 
-def _optax(progs, z, data, it, history, extra, method, steps, lr, tol, ckpt, every,
+def _optax(progs, z, data, it, history, extra, method, steps, lr, tol, resume, every,
            progress, fingerprint):
     opt = optax.adam(lr) if method == "adam" else optax.lbfgs()
     state = opt.init(z)
@@ -331,14 +335,14 @@ def _optax(progs, z, data, it, history, extra, method, steps, lr, tol, ckpt, eve
         history.append(val)
         if progress:
             progress(it, val)
-        if ckpt and it % every == 0:
-            _save(ckpt, z, it, history, jax.tree_util.tree_leaves(state), fingerprint)
+        if resume and it % every == 0:
+            _save(resume, z, it, history, jax.tree_util.tree_leaves(state), fingerprint)
         if abs(prev - val) <= tol * max(abs(val), EPS):
             status, message = "converged", f"relative loss change <= tol {tol:g}"
             break
         prev = val
-    if ckpt:
-        _save(ckpt, z, it, history, jax.tree_util.tree_leaves(state), fingerprint)
+    if resume:
+        _save(resume, z, it, history, jax.tree_util.tree_leaves(state), fingerprint)
     return z, it, history, status, message
 
 

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax.models import backhoe
+from hydrojax.plant.models import backhoe
 from identification import core, parameters
 from identification.filters import savgol
 

@@ -2,7 +2,7 @@
 the thesis groups them, mapped to an unconstrained, nominally scaled vector.
 
 The pytree may be hydrojax's ``Params``, or a user's own: a dict with string keys, a
-NamedTuple or a dataclass, nested as deep as it likes (``hydrojax.paths``).
+NamedTuple or a dataclass, nested as deep as it likes (``hydrojax.numerics.paths``).
 
 Transforms (per path): ``"positive"`` ``p = p0·exp(z)`` (flow gains, poles, inertias,
 frictions, volumes and β are positive), ``"box"`` ``p = lo + (hi − lo)·σ(z)`` with bounds,
@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax.paths import get, put, put_traced  # noqa: F401  (re-exported)
+from hydrojax.numerics.paths import get, put, put_traced  # noqa: F401  (re-exported)
 
 GROUPS = {
     "valve": ("valve.KQ", "valve.Omega1", "valve.Omega12"),

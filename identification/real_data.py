@@ -22,8 +22,9 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate
-from hydrojax.params import pytree_dataclass
+from hydrojax.numerics import integrate
+from hydrojax.numerics.solvers import RK4
+from hydrojax.plant.params import pytree_dataclass
 from identification import core, parameters
 
 DATA = os.path.join(os.path.dirname(__file__), "data", "hydraulic_actuator.mat")
@@ -63,7 +64,7 @@ def simulate(m, u, p0):
                           m.kp * p - m.b * v - m.w2 * pos, v])
 
     y0 = jnp.array([0.0, p0 - m.offset, 0.0, 0.0])
-    tr = integrate.simulate(field, y0, m, jnp.asarray(u)[:-1], dt=1.0, substeps=4)
+    tr = integrate.simulate(field, y0, m, jnp.asarray(u)[:-1], dt=1.0, solver=RK4(4))
     return tr.y[:, 1] + m.offset
 
 

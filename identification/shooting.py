@@ -3,7 +3,7 @@ outputs, an output map and a segment length (docs/identification.md, "Your own m
 
 The record is cut into K segments of L samples. Segment k starts from a guessed state
 (``x0``: measured states, or a rough guess) plus a fitted correction ``state_scale ⊙ e_k``
-and is simulated over its L samples (``hydrojax.integrate.simulate``: RK4, inputs held
+and is simulated over its L samples (``hydrojax.numerics.integrate.simulate``: RK4, inputs held
 over each sample). The residuals are every segment's outputs against the measured ones,
 in units of their noise, and the continuity defects ``x_k(L) − x_{k+1}(0)`` in units of
 ``state_scale``, times a weight w. The Jacobian has multiple shooting's block structure
@@ -24,7 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate
+from hydrojax.numerics import integrate
+from hydrojax.numerics.solvers import RK4
 from identification import core
 
 
@@ -119,7 +120,7 @@ def fit(field, space, inputs, outputs, output, *, segment, x0, dt, substeps=4, n
     by multiple shooting.
 
     ``inputs``: a pytree of arrays with N samples on the leading axis, each held over its
-    sample (``hydrojax.integrate.simulate``); ``outputs``: (N, ny), measured at the
+    sample (``hydrojax.numerics.integrate.simulate``); ``outputs``: (N, ny), measured at the
     sample instants; ``output(x, params) -> y`` (ny,); ``segment``: samples per segment
     (K = N // segment segments; a remainder is dropped); ``x0``: (N, nx) state guesses at
     every sample (measured states) or (K, nx) at the segment starts; ``noise``: output
@@ -148,8 +149,7 @@ def fit(field, space, inputs, outputs, output, *, segment, x0, dt, substeps=4, n
 
     def simulate_segment(p, s0, d):
         u_k, y_k, k = d
-        tr = integrate.simulate(field, s0, p, u_k, dt=dt, substeps=substeps,
-                                t0=t0 + k * L * dt)
+        tr = integrate.simulate(field, s0, p, u_k, dt=dt, t0=t0 + k * L * dt, solver=RK4(substeps))
         y_sim = jax.vmap(lambda x: output(x, p))(tr.y[:-1])
         return (y_sim - y_k) / sigma, tr.y[-1]
 

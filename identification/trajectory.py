@@ -1,7 +1,7 @@
 """Full-trajectory identification from a logged digging run, by multiple shooting.
 
 What is simulated: the teleoperator's slave — valves (3.17), compressible actuators
-(3.18), boom-locked backhoe (3.23), ``hydrojax.models.slave`` — driven by the two signals
+(3.18), boom-locked backhoe (3.23), ``hydrojax.plant.models.slave`` — driven by the two signals
 the log records at its ports, the valve input Fx the controller held over each sample and
 the environment force Fe. (The controller and joystick need not be re-simulated: their
 effect on the slave is Fx, which is logged; the plant parameters are what is sought.)
@@ -25,9 +25,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate
-from hydrojax.logs import SENSOR_NOISE
-from hydrojax.models import slave
+from hydrojax.io.logs import SENSOR_NOISE
+from hydrojax.numerics import integrate
+from hydrojax.plant.models import slave
 from identification import core, parameters, shooting
 from identification.filters import savgol
 

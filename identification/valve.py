@@ -8,7 +8,7 @@
 * ``frequency_fit`` — the classical alternative: the empirical transfer function
   ``H(jω) = X_v(jω)/U(jω)`` at the excited frequencies and Levy's linear least squares on
   ``H(jω)(jω + Ω1) = Ω12``.
-* ``bode`` — data, both fits, for the Fig. 3.5 analogue (``hydrojax.plots``).
+* ``bode`` — data, both fits, for the Fig. 3.5 analogue (``hydrojax.cli.plots``).
 """
 
 import dataclasses
@@ -17,8 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate
-from hydrojax.models import slave
+from hydrojax.numerics import integrate
+from hydrojax.numerics.solvers import Checkpointed, DiscreteAdjoint
+from hydrojax.plant.models import slave
 from identification import core, parameters
 
 GROUPS = ("valve",)
@@ -31,25 +32,25 @@ def _initial_state(log):
                             jnp.asarray(log.stack("xv")[0]))
 
 
-def simulate(params, log, checkpoint=True):
+def simulate(params, log, adjoint=Checkpointed()):
     """The slave driven by the log's U (held per sample), pressure feedback off
-    (``checkpoint``: as ``integrate.simulate``)."""
+    (``adjoint``: as ``integrate.simulate``)."""
     p = params  # fit() sets valve.feedback = 0 in the nominal: the test's open valve
     U = jnp.asarray(log.stack("U"))[:-1]
 
     def field(t, s, u, p):
         return slave.vector_field(s, p.valve.Omega12 * u, jnp.zeros(2), p)
 
-    return integrate.simulate(field, _initial_state(log), p, U, dt=log.dt, checkpoint=checkpoint)
+    return integrate.simulate(field, _initial_state(log), p, U, dt=log.dt, adjoint=adjoint)
 
 
-def residual_fn(log, checkpoint=True):
+def residual_fn(log, adjoint=Checkpointed()):
     meas = {"xv": log.stack("xv"), "x": log.stack("x"), "P1": log.stack("P", chamber=1),
             "P2": log.stack("P", chamber=2)}
     scale = {k: np.maximum(np.std(v, axis=0), 1e-12) for k, v in meas.items()}
 
     def residual(params):
-        y = simulate(params, log, checkpoint).y
+        y = simulate(params, log, adjoint).y
         model = {"xv": y.xv, "x": y.x, "P1": y.P1, "P2": y.P2}
         return jnp.concatenate([jnp.ravel((model[k] - meas[k]) / scale[k]) for k in meas])
 
@@ -66,14 +67,14 @@ def fit(log, nominal, start=None, groups=GROUPS, method="lm", **kw):
     sp = parameters.space(nominal, groups)
     z0 = None if start is None else sp.to_z(dataclasses.replace(
         start, valve=dataclasses.replace(start.valve, feedback=0.0)))
-    # the optax methods take reverse-mode gradients: the discrete adjoint (hydrojax.adjoint)
-    # computes them ~5x faster than the checkpointed scan; LM and GN need jacfwd
+    # the optax methods take reverse-mode gradients, by the discrete adjoint
+    # (docs/performance.md, "Reverse mode"); LM and GN need jacfwd
     if method not in ("adam", "lbfgs"):
         return core.fit(residual_fn(log), sp, z0=z0, method=method, **kw)
     # the Jacobian at the optimum (standard errors) is forward mode: the checkpointed scan
     scan = residual_fn(log)
     kw.setdefault("jacobian", jax.jacfwd(lambda z: jnp.ravel(scan(sp.to_params(z)))))
-    return core.fit(residual_fn(log, "adjoint"), sp, z0=z0, method=method, **kw)
+    return core.fit(residual_fn(log, DiscreteAdjoint()), sp, z0=z0, method=method, **kw)
 
 
 def empirical_transfer(log, link=1):

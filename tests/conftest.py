@@ -1,17 +1,9 @@
 import os
 
-# The test process is a program: it chooses XLA CPU's classic emitters for every program it
-# compiles (hydrojax.compiler: the closed loops compile 1.2-1.8x faster with them), before
-# JAX starts its backend, unless the caller chose otherwise.
-from hydrojax import compiler  # noqa: I001  (imports jax, starts no backend)
+import numpy as np
+import pytest
 
-if compiler.tested() and compiler.FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{compiler.FLAG}=false".strip()
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-import hydrojax as hj  # noqa: E402
+import hydrojax as hj
 
 # identical programs compiled by different tests (and by the fast and slow runs) are
 # compiled once: XLA's persistent cache, kept out of git

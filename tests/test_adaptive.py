@@ -1,12 +1,14 @@
-"""hydrojax.adaptive through teleop.simulate(method="adaptive"): the continuous-time loop
-against a tight fixed-step reference, its error shrinking with the tolerance, failures
+"""hydrojax.numerics.adaptive through teleop.simulate(solver=Adaptive(...)): the continuous-time
+loop against a tight fixed-step reference, its error shrinking with the tolerance, failures
 reported as non-finite, and the refusals."""
 
 import jax
 import jax.numpy as jnp
 import pytest
 
-from hydrojax import compiler, integrate, teleop
+from hydrojax import teleop
+from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics.solvers import RK4, Adaptive, DiscreteAdjoint
 
 CTRL = teleop.Controller(kind="kinematic", sampled=False)
 T = 0.3  # s: the start of the digging task, where the spool crosses its smoothing band
@@ -26,9 +28,12 @@ def _rel_error(Y, ref):
 @pytest.fixture(scope="module")
 def runs():
     setup = teleop.make_setup(CTRL)
-    ref = compiler.jit(lambda s: teleop.simulate(CTRL, s, T, substeps=80))(setup)
-    adaptive = compiler.jit(lambda s, r: teleop.simulate(CTRL, s, T, method="adaptive",
-                                                          rtol=r, atol=r * 1e-3))
+    ref = compiler.jit(lambda s: teleop.simulate(CTRL, s, T, solver=RK4(80)))(setup)
+
+    def adaptive(s, r):  # a tolerance is static: each compiles its own program
+        return compiler.jit(lambda s: teleop.simulate(
+            CTRL, s, T, solver=Adaptive(rtol=r, atol=r * 0.001)))(s)
+
     return setup, ref, adaptive
 
 
@@ -47,8 +52,8 @@ def test_adaptive_matches_a_tight_reference_and_converges_with_the_tolerance(run
 @pytest.mark.slow
 def test_adaptive_out_of_steps_is_non_finite_not_an_exception():
     setup = teleop.make_setup(CTRL)
-    tr = compiler.jit(lambda s: teleop.simulate(CTRL, s, 0.05, method="adaptive",
-                                                max_steps=3))(setup)
+    tr = compiler.jit(lambda s: teleop.simulate(CTRL, s, 0.05,
+                                                solver=Adaptive(max_steps=3)))(setup)
     assert not bool(tr.finite)
     with pytest.raises(integrate.SimulationError):
         integrate.check_finite(tr)
@@ -57,17 +62,21 @@ def test_adaptive_out_of_steps_is_non_finite_not_an_exception():
 def test_adaptive_refuses_what_it_does_not_integrate():
     sampled = teleop.Controller(kind="kinematic")
     setup = teleop.make_setup(sampled)
-    with pytest.raises(ValueError, match="continuous-time law"):
-        teleop.simulate(sampled, setup, 0.01, method="adaptive")
+    with pytest.raises(TypeError, match="continuous-time law"):
+        teleop.simulate(sampled, setup, 0.01, solver=Adaptive())
     setup = teleop.make_setup(CTRL)
-    with pytest.raises(ValueError, match="method: expected"):
-        teleop.simulate(CTRL, setup, 0.01, method="dopri")
-    with pytest.raises(ValueError, match="rtol"):
-        teleop.simulate(CTRL, setup, 0.01, method="adaptive", rtol=0.0)
-    with pytest.raises(ValueError, match="max_steps"):
-        teleop.simulate(CTRL, setup, 0.01, method="adaptive", max_steps=0)
-    with pytest.raises(ValueError, match="array layout"):
-        teleop.simulate(CTRL, setup, 0.01, method="adaptive", layout="soa")
+    with pytest.raises(TypeError, match="solver: expected hydrojax.RK4"):
+        teleop.simulate(CTRL, setup, 0.01, solver="dopri")
+    with pytest.raises(TypeError, match="DiscreteAdjoint\\(\\) differentiates the RK4 map"):
+        teleop.simulate(CTRL, setup, 0.01, solver=Adaptive(), adjoint=DiscreteAdjoint())
+    with pytest.raises(ValueError, match="Adaptive: rtol: expected a number in"):
+        Adaptive(rtol=0.0)
+    with pytest.raises(ValueError, match="Adaptive: max_steps"):
+        Adaptive(max_steps=0)
+    with pytest.raises(ValueError, match="RK4: substeps"):
+        RK4(0)
+    with pytest.raises(TypeError, match="runs layout='array'"):
+        teleop.simulate(CTRL, setup, 0.01, layout="soa", solver=Adaptive())
 
 
 @pytest.mark.slow
@@ -80,7 +89,7 @@ def test_adaptive_vmaps_and_its_gradient_matches_finite_differences():
 
     def end(rho):
         s = setup._replace(gains=dataclasses.replace(setup.gains, rho=rho))
-        tr = teleop.simulate(CTRL, s, 0.05, method="adaptive", rtol=1e-10, atol=1e-13)
+        tr = teleop.simulate(CTRL, s, 0.05, solver=Adaptive(rtol=1e-10, atol=1e-13))
         return tr.y.slave.P1[-1, 0] * 1e-6 + tr.y.q[-1, 1]
 
     rho, h = 12.0, 1e-3

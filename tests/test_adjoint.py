@@ -1,12 +1,15 @@
-"""``integrate.simulate(checkpoint="adjoint")``: the same forward pass, and a reverse mode
-computed across time (hydrojax/adjoint.py) that must be the scan's gradient."""
+"""``integrate.simulate(adjoint=DiscreteAdjoint())``: the same forward pass, and a reverse mode
+computed across time (hydrojax/numerics/adjoint.py) that must be the scan's gradient."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax import adjoint, integrate, rk4, simulate, slave_demo
+from hydrojax import simulate
+from hydrojax.numerics import adjoint, rk4
+from hydrojax.numerics.solvers import RK4, Adaptive, Checkpointed, DiscreteAdjoint
+from hydrojax.studies import slave_demo
 
 
 def _oscillator(t, y, u, args):
@@ -31,8 +34,7 @@ def _inputs(n):
 
 def _loss(ck, n, dt=0.01, substeps=3, t0=0.25):
     def loss(y0, args, u):
-        y = simulate(_oscillator, y0, args, u, dt=dt, substeps=substeps, t0=t0,
-                     checkpoint=ck).y
+        y = simulate(_oscillator, y0, args, u, dt=dt, t0=t0, adjoint=ck, solver=RK4(substeps)).y
         w = jnp.linspace(0.5, 1.5, n + 1)[:, None]
         return jnp.sum(w * y["x"] ** 2) + 0.3 * jnp.sum(y["v"][-1] ** 3)
     return loss
@@ -48,7 +50,7 @@ def test_gradient_is_the_scans_gradient(n):
     """w.r.t. the initial state, every float parameter and every float input sample; the
     integer leaves get float0 cotangents, as from jax.grad of the scan."""
     assert n < adjoint.CHUNK or n % adjoint.CHUNK
-    got, ref = _grads("adjoint", n), _grads(True, n)
+    got, ref = _grads(DiscreteAdjoint(), n), _grads(Checkpointed(), n)
     assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(ref)
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
         assert a.dtype == b.dtype and a.shape == b.shape
@@ -74,18 +76,18 @@ def test_state_leaves_of_several_shapes():
 
     def grads(ck):
         def loss(y0, args, u):
-            y = simulate(_coupled, y0, args, u, dt=0.02, substeps=2, t0=0.1, checkpoint=ck).y
+            y = simulate(_coupled, y0, args, u, dt=0.02, t0=0.1, adjoint=ck, solver=RK4(2)).y
             return jnp.sum(y["a"] ** 2) + jnp.sum(jnp.sin(y["b"])) + jnp.sum(y["m"][-40:] ** 3)
         return jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(y0, args, u)
 
-    got, ref = grads("adjoint"), grads(True)
+    got, ref = grads(DiscreteAdjoint()), grads(Checkpointed())
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-13 * np.max(np.abs(b)))
 
 
 def test_gradient_matches_finite_differences():
     n = 120
-    loss = jax.jit(_loss("adjoint", n))
+    loss = jax.jit(_loss(DiscreteAdjoint(), n))
     u = _inputs(n)
     g = jax.grad(loss, argnums=1, allow_int=True)(Y0, ARGS, u)
     for name, idx in (("k", 1), ("c", ()), ("eps", ())):
@@ -126,9 +128,9 @@ def test_forward_pass_is_rk4():
     """Both modes' forward pass is classical RK4 with the zero-order hold, as a plain NumPy
     loop computes it (to rounding)."""
     n = 250
-    for ck in ("adjoint", True):
-        y = jax.jit(lambda ck=ck: simulate(_oscillator, Y0, ARGS, _inputs(n), dt=0.01,
-                                           substeps=3, checkpoint=ck))().y
+    for ck in (DiscreteAdjoint(), Checkpointed()):
+        y = jax.jit(lambda ck=ck: simulate(_oscillator, Y0, ARGS, _inputs(n), dt=0.01, adjoint=ck,
+                                           solver=RK4(3)))().y
         np.testing.assert_allclose(y["x"], _numpy_rk4(n), rtol=1e-12, atol=1e-13)
 
 
@@ -154,7 +156,7 @@ def test_unread_leaf_is_dropped_only_when_its_cotangent_is_zero():
 
     def grad(field, ck, uses_energy):
         def loss(y0, args):
-            if ck == "adjoint":
+            if isinstance(ck, DiscreteAdjoint):
                 cfg = adjoint.Config(n, 0.01, 3, 0.2, unread)
                 ys = adjoint.trajectory(field, y0, args, u, cfg)
             else:
@@ -168,11 +170,11 @@ def test_unread_leaf_is_dropped_only_when_its_cotangent_is_zero():
                    for a, b in zip(got, ref) if a.dtype != jax.dtypes.float0)
 
     for uses_energy in (False, True):
-        assert close(grad(_with_energy(), "adjoint", uses_energy),
-                     grad(_with_energy(), True, uses_energy))
+        assert close(grad(_with_energy(), DiscreteAdjoint(), uses_energy),
+                     grad(_with_energy(), Checkpointed(), uses_energy))
     bad = _with_energy(reads_energy=True)
-    assert close(grad(bad, "adjoint", True), grad(bad, True, True))
-    assert not close(grad(bad, "adjoint", False), grad(bad, True, False))
+    assert close(grad(bad, DiscreteAdjoint(), True), grad(bad, Checkpointed(), True))
+    assert not close(grad(bad, DiscreteAdjoint(), False), grad(bad, Checkpointed(), False))
     with pytest.raises(ValueError, match="unread: expected a pytree of bools shaped like"):
         adjoint.trajectory(_with_energy(), y0, ARGS, u, adjoint.Config(n, 0.01, 3, 0.2,
                                                                        {"e": True}))
@@ -194,14 +196,14 @@ def test_sampled_controller_gradient_is_the_scans_gradient():
 
     def grads(ck):
         def loss(y0, args, u):
-            y = simulate(_oscillator, y0, args, u, dt=0.01, substeps=3, t0=0.1,
-                         checkpoint=ck, control=_pd).y
+            y = simulate(_oscillator, y0, args, u, dt=0.01, t0=0.1, adjoint=ck, control=_pd,
+                         solver=RK4(3)).y
             return jnp.sum(jnp.linspace(0.5, 1.5, n + 1)[:, None] * y["x"] ** 2) + \
                 0.3 * jnp.sum(y["v"][-1] ** 3)
         return jax.jit(jax.grad(loss, argnums=(0, 1, 2), allow_int=True))(Y0, args,
                                                                           _inputs(n))
 
-    got, ref = grads("adjoint"), grads(True)
+    got, ref = grads(DiscreteAdjoint()), grads(Checkpointed())
     assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(ref)
     assert float(jnp.max(jnp.abs(ref[1]["kp"]))) > 0.1  # the gains do matter
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
@@ -213,7 +215,7 @@ def test_without_inputs_and_under_vmap():
     """inputs=None (n_steps), and a vmapped gradient over a batch of parameter values."""
     def loss(k):
         y = simulate(_oscillator, Y0, {**ARGS, "k": k}, (jnp.zeros((60, 2)), jnp.ones(60)),
-                     dt=0.01, substeps=2, checkpoint="adjoint").y
+                     dt=0.01, solver=RK4(2), adjoint=DiscreteAdjoint()).y
         return jnp.sum(y["x"] ** 2)
 
     ks = jnp.array([[4.0, 9.0], [2.0, 5.0], [6.0, 1.0]])
@@ -224,15 +226,22 @@ def test_without_inputs_and_under_vmap():
     def free(y0):
         def f(t, y, u, args):
             return {"x": y["v"], "v": -4.0 * y["x"] - 0.1 * y["v"]}
-        tr = simulate(f, y0, None, None, n_steps=40, dt=0.05, substeps=2, checkpoint="adjoint")
+        tr = simulate(f, y0, None, None, n_steps=40, dt=0.05, solver=RK4(2),
+                      adjoint=DiscreteAdjoint())
         return jnp.sum(tr.y["x"][-1])
 
-    empty = jax.grad(lambda y0: jnp.sum(simulate(  # no samples: y0 only
-        _oscillator, y0, ARGS, (jnp.zeros((0, 2)), jnp.ones(0)), checkpoint="adjoint").y["x"]))
+    empty = jax.grad(lambda y0: jnp.sum(simulate(
+        _oscillator, y0, ARGS, (jnp.zeros((0, 2)), jnp.ones(0)),
+        adjoint=DiscreteAdjoint()).y["x"]))
     np.testing.assert_array_equal(empty(Y0)["x"], jnp.ones(2))
-    ref = jax.grad(lambda y0: jnp.sum(simulate(
-        lambda t, y, u, a: {"x": y["v"], "v": -4.0 * y["x"] - 0.1 * y["v"]}, y0, None, None,
-        n_steps=40, dt=0.05, substeps=2).y["x"][-1]))(Y0)
+
+    def scan(y0):
+        def f(t, y, u, args):
+            return {"x": y["v"], "v": -4.0 * y["x"] - 0.1 * y["v"]}
+        return jnp.sum(simulate(f, y0, None, None, n_steps=40, dt=0.05,
+                                solver=RK4(2)).y["x"][-1])
+
+    ref = jax.grad(scan)(Y0)
     got = jax.jit(jax.grad(free))(Y0)
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
         np.testing.assert_allclose(a, b, rtol=1e-12)
@@ -247,30 +256,32 @@ def test_hydraulic_slave_gradient(params):
 
     def grad(ck):
         def loss(p):
-            y = simulate(slave_demo.field, s0, p, u, checkpoint=ck).y
+            y = simulate(slave_demo.field, s0, p, u, adjoint=ck).y
             return jnp.sum((y.x * 1e2) ** 2) + jnp.sum((y.P1 * 1e-6) ** 2)
         return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(params))
 
     p = jax.tree_util.tree_leaves(params)
-    ref = [g * v for g, v in zip(grad(True), p)]
+    ref = [g * v for g, v in zip(grad(Checkpointed()), p)]
     scale = max(float(np.max(np.abs(r))) for r in ref)
-    for a, b in zip([g * v for g, v in zip(grad("adjoint"), p)], ref):
+    for a, b in zip([g * v for g, v in zip(grad(DiscreteAdjoint()), p)], ref):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * scale)
 
 
 def test_forward_mode_and_bad_modes_raise():
-    f = lambda k: simulate(_oscillator, Y0, {**ARGS, "k": k}, _inputs(5),  # noqa: E731
-                           checkpoint="adjoint").y["x"]
+    def f(k):
+        return simulate(_oscillator, Y0, {**ARGS, "k": k}, _inputs(5),
+                        adjoint=DiscreteAdjoint()).y["x"]
     with pytest.raises(TypeError, match="custom_vjp"):
         jax.jvp(f, (ARGS["k"],), (jnp.ones(2),))
-    with pytest.raises(ValueError, match="checkpoint: expected one of .*'adjoint'"):
-        simulate(_oscillator, Y0, ARGS, _inputs(5), checkpoint="adjoin")
+    with pytest.raises(TypeError, match="adjoint: expected hydrojax.Checkpointed"):
+        simulate(_oscillator, Y0, ARGS, _inputs(5), adjoint="adjoint")
+    with pytest.raises(TypeError, match="solver: expected hydrojax.RK4"):
+        simulate(_oscillator, Y0, ARGS, _inputs(5), solver=Adaptive())
     from hydrojax import teleop
     for ctrl in (teleop.Controller(kind="kinematic", sampled=False),
                  teleop.Controller(kind="locked2", derivative="fd")):
-        with pytest.raises(ValueError, match="checkpoint='adjoint' needs the sampled law"):
-            teleop.simulate(ctrl, teleop.make_setup(ctrl), 0.01, checkpoint="adjoint")
-    assert integrate.check_checkpoint("adjoint", adjoint=True) == (True, False)
+        with pytest.raises(TypeError, match=r"DiscreteAdjoint\(\) needs the sampled law"):
+            teleop.simulate(ctrl, teleop.make_setup(ctrl), 0.01, adjoint=DiscreteAdjoint())
 
 
 # each closed loop's reverse-mode program compiles for 1-3 minutes: slow
@@ -278,23 +289,24 @@ def test_forward_mode_and_bad_modes_raise():
 @pytest.mark.parametrize("kind,rigged,ledger", [("kinematic", True, False),
                                                 ("locked2", False, True)])
 def test_closed_loop_gradient_is_the_scans_gradient(kind, rigged, ledger):
-    """``teleop.simulate(checkpoint="adjoint")``: the sampled law (with the rig: its
+    """``teleop.simulate(adjoint=DiscreteAdjoint())``: the sampled law (with the rig: its
     measurements and held feedback) differentiated through the discrete adjoint gives the
     checkpointed scan's gradient w.r.t. every plant parameter, to 1e-9; with the energy
     ledger dropped (the loss does not use it: ``teleop.UNREAD``) and carried."""
-    from hydrojax import rig, teleop
+    from hydrojax import teleop
+    from hydrojax.plant import rig
 
     ctrl = teleop.Controller(kind=kind, model="imperfect")
     s = teleop.make_setup(ctrl, rig=rig.thesis_rig() if rigged else None)
 
     def grad(ck):
         def loss(p):
-            tr = teleop.simulate(ctrl, s._replace(params=p), 0.02, checkpoint=ck)
+            tr = teleop.simulate(ctrl, s._replace(params=p), 0.02, adjoint=ck)
             return (jnp.sum(tr.y.slave.x[:, 0] ** 2) * 1e3 + jnp.sum(tr.y.q ** 2)
                     + (jnp.sum(tr.y.ledger[-1]) if ledger else 0.0))
         return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(s.params))
 
-    got, ref = grad("adjoint"), grad(True)
+    got, ref = grad(DiscreteAdjoint()), grad(Checkpointed())
     scale = max(float(np.max(np.abs(r))) for r in ref)
     for a, b in zip(got, ref):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * scale)
@@ -302,12 +314,12 @@ def test_closed_loop_gradient_is_the_scans_gradient(kind, rigged, ledger):
 
 @pytest.mark.slow  # one more 30 s reverse-mode compilation (~30 s)
 def test_adjoint_gradient_of_30s_needs_little_memory(params):
-    """O(samples x state) as checkpoint=True: the trajectory and one chunk's buffers."""
+    """O(samples x state) as Checkpointed(): the trajectory and one chunk's buffers."""
     n = 30_000
     s0, u = slave_demo.step_inputs(params, n)
 
     def loss(p):
-        return jnp.sum(simulate(slave_demo.field, s0, p, u, checkpoint="adjoint").y.x ** 2)
+        return jnp.sum(simulate(slave_demo.field, s0, p, u, adjoint=DiscreteAdjoint()).y.x ** 2)
 
     mem = jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis()
     assert mem.temp_size_in_bytes < 64 * 2**20, mem.temp_size_in_bytes

@@ -1,4 +1,4 @@
-"""Files written whole or not at all (hydrojax.atomic), and what the commands do when the
+"""Files written whole or not at all (hydrojax.io.atomic), and what the commands do when the
 disk is full: exit 2 naming the path, no partial file."""
 
 import errno
@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from hydrojax import atomic
 from hydrojax.cli import main
+from hydrojax.io import atomic
 
 
 def test_a_failed_writer_leaves_the_old_file_and_no_temporary(tmp_path):
@@ -83,7 +83,7 @@ def test_commands_on_a_200kb_tmpfs_leave_no_partial_file(tmp_path):
                 ["demo", "--duration", "0.2", "--out", str(disk / "demo")],
                 ["sweep", "--controller", "kinematic", "--rho", "6,12", "--duration", "0.2",
                  "--no-passivity", "--out", str(disk / "sweep")],
-                ["fit", "--log", str(log), "--params", "inertia", "--checkpoint",
+                ["fit", "--log", str(log), "--params", "inertia", "--resume",
                  str(disk / "ck.npz")]]
         for argv in runs:
             r = subprocess.run([sys.executable, "-c", "from hydrojax.cli import main; "

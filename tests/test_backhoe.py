@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hydrojax import simulate
-from hydrojax.models import backhoe, rigid_body
-from hydrojax.params import INCH
+from hydrojax.io.units import INCH
+from hydrojax.plant.models import backhoe, rigid_body
 
 N = 2000
 

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 import hydrojax
 from hydrojax.controllers import bondgraph
 from hydrojax.controllers import cascade as cc
+from hydrojax.numerics.solvers import RK4
 from hydrojax.passivity import cascade as pcascade
 from hydrojax.passivity.ledger import Record
 from hydrojax.passivity.verdict import assess
@@ -522,9 +523,9 @@ def test_cascade_field_with_integrate_simulate_and_function_efforts():
     np.testing.assert_allclose(fe.jet(t, ctl.J), eff.jet(t, ctl.J), rtol=1e-12, atol=1e-12)
     X0 = _random_state(ctl, 1)
     a1, a2 = ctl.prepare(eff), ctl.prepare(fe)
-    tr1 = hydrojax.simulate(ctl.field, X0, a1, n_steps=50, dt=DT, substeps=SUB)
+    tr1 = hydrojax.simulate(ctl.field, X0, a1, n_steps=50, dt=DT, solver=RK4(SUB))
     tr2 = jax.jit(lambda a: hydrojax.simulate(ctl.field, X0, a, n_steps=50, dt=DT,
-                                              substeps=SUB))(a2)
+                                              solver=RK4(SUB)))(a2)
     np.testing.assert_allclose(tr1.y.x, tr2.y.x, rtol=1e-11, atol=1e-12)
 
 
@@ -705,7 +706,7 @@ def test_cascade_sweep_points_equal_individual_runs_and_are_passive():
     dissipation block: each row equals the run of the correspondingly scaled parameters to
     1e-12, the coordination error decays, and every point is passive w.r.t. (6.13) from a
     coordinated start; a block index out of range is refused by name."""
-    from hydrojax import sweep
+    from hydrojax.studies import sweep
 
     m, n, p = 3, 2, 2
     P, ctl, eff = _setup(m, n, p, 21, "m-order")

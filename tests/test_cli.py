@@ -7,7 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hydrojax.cli import DEMO_SUBSTEPS, main
+from hydrojax.cli import main
+from hydrojax.cli.demo import DEMO_SUBSTEPS
+from hydrojax.numerics.solvers import RK4
 
 
 def test_demo_json_and_files(tmp_path, capsys):
@@ -34,15 +36,16 @@ def test_demo_substeps_reach_the_sampled_benchmarks_accuracy():
 
     from experiments import bench_sampled
     from experiments.benchmarks import rel_error
-    from hydrojax import compiler, teleop
-    from hydrojax.params import INCH
+    from hydrojax import teleop
+    from hydrojax.io.units import INCH
+    from hydrojax.numerics import compiler
 
     ctrl = teleop.Controller(kind="locked2", model="perfect")
     base = teleop.make_setup(ctrl, alpha=5.0 * INCH)
     setup = base._replace(gains=dataclasses.replace(base.gains, rho=18.0))
 
     def sim(S):
-        return compiler.jit(lambda s: teleop.simulate(ctrl, s, 1.0, substeps=S).y)(setup)
+        return compiler.jit(lambda s: teleop.simulate(ctrl, s, 1.0, solver=RK4(S)).y)(setup)
 
     ref = sim(40)
     ks = np.arange(1000)
@@ -215,17 +218,17 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys):
                                                str(tmp_path / "afile")])
     assert "--steps" in _one_line_error(capsys, ["fit", "--log", str(tmp_path / "good.npz"),
                                                  "--params", "valve", "--steps", "0"])
-    assert "--checkpoint" in _one_line_error(capsys, [
-        "fit", "--log", str(tmp_path / "good.npz"), "--params", "valve", "--checkpoint",
+    assert "--resume" in _one_line_error(capsys, [
+        "fit", "--log", str(tmp_path / "good.npz"), "--params", "valve", "--resume",
         str(tmp_path / "no" / "ck.npz")])
     assert "--out" in _one_line_error(capsys, ["make-log", "--scenario", "poses", "--out",
                                                str(tmp_path / "no" / "log.csv")])
 
 
 def test_interrupt_is_one_line_and_exit_130(monkeypatch, capsys, tmp_path):
-    from hydrojax import cli
+    from hydrojax.cli import app
 
-    real = cli.build_parser
+    real = app.build_parser
 
     def parser():
         ap = real()
@@ -237,7 +240,7 @@ def test_interrupt_is_one_line_and_exit_130(monkeypatch, capsys, tmp_path):
         sweep.set_defaults(func=interrupted)
         return ap
 
-    monkeypatch.setattr(cli, "build_parser", parser)
+    monkeypatch.setattr(app, "build_parser", parser)
     assert main(["sweep", "--controller", "kinematic", "--out", str(tmp_path / "sw")]) == 130
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "rerun the same command to resume" in err
@@ -252,7 +255,7 @@ def test_fuzzed_numbers_are_refused_or_accepted_cleanly(text):
     argparse's error: never an exception of its own."""
     import argparse
 
-    from hydrojax import cli_checks as checks
+    from hydrojax.cli import checks as checks
 
     for check in (checks.seconds, checks.positive, checks.nonnegative, checks.count(0)):
         try:
@@ -274,15 +277,15 @@ def test_plain_text_is_for_people(capsys):
 def test_progress_lines_in_a_log_file_show_count_and_eta(capsys):
     from types import SimpleNamespace
 
-    from hydrojax.cli import _Progress
+    from hydrojax.cli.output import Progress
 
-    shown = _Progress(SimpleNamespace(quiet=False), "sweep", 4, "points", every=0.0)
+    shown = Progress(SimpleNamespace(quiet=False), "sweep", 4, "points", every=0.0)
     for done in range(1, 5):
         shown(done)
     lines = capsys.readouterr().err.splitlines()  # stderr is not a terminal here: lines
     assert len(lines) == 4 and lines[0].startswith("sweep: 1/4 points")
     assert "compiling included" in lines[0] and "s left" in lines[1]
-    quiet = _Progress(SimpleNamespace(quiet=True), "fit", 3, "iterations")
+    quiet = Progress(SimpleNamespace(quiet=True), "fit", 3, "iterations")
     quiet(3)
     assert capsys.readouterr().err == ""
 
@@ -294,16 +297,17 @@ def test_progress_lines_in_a_log_file_show_count_and_eta(capsys):
     (["--rho", "1:20:1000", "--chunk", "7", "--layout", "soa"], 7, "soa"),
 ])
 def test_sweep_chunks_and_layout_default_by_size(argv, chunk, layout):
-    from hydrojax.cli import _check_size, build_parser
+    from hydrojax.cli import build_parser, sweep
 
     args = build_parser().parse_args(["sweep", "--controller", "locked2", *argv])
-    _check_size(args)
+    sweep.check(args)
     assert (args.chunk, args.layout) == (chunk, layout)
 
 
 def test_sweep_exit_1_names_the_diverged_points(capsys, monkeypatch):
     """The message of exit 1, from rows as the sweep gives them (its program stubbed)."""
-    from hydrojax import sweep, teleop
+    from hydrojax import teleop
+    from hydrojax.studies import sweep
 
     def run(ctrl, design, duration, **kw):
         rows = []

@@ -21,7 +21,7 @@ from hydrojax import cli
 NUMBERS = ["0", "-1", "1", "2", "0.5", "1e-9", "1e-320", "1e308", "-1e308", "1e309", "nan",
            "inf", "-inf", "99999999999999999999", "4294967296", "1000000000", "abc", "",
            "1:2:3", "1:24:8", "6,12", "x=1", "0x10", " 3 "]
-PATH_DESTS = {"out", "log", "plant", "file", "a", "b", "checkpoint", "plot"}
+PATH_DESTS = {"out", "log", "plant", "file", "a", "b", "resume", "plot"}
 
 
 def _subparsers(parser):
@@ -109,9 +109,12 @@ def _check(rc, err, argv):
 
 @pytest.fixture
 def stubbed(monkeypatch):
-    for name in dir(cli):
-        if name.startswith("cmd_"):
-            monkeypatch.setattr(cli, name, lambda args: 0)
+    """Every command's ``run`` does nothing: what is tested is the checking before it."""
+    from hydrojax.cli import app
+
+    for command in app.COMMANDS:
+        monkeypatch.setattr(command, "run", lambda args: 0)
+    monkeypatch.setattr(app, "_plant", lambda args: 0)
 
 
 @settings(max_examples=150, deadline=None, derandomize=True,

@@ -1,11 +1,11 @@
-"""Programs the command line stores between runs (``hydrojax.cli_programs``)."""
+"""Programs the command line stores between runs (``hydrojax.cli.programs``)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax import cli_programs
+from hydrojax.cli import programs as cli_programs
 
 
 def _build(calls):

@@ -1,5 +1,5 @@
 """Importing hydrojax changes no global state; hydrojax's compiler choices are per program
-(hydrojax.compiler) and change only rounding; float64 is asked for, not assumed."""
+(hydrojax.numerics.compiler) and change only rounding; float64 is asked for, not assumed."""
 
 import json
 import os
@@ -10,7 +10,8 @@ import jax
 import numpy as np
 import pytest
 
-from hydrojax import compiler, teleop
+from hydrojax import teleop
+from hydrojax.numerics import compiler
 
 _PROBE = """
 import json, os, sys
@@ -19,7 +20,7 @@ before = dict(flags=os.environ.get("XLA_FLAGS"), backend=matplotlib.rcParams["ba
 import jax
 cfg = {k: getattr(jax.config, k) for k in ("jax_enable_x64", "jax_compilation_cache_dir",
                                           "jax_default_matmul_precision")}
-import hydrojax, hydrojax.plots, hydrojax.cli, identification
+import hydrojax, hydrojax.cli.plots, hydrojax.cli, identification
 from jax._src import xla_bridge
 after = dict(flags=os.environ.get("XLA_FLAGS"), backend=matplotlib.rcParams["backend"])
 try:

@@ -12,7 +12,8 @@ import pytest
 
 from experiments import _digging, benchmarks, claims
 from hydrojax import teleop
-from hydrojax.models import joystick
+from hydrojax.numerics.solvers import RK4
+from hydrojax.plant.models import joystick
 
 
 def _window(f):
@@ -246,11 +247,11 @@ def test_sampled_benchmark_engines_integrate_the_same_held_law():
     from jax.flatten_util import ravel_pytree
 
     from experiments import bench_sampled
-    from hydrojax import compiler
+    from hydrojax.numerics import compiler
 
     ctrl, setup = bench_sampled._problem()
     n, S = 10, 20  # 10 samples compared; each state's range taken over 200
-    ref = compiler.jit(lambda: teleop.simulate(ctrl, setup, 0.2, substeps=S).y)()
+    ref = compiler.jit(lambda: teleop.simulate(ctrl, setup, 0.2, solver=RK4(S)).y)()
     ks = np.arange(n)
     starts = jax.tree_util.tree_map(lambda a: a[:n], ref)
     ends = bench_sampled.one_sample(ctrl, S)(setup, starts, ks)

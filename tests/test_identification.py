@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import hydrojax as hj
-from hydrojax import synthetic_logs
+from hydrojax.studies import synthetic_logs
 from identification import core, inertia, parameters
 
 BOOM = {"backhoe.phi[2]", "backhoe.psi[2]", "backhoe.coulomb[0]", "backhoe.viscous[0]"}
@@ -76,12 +76,12 @@ def test_lbfgs_reaches_the_same_optimum(poses_log, truth, inertia_fit):
             assert r.values[name] == pytest.approx(v, rel=1e-4), name
 
 
-def test_fit_checkpoints_and_resumes_to_the_same_result(tmp_path, poses_log, truth):
+def test_fit_saves_its_progress_and_resumes_to_the_same_result(tmp_path, poses_log, truth):
     ck = str(tmp_path / "fit.npz")
     full = inertia.fit(poses_log, truth, start=_start(truth), steps=4)
-    part = inertia.fit(poses_log, truth, start=_start(truth), steps=2, checkpoint=ck)
+    part = inertia.fit(poses_log, truth, start=_start(truth), steps=2, resume_file=ck)
     assert part.iterations == 2
-    rest = inertia.fit(poses_log, truth, start=_start(truth), steps=4, checkpoint=ck)
+    rest = inertia.fit(poses_log, truth, start=_start(truth), steps=4, resume_file=ck)
     assert rest.resumed_from == 2 and rest.iterations == full.iterations
     np.testing.assert_allclose(np.asarray(rest.z), np.asarray(full.z), rtol=0, atol=1e-12)
     assert rest.history == pytest.approx(full.history, rel=1e-12)

@@ -1,5 +1,5 @@
 """The fitting core on a user's own model: any parameter pytree, signed parameters, checked
-inputs, why a fit stopped, checkpoints that know their problem, compile once, and
+inputs, why a fit stopped, resume files that know their problem, compile once, and
 uncertainty that is honest about coloured residuals (``identification.core``)."""
 
 import dataclasses
@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from hydrojax.numerics.solvers import RK4
 from identification import core, parameters
 
 T = np.linspace(0.0, 1.0, 200)
@@ -110,20 +111,20 @@ def test_status_says_why_the_fit_stopped():
     assert stuck.status == "line_search_failed" and stuck.iterations == 0
 
 
-def test_a_checkpoint_resumes_its_own_problem_and_refuses_another(tmp_path):
+def test_a_resume_file_resumes_its_own_problem_and_refuses_another(tmp_path):
     ck = str(tmp_path / "fit.npz")
     data = _data()
-    first = core.fit(line, SPACE, data=data, steps=1, checkpoint=ck)
-    again = core.fit(line, SPACE, data=data, steps=20, checkpoint=ck)
+    first = core.fit(line, SPACE, data=data, steps=1, resume_file=ck)
+    again = core.fit(line, SPACE, data=data, steps=20, resume_file=ck)
     assert again.resumed_from == first.iterations == 1
     with pytest.raises(ValueError, match="written by a different problem"):
-        core.fit(line, SPACE, data=_data(seed=1), steps=20, checkpoint=ck)
+        core.fit(line, SPACE, data=_data(seed=1), steps=20, resume_file=ck)
     other = parameters.space({"a": 0.0, "b": 0.0, "c": 0.0}, ["a", "b", "c"])
     with pytest.raises(ValueError, match="written by a different problem"):
-        core.fit(lambda p, d: line(p, d) + p["c"], other, data=data, steps=5, checkpoint=ck)
+        core.fit(lambda p, d: line(p, d) + p["c"], other, data=data, steps=5, resume_file=ck)
     (tmp_path / "bad.npz").write_bytes(b"not an npz")
-    with pytest.raises(ValueError, match="not a readable fit checkpoint"):
-        core.fit(line, SPACE, data=data, checkpoint=str(tmp_path / "bad.npz"))
+    with pytest.raises(ValueError, match="not a readable fit resume file"):
+        core.fit(line, SPACE, data=data, resume_file=str(tmp_path / "bad.npz"))
 
 
 def test_a_problem_is_compiled_once_across_data_and_starts():
@@ -207,13 +208,12 @@ def _first_order(t, x, u, p):
 
 
 def _shooting_log(seed=0, n=120, dt=0.1):
-    from hydrojax import integrate
+    from hydrojax.numerics import integrate
 
     rng = np.random.default_rng(seed)
     u = np.repeat(rng.uniform(0.5, 1.5, n // 10), 10)[:, None]
-    x = integrate.simulate(lambda t, x, u, p: _first_order(t, x, u[0], p),
-                           jnp.array([1.0]), {"a": 0.8, "b": 0.6}, jnp.asarray(u), dt=dt,
-                           substeps=2).y
+    x = integrate.simulate(lambda t, x, u, p: _first_order(t, x, u[0], p), jnp.array([1.0]),
+                           {"a": 0.8, "b": 0.6}, jnp.asarray(u), dt=dt, solver=RK4(2)).y
     return u, np.asarray(x[:-1]) + rng.normal(0, 1e-3, (n, 1))
 
 
@@ -237,7 +237,7 @@ def test_multiple_shooting_enforces_continuity_and_recovers_a_users_model():
 
 @pytest.mark.slow  # a second compile of the segment program; the fit above uses it
 def test_multiple_shooting_jacobian_is_the_residuals_jacobian():
-    from hydrojax import integrate
+    from hydrojax.numerics import integrate
     from identification import shooting
 
     u, y = _shooting_log(n=40)
@@ -245,8 +245,8 @@ def test_multiple_shooting_jacobian_is_the_residuals_jacobian():
 
     def seg(p, s0, d):
         u_k, y_k = d
-        tr = integrate.simulate(lambda t, x, u, p: _first_order(t, x, u[0], p), s0, p, u_k,
-                                dt=0.1, substeps=2)
+        tr = integrate.simulate(lambda t, x, u, p: _first_order(t, x, u[0], p), s0, p, u_k, dt=0.1,
+                                solver=RK4(2))
         return (tr.y[:-1] - y_k) / 1e-3, tr.y[-1]
 
     K, L = 4, 10

@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 
 import hydrojax as hj
-from hydrojax import integrate, simulate, slave_demo
-from hydrojax.models import slave
-from hydrojax.params import INCH
+from hydrojax import simulate
+from hydrojax.io.units import INCH
+from hydrojax.numerics import integrate
+from hydrojax.numerics.solvers import RK4, Checkpointed
+from hydrojax.plant.models import slave
+from hydrojax.studies import slave_demo
 
 
 def _inputs(params, n):
@@ -21,7 +24,7 @@ def _inputs(params, n):
 
 def _run(params, n, substeps, **kw):
     s0, u = _inputs(params, n)
-    return jax.jit(lambda p, u: simulate(slave_demo.field, s0, p, u, substeps=substeps, **kw))(
+    return jax.jit(lambda p, u: simulate(slave_demo.field, s0, p, u, **kw, solver=RK4(substeps)))(
         params, u)
 
 
@@ -31,7 +34,7 @@ def test_harmonic_oscillator_fourth_order():
         return jnp.array([y[1], -y[0]])
     errs = []
     for sub in (1, 2, 4):
-        tr = simulate(field, jnp.array([1.0, 0.0]), n_steps=20, dt=0.25, substeps=sub)
+        tr = simulate(field, jnp.array([1.0, 0.0]), n_steps=20, dt=0.25, solver=RK4(sub))
         errs.append(float(jnp.abs(tr.y[-1, 0] - jnp.cos(5.0))))
     rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(np.abs(rates - 4) < 0.3), rates
@@ -66,7 +69,7 @@ def test_packed_sample_loop_is_the_same_loop(params):
     """sample_loop(flat=True) carries the state as one vector (rk4.Packing), the unread
     leaves apart: the same states as the pytree loop to a few ulps, and the same gradient;
     a state whose read leaves are not of one floating dtype runs the pytree loop."""
-    from hydrojax import rk4
+    from hydrojax.numerics import rk4
 
     n = 40
     s0, u = _inputs(params, n)
@@ -158,7 +161,7 @@ def _loss(params, n=100, substeps=integrate.SUBSTEPS, smoothing=None):
     if smoothing is not None:
         params = dataclasses.replace(params, smoothing=smoothing)
     s0, u = _inputs(params, n)
-    tr = simulate(slave_demo.field, s0, params, u, substeps=substeps)
+    tr = simulate(slave_demo.field, s0, params, u, solver=RK4(substeps))
     return jnp.mean(tr.y.x[:, 0] / INCH) + jnp.mean(tr.y.P1[:, 1]) * 1e-6
 
 
@@ -244,21 +247,18 @@ def test_checkpoint_modes_give_the_same_gradient(params):
 
     def grad(ck):
         def loss(p):
-            y = simulate(slave_demo.field, s0, p, u, checkpoint=ck).y
+            y = simulate(slave_demo.field, s0, p, u, adjoint=ck).y
             return jnp.sum(y.x**2) + jnp.sum((y.P1 * 1e-6) ** 2)
         return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(params))
 
     # compared as sensitivities to relative changes, g * p (one unit for every leaf):
     # a leaf whose gradient cancels to ~1e-24 differs by round-off only
     p = jax.tree_util.tree_leaves(params)
-    ref = [g * v for g, v in zip(grad(False), p)]
+    ref = [g * v for g, v in zip(grad(Checkpointed(samples=False, substeps=False)), p)]
     scale = max(float(np.max(np.abs(r))) for r in ref)
-    for ck in (True, "substep"):
+    for ck in (Checkpointed(), Checkpointed(samples=False), Checkpointed(substeps=False)):
         for a, b in zip([g * v for g, v in zip(grad(ck), p)], ref):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13 * scale)
-    with pytest.raises(ValueError, match="checkpoint: expected one of True, False, 'substep', "
-                                         "'adjoint', got 'sample'"):
-        simulate(slave_demo.field, s0, params, u, checkpoint="sample")
 
 
 @pytest.mark.slow
@@ -268,11 +268,13 @@ def test_without_checkpoint_the_30s_gradient_needs_more(params):
 
     def mem(ck):
         def loss(p):
-            return jnp.sum(simulate(slave_demo.field, s0, p, u, checkpoint=ck).y.x ** 2)
+            return jnp.sum(simulate(slave_demo.field, s0, p, u, adjoint=ck).y.x ** 2)
         return jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis().temp_size_in_bytes
 
-    assert mem(False) > 50 * mem(True)
-    assert mem(True) < mem("substep") < mem(False)  # one state per sub-step in between
+    stored, both = Checkpointed(samples=False, substeps=False), Checkpointed()
+    assert mem(stored) > 50 * mem(both)
+    # one state per sub-step in between
+    assert mem(both) < mem(Checkpointed(samples=False)) < mem(stored)
 
 
 def test_vmap_over_parameters(params):
@@ -322,7 +324,8 @@ def test_vmapped_scan_is_batched_in_one_pass():
         return -k * ident(y) + u
 
     def run(k):
-        return simulate(field, jnp.ones(2), k, jnp.zeros((5, 2)), checkpoint=False).y[-1]
+        return simulate(field, jnp.ones(2), k, jnp.zeros((5, 2)),
+                        adjoint=Checkpointed(samples=False, substeps=False)).y[-1]
 
     out = jax.vmap(run)(jnp.array([1.0, 2.0, 3.0]))
     assert passes and all(passes), passes  # without the tie the first pass is unbatched
@@ -335,7 +338,7 @@ def test_bad_arguments_raise_clear_errors():
     with pytest.raises(ValueError, match="n_steps is required"):
         simulate(field, jnp.ones(1))
     with pytest.raises(ValueError, match="substeps"):
-        simulate(field, jnp.ones(1), n_steps=3, substeps=0)
+        simulate(field, jnp.ones(1), n_steps=3, solver=RK4(0))
     with pytest.raises(ValueError, match="dt"):
         simulate(field, jnp.ones(1), n_steps=3, dt=-1.0)
     with pytest.raises(ValueError, match="same leading"):

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from hydrojax.models import actuator, backhoe, slave, valve
-from hydrojax.params import INCH, PSI
+from hydrojax.io.units import INCH, PSI
 from hydrojax.passivity import interconnection as ic
+from hydrojax.plant.models import actuator, backhoe, slave, valve
 
 N_SAMPLES = 1000  # 1 s at 1 kHz
 SUBSTEPS = 4

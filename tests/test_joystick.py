@@ -2,7 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax.models import joystick, rigid_body
+from hydrojax.plant.models import joystick, rigid_body
 
 N = 2000
 

@@ -1,5 +1,5 @@
-"""The package's import graph: every import points down the layers, and there are no
-cycles (lazy imports inside functions count too)."""
+"""The package's import graph: its folders are the layers, every import points down them,
+and there are no cycles, experiments/ included (lazy imports inside functions count too)."""
 
 import ast
 import os
@@ -7,24 +7,18 @@ import os
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PACKAGES = ("hydrojax", "identification")
+PACKAGES = ("hydrojax", "identification", "experiments")
 
-# lowest first; a module may import its own layer's and lower layers' modules only
-LAYERS = (
-    ("hydrojax.runtime", "hydrojax.compiler"),
-    ("hydrojax.params",),
-    ("hydrojax.smooth", "hydrojax.trig", "hydrojax.linalg", "hydrojax.paths", "hydrojax.soa",
-     "hydrojax.rk4", "hydrojax.adaptive", "hydrojax.adjoint", "hydrojax.integrate",
-     "hydrojax.units", "hydrojax.logs", "hydrojax.atomic"),
-    ("hydrojax.models",),
-    ("hydrojax.environment", "hydrojax.rig", "hydrojax.plant"),
-    ("hydrojax.controllers",),
-    ("hydrojax.teleop", "hydrojax.plant_report", "hydrojax.slave_demo"),
-    ("hydrojax.passivity", "hydrojax.synthetic_logs"),
-    ("hydrojax.sweep", "identification", "hydrojax.plots"),
-    ("hydrojax.cli", "hydrojax.cli_checks", "hydrojax.cli_programs",
-     "hydrojax.cli_plant"),
-)
+# hydrojax's layers are its subpackages, lowest first: a module may import its own layer's
+# and lower layers' modules only. ``teleop`` is the one layer that is a single module.
+LAYERS = ("numerics", "io", "plant", "controllers", "teleop", "passivity",
+          ("studies", "identification"), "cli")
+TOP_LEVEL = {"__init__.py", "teleop.py"}  # the files hydrojax/ holds beside its layers
+LAYER_OF = {}
+for _i, _group in enumerate(LAYERS):
+    for _name in (_group,) if isinstance(_group, str) else _group:
+        LAYER_OF["identification" if _name == "identification" else f"hydrojax.{_name}"] = _i
+LAYER_OF["experiments"] = len(LAYERS)  # scripts above the library
 
 
 def _modules():
@@ -59,16 +53,29 @@ def _imports(name, path, mods):
 
 
 def _layer(name):
-    best = None
-    for i, group in enumerate(LAYERS):
-        for prefix in group:
-            if name == prefix or name.startswith(prefix + "."):
-                if best is None or len(prefix) > best[1]:
-                    best = (i, len(prefix))
-    return None if best is None else best[0]
+    parts = name.split(".")
+    for k in (".".join(parts[:2]), parts[0]):
+        if k in LAYER_OF:
+            return LAYER_OF[k]
+    return None
 
 
 GRAPH = {m: _imports(m, p, _modules()) for m, p in _modules().items()}
+
+
+def test_the_folders_are_the_layers():
+    """hydrojax/ holds its layers' folders and the files in TOP_LEVEL, nothing else; every
+    layer named exists, so the list and the tree cannot drift apart."""
+    here = os.path.join(ROOT, "hydrojax")
+    entries = {e for e in os.listdir(here) if not e.startswith((".", "__pycache__"))}
+    folders = {e for e in entries if os.path.isdir(os.path.join(here, e))}
+    named = {k.split(".")[1] for k in LAYER_OF if k.startswith("hydrojax.")}
+    assert entries - folders == TOP_LEVEL, f"top-level files: {sorted(entries - folders)}"
+    assert folders == named - {"teleop"}, (
+        f"folders with no layer: {sorted(folders - named)}; layers with no folder: "
+        f"{sorted(named - folders - {'teleop'})}")
+    for f in folders:
+        assert os.path.exists(os.path.join(here, f, "__init__.py")), f"{f}/ is not a package"
 
 
 def test_every_module_has_a_layer():
@@ -80,9 +87,11 @@ def test_imports_point_down():
     # the package root re-exports the public API: it sits above everything
     up = sorted((m, d) for m, deps in GRAPH.items() if m != "hydrojax" for d in deps
                 if d != "hydrojax" and _layer(d) > _layer(m))
+    assert GRAPH["hydrojax.numerics.integrate"], "the walk sees imports"
     assert not up, "upward imports: " + ", ".join(f"{m} -> {d}" for m, d in up)
+    users = ("hydrojax.cli", "experiments")  # the library's own modules import their layers
     assert not any("hydrojax" in deps for m, deps in GRAPH.items() if m != "hydrojax"
-                   and not m.startswith("hydrojax.cli")), "only the CLI imports the root"
+                   and not m.startswith(users)), "only the CLI imports the root"
 
 
 def test_no_cycles():
@@ -110,6 +119,7 @@ def test_no_cycles():
 def test_the_checker_sees_an_upward_import(tmp_path):
     """The walk is real: a lazy upward import inside a function is found."""
     f = tmp_path / "mod.py"
-    f.write_text("def f():\n    from hydrojax import sweep\n")
-    assert _imports("hydrojax.models.fake", str(f), _modules()) == {"hydrojax.sweep"}
-    assert _layer("hydrojax.sweep") > _layer("hydrojax.models.fake")
+    f.write_text("def f():\n    from hydrojax.studies import sweep\n")
+    assert _imports("hydrojax.plant.models.fake", str(f), _modules()) == {
+        "hydrojax.studies.sweep"}
+    assert _layer("hydrojax.studies.sweep") > _layer("hydrojax.plant.models.fake")

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from hydrojax import logs
-from hydrojax.params import INCH, PSI
+from hydrojax.io import logs
+from hydrojax.io.units import INCH, PSI
 
 T = np.arange(6) * 1e-3
 
@@ -131,7 +131,7 @@ def test_a_written_log_records_its_rows_and_checksum(tmp_path, ext):
 
 def test_valve_prbs_log_obeys_the_valve_law_and_carries_its_truth():
     import hydrojax as hj
-    from hydrojax import synthetic_logs
+    from hydrojax.studies import synthetic_logs
 
     log = synthetic_logs.make("valve-prbs", duration=1.0)
     p = hj.default_params()
@@ -147,7 +147,7 @@ def test_valve_prbs_log_obeys_the_valve_law_and_carries_its_truth():
 
 
 def test_measurement_model_noise_quantisation_and_rate():
-    from hydrojax import synthetic_logs
+    from hydrojax.studies import synthetic_logs
 
     clean = synthetic_logs.make("poses", duration=2.0, rate=250.0)
     noisy = synthetic_logs.make("poses", duration=2.0, rate=250.0, noise=2.0, seed=3)

@@ -68,7 +68,7 @@ def test_kinematic_closed_loop_is_not_locally_passive(params):
     r = lti.passivity_lmi(lin.A, lin.B, lin.C, lin.D)
     # cvxopt's outcome here turns on the last bits of A: "unknown" with control.ispassive
     # True (which alone would say "passive") under XLA's fusion emitters, "primal
-    # infeasible" under the classic ones (hydrojax.compiler); only "optimal" counts
+    # infeasible" under the classic ones (hydrojax.numerics.compiler); only "optimal" counts
     assert not r.passive and r.status in ("unknown", "primal infeasible")
 
 

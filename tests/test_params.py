@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import hydrojax as hj
-from hydrojax import params as P
-from hydrojax.plant_report import report
+from hydrojax.cli.plant_report import report
+from hydrojax.plant import params as P
 
 
 def test_table_3_1_conversions(params):
@@ -121,7 +121,7 @@ def test_defaults_are_physically_plausible(params):
 
 
 def test_gravity_held_over_the_stroke_range(params):
-    from hydrojax.models import backhoe
+    from hydrojax.plant.models import backhoe
     xs = np.stack(np.meshgrid(np.linspace(0, 8, 9), np.linspace(0, 6, 7)), -1).reshape(-1, 2)
     G = jax.vmap(lambda x: backhoe.gravity(x, params.backhoe))(jnp.asarray(xs) * P.INCH)
     stall = params.actuator.A2 * params.valve.Ps  # the weaker (rod) side

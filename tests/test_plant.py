@@ -11,10 +11,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hydrojax import plant, rig
+from hydrojax import plant
 from hydrojax.cli import main
-from hydrojax.params import INCH, PSI, default_params, passifying_gain
+from hydrojax.io.units import INCH, PSI
+from hydrojax.plant import rig
 from hydrojax.plant.file import SCHEMA
+from hydrojax.plant.params import default_params, passifying_gain
 
 
 def _leaves_equal(a, b):

@@ -1,4 +1,4 @@
-"""The rig's imperfections (hydrojax.rig): sensors quantise and add noise of their stated
+"""The rig's imperfections (hydrojax.plant.rig): sensors quantise and add noise of their stated
 size, the valve deadband ignores small commands, and the sampled loop runs with them."""
 
 import dataclasses
@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from hydrojax import rig, teleop
-from hydrojax.params import PSI
+from hydrojax import teleop
+from hydrojax.io.units import PSI
+from hydrojax.plant import rig
 
 
 @pytest.fixture(scope="module")

@@ -3,9 +3,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import hydrojax as hj
-from hydrojax import slave_demo
-from hydrojax.models import slave
-from hydrojax.params import INCH, PSI
+from hydrojax.io.units import INCH, PSI
+from hydrojax.plant.models import slave
+from hydrojax.studies import slave_demo
 
 N = 3000
 

@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax import smooth
+from hydrojax.numerics import smooth
 
 X = jnp.linspace(-3, 3, 601)
 

@@ -1,11 +1,15 @@
-"""Structure-of-arrays evaluation (hydrojax/soa.py): the same function, element by element."""
+"""Structure-of-arrays evaluation (hydrojax/numerics/soa.py): the same function, element by
+element."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax import soa, sweep, teleop
+from hydrojax import teleop
+from hydrojax.numerics import soa
+from hydrojax.numerics.solvers import RK4
+from hydrojax.studies import sweep
 
 
 def _mixed(x, M):
@@ -158,9 +162,9 @@ def test_closed_loop_soa_layout_equals_array_layout(kind):
     ``reshard`` once made every sharded SoA sweep fail)."""
     ctrl = teleop.Controller(kind=kind)
     s = teleop.make_setup(ctrl)
-    array = jax.jit(lambda s: teleop.simulate(ctrl, s, 0.03, substeps=4, layout="array"))(s)
-    soa_sweep = sweep.sharded(lambda v: teleop.simulate(
-        ctrl, sweep.apply(s, ("gains.rho",), v), 0.03, substeps=4, layout="soa").y,
+    array = jax.jit(lambda s: teleop.simulate(ctrl, s, 0.03, layout="array", solver=RK4(4)))(s)
+    soa_sweep = sweep.sharded(lambda v: teleop.simulate(ctrl, sweep.apply(s, ("gains.rho",), v),
+                                                        0.03, layout="soa", solver=RK4(4)).y,
         tuple(jax.devices()[:1]))
     out = soa_sweep(np.array([[float(s.gains.rho)]]))
     _close(jax.tree_util.tree_map(lambda a: a[0], out), array.y, 1e-12)

@@ -12,8 +12,10 @@ import jax
 import numpy as np
 import pytest
 
-from hydrojax import paths, sweep, teleop
+from hydrojax import teleop
 from hydrojax.controllers import bondgraph
+from hydrojax.numerics import paths
+from hydrojax.studies import sweep
 
 # The fast tests sweep the kinematic controller: the sweep's machinery does not depend on the
 # law, and its closed loop compiles ~5x faster than the locked 2nd-order one, which the slow

@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 import hydrojax as hj
-from hydrojax import environment, teleop
+from hydrojax import teleop
 from hydrojax.controllers import bondgraph, kinematic
-from hydrojax.models import backhoe, joystick
-from hydrojax.params import INCH
+from hydrojax.io.units import INCH
+from hydrojax.numerics.solvers import RK4
+from hydrojax.plant import environment
+from hydrojax.plant.models import backhoe, joystick
 
 N = 500
 
@@ -104,7 +106,7 @@ def _coordination_poles(params, gains, rho, x=None):
 
 
 def _big_arm():
-    from hydrojax.params import default_params
+    from hydrojax.plant.params import default_params
 
     p = default_params()
     b = p.backhoe
@@ -399,8 +401,8 @@ def test_finite_differences_agree_with_exact_as_the_step_shrinks():
         for deriv in ("exact", "fd"):
             c = teleop.Controller(kind="locked2", derivative=deriv)
             s = teleop.make_setup(c)
-            tr = jax.jit(lambda s, c=c, dt=dt, sub=sub: teleop.simulate(
-                c, s, 1.0, dt=dt, substeps=sub))(s)
+            tr = jax.jit(lambda s, c=c, dt=dt, sub=sub: teleop.simulate(c, s, 1.0, dt=dt,
+                                                                        solver=RK4(sub)))(s)
             out.append(np.asarray(tr.y.slave.x)[:: int(round(1e-3 / dt))])
         diffs.append(np.max(np.abs(out[0] - out[1])))
     assert diffs[0] > diffs[1] > diffs[2], diffs
@@ -440,7 +442,7 @@ def test_environment_force_is_potential_gradient_at_rest(setup2, rng):
 def test_the_ledger_is_read_by_neither_the_field_nor_the_controller(kind, rigged, rng):
     """``teleop.UNREAD``'s promise, which lets the discrete adjoint drop the ledger: the
     tangent of the field and of the sampled law w.r.t. the ledger alone is exactly zero."""
-    from hydrojax import rig
+    from hydrojax.plant import rig
 
     ctrl = teleop.Controller(kind=kind)
     setup = teleop.make_setup(ctrl, rig=rig.thesis_rig() if rigged else None)

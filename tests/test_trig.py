@@ -1,4 +1,4 @@
-"""hydrojax.trig: the vectorisable sine and cosine equal libm's to 2 ulp, with exact
+"""hydrojax.numerics.trig: the vectorisable sine and cosine equal libm's to 2 ulp, with exact
 derivative rules, and the model uses them."""
 
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax import trig
+from hydrojax.numerics import trig
 
 _SINCOS = jax.jit(trig.sincos)
 
@@ -60,7 +60,7 @@ def test_the_models_trigonometry_is_trig(params):
     """The closed-form backhoe terms run on trig: a jaxpr of the mass matrix holds no
     libm sine or cosine primitive (the point of the module: docs/sweep.md, "Vectorised
     trigonometry")."""
-    from hydrojax.models import backhoe, joystick
+    from hydrojax.plant.models import backhoe, joystick
     th = jnp.array([0.3, -0.8, 1.1])
     prims = {e.primitive.name for e in jax.make_jaxpr(
         lambda t: backhoe.mass_matrix_joint(t, params.backhoe))(th).jaxpr.eqns}

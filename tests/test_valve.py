@@ -7,8 +7,8 @@ import pytest
 
 import hydrojax as hj
 from hydrojax import simulate
-from hydrojax.models import actuator, spool, valve
-from hydrojax.params import PSI
+from hydrojax.io.units import PSI
+from hydrojax.plant.models import actuator, spool, valve
 
 N = 4000
 

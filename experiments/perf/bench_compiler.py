@@ -4,7 +4,7 @@ For each controller, the single trajectory (array layout, as ``teleop.simulate``
 and the sweep's batched program (structure-of-arrays layout, batch 256) are compiled twice,
 with ``compiler_options={"xla_cpu_use_fusion_emitters": True | False}`` per program (so
 both settings share the process and the machine's load): compile time, then run time
-(best of 3). ``hydrojax.compiler`` picks from this table — classic emitters process-wide,
+(best of 3). ``hydrojax.numerics.compiler`` picks from this table — classic emitters process-wide,
 the fusion emitters for the batched sweep program. Prints a table (stderr) and JSON
 (stdout). Quote the ratios. Run: ``python -m experiments.perf.bench_compiler [seconds]``.
 """
@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from experiments._common import best_of
 from experiments.bench_sweep import _one
-from hydrojax import compiler
+from hydrojax.numerics import compiler
 
 BATCH = 256
 

@@ -13,7 +13,8 @@ import jax.numpy as jnp
 
 import hydrojax as hj
 from experiments._common import best_of
-from hydrojax import slave_demo
+from hydrojax.numerics.solvers import Checkpointed
+from hydrojax.studies import slave_demo
 
 
 def timed(fn, *a, repeat=3):
@@ -27,7 +28,8 @@ def main(seconds=30.0):
     rows = {}
     for ck in (True, False):
         def loss(p, ck=ck):
-            return jnp.sum(hj.simulate(slave_demo.field, s0, p, u, checkpoint=ck).y.x ** 2)
+            ad = Checkpointed(samples=ck, substeps=ck)
+            return jnp.sum(hj.simulate(slave_demo.field, s0, p, u, adjoint=ad).y.x ** 2)
         grad = jax.jit(jax.grad(loss))
         mem = grad.lower(p).compile().memory_analysis().temp_size_in_bytes
         rows[ck] = {"grad_temp_MiB": mem / 2**20}

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from experiments._common import best_of
-from hydrojax import integrate, soa
+from hydrojax.numerics import integrate, soa
 
 H, STEPS = 1e-3, 4
 

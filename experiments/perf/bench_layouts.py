@@ -13,7 +13,10 @@ import jax
 import jax.numpy as jnp
 
 from experiments._common import best_of
-from hydrojax import compiler, sweep, teleop
+from hydrojax import teleop
+from hydrojax.numerics import compiler
+from hydrojax.numerics.solvers import Checkpointed
+from hydrojax.studies import sweep
 
 
 def main(kind="kinematic", seconds=0.5, sizes=(1, 64, 256)):
@@ -24,7 +27,8 @@ def main(kind="kinematic", seconds=0.5, sizes=(1, 64, 256)):
         def one(v, layout=layout):
             s = sweep.apply(setup, ("gains.rho",), v)
             return teleop.simulate(ctrl, s, seconds, layout=layout,
-                                   checkpoint=False).y.slave.x[-1]
+                                   adjoint=Checkpointed(samples=False,
+                                                        substeps=False)).y.slave.x[-1]
 
         for b in sizes:
             vals = jnp.linspace(6.0, 18.0, b)[:, None]

@@ -18,7 +18,8 @@ import jax
 import numpy as np
 
 from experiments._common import alternating, write_json
-from hydrojax import compiler, integrate, rk4, teleop
+from hydrojax import teleop
+from hydrojax.numerics import compiler, integrate, rk4
 
 OUTPUTS = {"all": lambda y: y, "x": lambda y: y.slave.x,
            "x_ledger": lambda y: (y.slave.x, y.ledger)}

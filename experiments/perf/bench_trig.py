@@ -1,4 +1,4 @@
-"""Benchmark: libm sine/cosine against ``hydrojax.trig``, and 256- against 512-bit vectors,
+"""Benchmark: libm sine/cosine against ``hydrojax.numerics.trig``, and 256- against 512-bit vectors,
 on the sweep's locked2 closed loop, in one process (``docs/sweep.md``, "Vectorised trigonometry").
 
 Variants: ``libm`` (``trig.sincos``, which the models call, swapped for ``jnp.sin``/``jnp.cos``
@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from experiments import bench_sweep
-from hydrojax import compiler, trig
+from hydrojax.numerics import compiler, trig
 
 
 def _libm(x):

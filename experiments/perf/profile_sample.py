@@ -27,7 +27,9 @@ import time
 import jax
 
 from experiments.perf.profile_batch import attribute
-from hydrojax import compiler, integrate, rk4, teleop
+from hydrojax import teleop
+from hydrojax.numerics import compiler, integrate, rk4
+from hydrojax.numerics.solvers import RK4
 
 
 def _flops(compiled):
@@ -43,7 +45,7 @@ def profile(substeps=integrate.SUBSTEPS, seconds=0.05, kind="kinematic", depth=2
     setup = teleop.make_setup(ctrl)
     n = round(seconds / integrate.SAMPLE_DT)
     compiled = compiler.jit(lambda: teleop.simulate(ctrl, setup, seconds,
-                                                    substeps=substeps).y).lower().compile()
+                                                    solver=RK4(substeps)).y).lower().compile()
     hlo = compiled.as_text()
     jax.block_until_ready(compiled())
     t0 = time.perf_counter()

@@ -56,11 +56,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from hydrojax import linalg, smooth
-from hydrojax.integrate import SAMPLE_DT
-from hydrojax.linalg import T, mm, mv
-from hydrojax.models import actuator, backhoe, joystick, valve
-from hydrojax.params import check_field, pytree_dataclass
+from hydrojax.numerics import linalg, smooth
+from hydrojax.numerics.integrate import SAMPLE_DT
+from hydrojax.numerics.linalg import T, mm, mv
+from hydrojax.plant.models import actuator, backhoe, joystick, valve
+from hydrojax.plant.params import check_field, pytree_dataclass
 
 #: the fastest coordination pole the placement allows (rad/s): a tenth of the Nyquist
 #: frequency of the 1 kHz sampled law, where its hold adds ~9 degrees of lag

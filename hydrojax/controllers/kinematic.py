@@ -29,9 +29,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from hydrojax import linalg, smooth
-from hydrojax.models import actuator, joystick, valve
-from hydrojax.params import check_field, pytree_dataclass
+from hydrojax.numerics import linalg, smooth
+from hydrojax.plant.models import actuator, joystick, valve
+from hydrojax.plant.params import check_field, pytree_dataclass
 
 
 @pytree_dataclass

@@ -30,11 +30,15 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from hydrojax import compiler, environment, integrate, teleop
-from hydrojax.models import actuator
-from hydrojax.models import valve as vm
-from hydrojax.params import INCH, default_params
+from hydrojax import teleop
+from hydrojax.io.units import INCH
+from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics.solvers import RK4
 from hydrojax.passivity import ledger
+from hydrojax.plant import environment
+from hydrojax.plant.models import actuator
+from hydrojax.plant.models import valve as vm
+from hydrojax.plant.params import default_params
 
 EPS = float(np.finfo(np.float64).eps)
 OBJECTIVES = ("extraction", "dissipation")
@@ -86,7 +90,7 @@ def _valve_run(theta, cfg, substeps, p):
 
     y0 = jnp.concatenate([xv0, jnp.zeros(1)])
     n = int(round(cfg["duration"] / integrate.SAMPLE_DT))
-    tr = integrate.simulate(field, y0, None, None, n_steps=n, substeps=substeps)
+    tr = integrate.simulate(field, y0, None, None, n_steps=n, solver=RK4(substeps))
     xv = tr.y[:, :2]
     W = 0.5 * jnp.sum(v.KQ / v.Gamma * xv**2, axis=1)
     return tr.t, tr.y[:, 2], W, n * substeps
@@ -105,7 +109,7 @@ def _loop_run(theta, cfg, substeps, controller, setup):
                             bF * c[0, 2:])
     s = setup._replace(scenario=dataclasses.replace(setup.scenario, forcing=f))
     E0 = cfg["E0_max"] * jnp.tanh(theta["x0"])
-    tr = teleop.simulate(controller, s, cfg["duration"], substeps=substeps, E0=E0)
+    tr = teleop.simulate(controller, s, cfg["duration"], E0=E0, solver=RK4(substeps))
     r = ledger.record(tr, controller, s)
     n = int(round(cfg["duration"] / integrate.SAMPLE_DT))
     return r.t, r.supply, r.storage, n * substeps

@@ -25,9 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from hydrojax import teleop
-from hydrojax.models import actuator, backhoe, joystick, slave, valve
-from hydrojax.params import INCH, default_params
+from hydrojax.io.units import INCH
 from hydrojax.passivity import ledger
+from hydrojax.plant.models import actuator, backhoe, joystick, slave, valve
+from hydrojax.plant.params import default_params
 
 TARGETS = ("joystick", "valve", "valve-unpassified", "actuator", "backhoe", "slave",
            "closed-loop", "closed-loop-locked4", "closed-loop-locked2")

@@ -19,7 +19,7 @@ elementwise products over leaves.
 Blocks: ``Mass`` (Pi1), ``SpringDamperMass`` (Pi2) with power scalings, and the thesis's
 slave blocks ``ValveBlock`` (Pi1, (3.13)), ``ActuatorBlock`` (Pi2, (3.19)), ``BackhoeBlock``
 (Pi2, (3.24)), whose cascade ``cascade(cascade(valve, actuator), backhoe)`` is the slave of
-Fig. 3.1 (``hydrojax.models.slave``). ``simulate`` integrates a cascade with the supply
+Fig. 3.1 (``hydrojax.plant.models.slave``). ``simulate`` integrates a cascade with the supply
 integrals in the same scan; ``pointwise_excess`` checks ``dW/dt - s <= 0`` by ``jax.jvp``.
 """
 
@@ -30,9 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate
-from hydrojax.models import actuator, backhoe, valve
-from hydrojax.params import Params, check_field, pytree_dataclass
+from hydrojax.numerics import integrate
+from hydrojax.numerics.solvers import RK4, Checkpointed
+from hydrojax.plant.models import actuator, backhoe, valve
+from hydrojax.plant.params import Params, check_field, pytree_dataclass
 
 
 def dot(a, b):
@@ -438,8 +439,9 @@ def _storage_traj(system, xs, gw):
 
 @functools.partial(jax.jit, static_argnames=("dt", "substeps"))
 def _simulate(system, u1, u2, x0, gs, gw, *, dt, substeps):
-    traj = integrate.simulate(_augmented_field, (x0, jnp.zeros(2)), (system, gs), (u1, u2),
-                              dt=dt, substeps=substeps, checkpoint=False)
+    traj = integrate.simulate(_augmented_field, (x0, jnp.zeros(2)), (system, gs), (u1, u2), dt=dt,
+                              solver=RK4(substeps), adjoint=Checkpointed(samples=False,
+                                                                         substeps=False))
     xs, S = traj.y
     W, W_alt = _storage_traj(system, xs, gw)
     return CascadeRun(traj.t, xs, S[:, 0], W, W - W[0] - S[:, 0], S[:, 1], W_alt,

@@ -32,9 +32,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from hydrojax import environment, linalg, teleop
+from hydrojax import teleop
 from hydrojax.controllers import bondgraph, kinematic
-from hydrojax.models import actuator, backhoe, joystick, valve
+from hydrojax.numerics import linalg
+from hydrojax.plant import environment
+from hydrojax.plant.models import actuator, backhoe, joystick, valve
 
 
 class Record(NamedTuple):

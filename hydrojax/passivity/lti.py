@@ -49,7 +49,7 @@ What the check finds (``tests/test_lti.py``; default plant, g = 0, friction 0, r
   bounds the energy that can be extracted; it does not make an equilibrium locally
   passive (a storage linear in the state is no LTI storage). ``control.ispassive`` can say
   True here even on the balanced system, with status ``"unknown"`` (under XLA's fusion
-  emitters; under the classic ones, ``hydrojax.compiler``, cvxopt stops "primal
+  emitters; under the classic ones, ``hydrojax.numerics.compiler``, cvxopt stops "primal
   infeasible": the outcome turns on the last bits of A).
 * Equilibrium: ``teleop.initial_state`` in the ports scenario is an exact equilibrium
   with g = 0. With gravity the closed loops' spool rate is not 0 there (the laws do not
@@ -64,9 +64,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from hydrojax import compiler, environment, integrate, teleop
-from hydrojax.models import slave, valve
-from hydrojax.params import INCH
+from hydrojax import teleop
+from hydrojax.io.units import INCH
+from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics.solvers import RK4, Checkpointed
+from hydrojax.plant import environment
+from hydrojax.plant.models import slave, valve
 
 _INSTALL = "pip install control cvxopt"
 
@@ -292,8 +295,9 @@ def _drift(controller, st, X0, inputs, seen, substeps):
         Fe = s.scenario.forcing.force(t)
         return r, rho * X.qd @ Tq - X.slave.xd @ Fe
 
-    run = compiler.jit(lambda X0, u: integrate.simulate(fld, (X0, jnp.zeros(())), None, u,
-                                                   substeps=substeps, checkpoint=False))
+    run = compiler.jit(lambda X0, u: integrate.simulate(
+        fld, (X0, jnp.zeros(())), None, u, solver=RK4(substeps),
+        adjoint=Checkpointed(samples=False, substeps=False)))
     traj = run(X0, inputs)
     W = compiler.jit(jax.vmap(lambda X: teleop.storage(X, st)))(traj.y[0])
     return Drift(traj.t, traj.y[1], W, traj.finite)

@@ -8,7 +8,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import compiler, integrate, teleop
+from hydrojax import teleop
+from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics.solvers import RK4
 from hydrojax.passivity import ledger, verdict
 
 
@@ -22,8 +24,8 @@ def member(controller, setup, duration, *, substeps=integrate.SUBSTEPS, E0=(0.0,
     ledger residual)``, the residual being the teleoperator's energy-ledger closure (J).
     ``layout``: as ``teleop.simulate`` ("soa" when batched: sweeps); ``dt`` the sample
     period of a sampled law."""
-    tr = teleop.simulate(controller, setup, duration, dt=dt, substeps=substeps, E0=E0,
-                         layout=layout)
+    tr = teleop.simulate(controller, setup, duration, dt=dt, E0=E0, layout=layout,
+                         solver=RK4(substeps))
     L = ledger.energy_ledger(tr, controller, setup)
     res = jnp.max(jnp.abs(L["residual"]["teleoperator"]))
     return tr, ledger.record(tr, controller, setup, supply, L), res
@@ -88,9 +90,9 @@ def joystick(rhos, duration, *, dt=integrate.SAMPLE_DT, substeps=integrate.SUBST
     storage ``ρ ½q̇ᵀMq q̇``, supply ``ρq̇ᵀTq`` (Fq = 0) — driven by the operator impedance
     on the digging reference, batched over ρ. The joystick is lossless, so at a coarse
     ``dt`` the integrator's energy error is all the deficit there is (``numerical-leak``)."""
-    from hydrojax import environment
-    from hydrojax.models import joystick as js
-    from hydrojax.params import default_params
+    from hydrojax.plant import environment
+    from hydrojax.plant.models import joystick as js
+    from hydrojax.plant.params import default_params
 
     p = default_params().joystick
     op = operator or environment.Operator()
@@ -109,9 +111,8 @@ def joystick(rhos, duration, *, dt=integrate.SAMPLE_DT, substeps=integrate.SUBST
 
     def batch(level):
         if level not in cache:
-            tr = compiler.jit(lambda: integrate.simulate(field, y0, None, None, dt=dt,
-                                                    substeps=substeps * refine**level,
-                                                    n_steps=n))()
+            tr = compiler.jit(lambda: integrate.simulate(field, y0, None, None, dt=dt, n_steps=n,
+                                                         solver=RK4(substeps * refine ** level)))()
             W1 = jax.vmap(lambda y: js.storage(y[:2], y[2:4], p))(tr.y)
             # the rho-weighted port: one simulation serves every rho
             cache[level] = jax.vmap(lambda r: ledger.Record(tr.t, r * tr.y[:, 4], r * W1))(rhos)

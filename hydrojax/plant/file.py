@@ -2,7 +2,7 @@
 
 It holds everything ``Params`` holds (Tables 3.1-3.2, geometry, supply pressure, hose
 volumes, frictions, smoothing widths) and, in a table of its own, the rig's sensors and
-valve deadband (``hydrojax.rig.Rig``). Each value carries its unit::
+valve deadband (``hydrojax.plant.rig.Rig``). Each value carries its unit::
 
     schema = 1
     base = "calibrated"        # the reading of Table 3.2 for the entries left out
@@ -10,7 +10,7 @@ valve deadband (``hydrojax.rig.Rig``). Each value carries its unit::
     [valve]
     Ps = {value = [2000, 2000], unit = "psi"}
 
-Units come from ``hydrojax.units`` (the log schema's tables plus the plant's compound
+Units come from ``hydrojax.io.units`` (the log schema's tables plus the plant's compound
 kinds); ``save`` writes SI. Per-link entries hold one value per teleoperated link
 [stick, bucket] (a single number sets both), the backhoe's per-joint entries one per
 joint [boom, stick, bucket].
@@ -42,9 +42,10 @@ from typing import Any
 
 import numpy as np
 
-from hydrojax import atomic, paths, units
-from hydrojax import rig as rig_
-from hydrojax.params import (
+from hydrojax.io import atomic, units
+from hydrojax.numerics import paths
+from hydrojax.plant import rig as rig_
+from hydrojax.plant.params import (
     DEFAULT_READING,
     READINGS,
     ActuatorParams,
@@ -126,7 +127,7 @@ SCHEMA = {
         "force": Entry("force", (), "the square root of (3.6) at the operating region's edge"),
         "velocity": Entry("rate", (), "the Coulomb friction sign"),
     }),
-    "rig": (rig_.Rig, "The rig's sensors and valve deadband (section 7.1, hydrojax.rig)", {
+    "rig": (rig_.Rig, "The rig's sensors and valve deadband (section 7.1, hydrojax.plant.rig)", {
         "encoder": Entry("angle", (), "joystick encoder quantum"),
         "stroke": Entry("length", (), "cylinder position sensor quantum", "in"),
         "stroke_noise": Entry("length", (), "cylinder position noise (std)", "in"),

@@ -3,7 +3,7 @@
 Modules: ``params`` (the block matrices), ``efforts`` (T1, T2 and their jets),
 ``decomposition`` ((6.2)-(6.11) and the plant), ``signals`` (exact linear signals and the
 laws' chains), ``controller`` (``Cascade``, ``build``). Passivity verdicts of a run are
-``hydrojax.passivity.cascade``; sweeps ``hydrojax.sweep.cascade``.
+``hydrojax.passivity.cascade``; sweeps ``hydrojax.studies.sweep.cascade``.
 
 Model (6.1). Slave ``x = (x1..xm)`` and master ``y = (y1..yn)``, every ``xi, yj`` in R^p::
 

@@ -11,7 +11,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import integrate
 from hydrojax.controllers.cascade.decomposition import (
     _block_diag,
     _tridiag,
@@ -21,6 +20,8 @@ from hydrojax.controllers.cascade.decomposition import (
 from hydrojax.controllers.cascade.efforts import _null_efforts
 from hydrojax.controllers.cascade.params import CascadeParams, _mnp, damping, ns
 from hydrojax.controllers.cascade.signals import Ops, _solve_group, coordination_chain, locked_chain
+from hydrojax.numerics import integrate
+from hydrojax.numerics.solvers import RK4
 
 LEDGER = ("teleop_supply", "locked_supply", "control_supply", "locked_dissipation",
           "coordination_dissipation", "error_port")
@@ -299,8 +300,8 @@ class Cascade:
                           f"fastest closed-loop mode {lam:.4g} 1/s is {lam * dt / substeps:.3g}"
                           " > 2.5: outside RK4's stability region; use more substeps",
                           stacklevel=2)
-        return integrate.simulate(self.field, state0, args, None, dt=dt, substeps=substeps,
-                                  n_steps=n_steps)
+        return integrate.simulate(self.field, state0, args, None, dt=dt, n_steps=n_steps,
+                                  solver=RK4(substeps))
 
     def diagnostics(self, params=None):
         """solve_margin, leak, tail_weight, the spectral abscissae (max Re λ, < 0:

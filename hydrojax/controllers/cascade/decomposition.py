@@ -7,8 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import linalg
 from hydrojax.controllers.cascade.params import _mnp, ns
+from hydrojax.numerics import linalg
 
 
 def psi(N11, N21):

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax.params import check_field, pytree_dataclass
+from hydrojax.plant.params import check_field, pytree_dataclass
 
 
 @pytree_dataclass

@@ -9,9 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax import linalg
 from hydrojax.controllers.cascade.decomposition import decomposition
 from hydrojax.controllers.cascade.params import damping, ns
+from hydrojax.numerics import linalg
 
 
 class Sig:

@@ -1,0 +1,83 @@
+"""``hydrojax simulate``: one run of the digging task, its summary and, with ``--out``, its
+trajectory."""
+
+import sys
+import time
+
+from hydrojax.cli import checks, output, runs
+from hydrojax.cli import plant as cli_plant
+from hydrojax.numerics.solvers import RTOL, SUBSTEPS
+
+
+def add_parser(sub, parents):
+    """``hydrojax simulate``'s arguments."""
+    s = sub.add_parser("simulate", parents=parents, help="simulate the teleoperator")
+    s.add_argument("--controller", required=True, choices=["kinematic", "locked4", "locked2"])
+    s.add_argument("--model", default="perfect", choices=["perfect", "imperfect"])
+    s.add_argument("--rho", type=checks.positive, default=12.0, help="power scaling (W/W)")
+    s.add_argument("--alpha", type=checks.positive, default=5.0,
+                   help="kinematic scaling (in/rad)")
+    s.add_argument("--scenario", default="digging", choices=["digging"])
+    s.add_argument("--duration", type=checks.seconds, default=12.0, help="simulated seconds")
+    s.add_argument("--out", default=None, type=checks.out_file(".npz"),
+                   help="write the trajectory to this .npz")
+    s.add_argument("--continuous", action="store_true",
+                   help="the continuous-time law of the theorems (default: the 1 kHz sampled "
+                        "law, as the rig ran it)")
+    s.add_argument("--method", default="rk4", choices=["rk4", "adaptive"],
+                   help="rk4: --substeps fixed RK4 steps per sample (default); adaptive "
+                        "(with --continuous): an error-controlled step, --rtol "
+                        "(hydrojax.numerics.adaptive)")
+    s.add_argument("--rtol", type=checks.fraction, default=RTOL,
+                   help="relative tolerance of --method adaptive (default %(default)g)")
+    s.add_argument("--rig", default="ideal", choices=["ideal", "thesis", "plant"],
+                   help=runs.RIG_HELP)
+    s.add_argument("--substeps", type=checks.count(1, checks.LIMITS["substeps"]),
+                   default=SUBSTEPS, help=runs.SUBSTEPS_HELP)
+    s.set_defaults(func=run, check=check)
+    return s
+
+
+def check(args):
+    """Refuse, before any work, flags that do not go together and a run the machine's memory
+    cannot hold (``ValueError`` naming the flag)."""
+    if args.method == "adaptive" and not args.continuous:
+        raise ValueError("--method adaptive: integrates the continuous-time law; add "
+                         "--continuous (a sampled law holds its output over each sample)")
+    checks.check_memory("--duration", checks.run_bytes(args.duration))
+
+
+def run(args):
+    """Simulate; exit status 0, or 1 when the run diverged."""
+    import numpy as np
+
+    from hydrojax import teleop
+
+    t0 = time.perf_counter()
+    plant = cli_plant.from_args(args)
+    law = "continuous" if args.continuous else "sampled"
+    output.log(args, f"simulating {args.controller} ({args.model} model, {law} law), rho = "
+               f"{args.rho}, {args.duration} s of the {args.scenario} task ...")
+    ctrl, results = runs.run_teleop(args.controller, args.model, [args.rho], args.alpha,
+                                    args.duration, plant, sampled=not args.continuous,
+                                    rig=args.rig, log=lambda m: output.log(args, "  " + m),
+                                    solver=runs.solver_of(args))
+    rho, traj, sig, met, _ = results[0]
+    step = ({"substeps": args.substeps} if args.method == "rk4" else {"rtol": args.rtol})
+    summary = {"controller": args.controller, "model": args.model, "rho": rho,
+               "law": ctrl.law, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
+               "method": args.method, **step, **plant.identity, "rig": args.rig,
+               **runs.run_summary(traj, met), "wall_s": time.perf_counter() - t0}
+    if args.out:
+        from hydrojax.io import atomic
+
+        atomic.savez(args.out, t=np.asarray(traj.t), q=np.asarray(traj.y.q),
+                     x=np.asarray(traj.y.slave.x), P1=np.asarray(traj.y.slave.P1),
+                     P2=np.asarray(traj.y.slave.P2), xv=np.asarray(traj.y.slave.xv),
+                     Tq=np.asarray(sig["Tq"]), Fe=np.asarray(sig["Fe"]),
+                     E=np.asarray(sig["E"]), ledger=np.asarray(traj.y.ledger))
+        summary["out"] = args.out
+    output.emit(args, summary, output.lines(summary))
+    if not summary["finite"]:
+        print(f"hydrojax simulate: diverged: {summary['reason']}", file=sys.stderr)
+    return 0 if summary["finite"] else 1
