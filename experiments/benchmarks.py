@@ -58,10 +58,11 @@ in this process, which asks for two CPU devices before JAX starts; one short rou
 machine's ceiling), the poses fit, the flops count read off the batch program; its
 sections run in two worker processes (``--jobs``, ``QUICK_GROUPS``). Its JSON says which
 controller and layout each section timed. Quote ratios, not times: the
-machines are shared (docs/results.md, "--quick").
+machines are shared (docs/performance.md, "--quick").
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -367,7 +368,7 @@ def grad_closed_loop_section(seconds=30.0, quick=False):
     scale = jnp.array([hj.units.INCH, hj.units.PSI, hj.units.PSI])
 
     def outputs(params, ck=CHECKPOINTED):
-        y = teleop.simulate(ctrl, setup._replace(params=params), seconds, adjoint=ck).y
+        y = teleop.simulate(ctrl, dataclasses.replace(setup, params=params), seconds, adjoint=ck).y
         return jnp.concatenate([y.slave.x / scale[0], y.slave.P1 / scale[1],
                                 y.slave.P2 / scale[2]], axis=1)
 
@@ -619,7 +620,7 @@ def _plain(obj):
 
 # ``--quick --jobs 2``: sections that share a process's programs or results stay together
 # (sweep_e2e reads forward_sampled's method; flops reads the batch program), the groups
-# balanced by their quick run times on 2 cores (docs/results.md, "--quick")
+# balanced by their quick run times on 2 cores (docs/performance.md, "--quick")
 QUICK_GROUPS = (("grad_closed_loop", "devices", "grad", "fit", "batch", "flops"),
                 ("forward_sampled", "sweep_e2e", "forward", "cold_start"))
 

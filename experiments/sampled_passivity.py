@@ -17,7 +17,6 @@ verdict has stopped changing by the default horizon.
 Writes experiments/out/sampled_passivity.json. Run: ``python -m experiments.sampled_passivity``.
 """
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +24,7 @@ import numpy as np
 
 from experiments._common import OUT, log, write_json
 from hydrojax import teleop
+from hydrojax.numerics import paths
 from hydrojax.passivity import verify
 
 RHOS = (1.0, 6.0, 12.0, 18.0, 24.0)
@@ -43,7 +43,7 @@ def deficit(kind, rhos, rate_hz, duration=CYCLE_S):
     substeps = max(1, int(round(10 * 1000.0 / rate_hz)))  # the same RK4 step, 100 us
 
     def one(rho):
-        s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
+        s = paths.put(base, "gains.rho", rho)
         tr, rec, _ = verify.member(ctrl, s, duration, substeps=substeps, dt=dt)
         design = jnp.max(rec.storage - rec.storage[0] - rec.supply)
         sig = teleop.signals(tr, s)

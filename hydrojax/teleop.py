@@ -3,8 +3,9 @@ valves (3.17) + compressible actuators (3.18) + boom-locked backhoe (3.23) + the
 environment and operator (``hydrojax.plant.environment``), as one pure vector field, and
 ``simulate`` returning the trajectory logged at the 1 kHz sample rate.
 
-Controllers (``Controller.kind``): ``kinematic`` (ch. 4), ``locked4`` (4th-order locked
-system, (5.16)-(5.22)), ``locked2`` (2nd-order, (5.28)-(5.35)). ``model="perfect"`` uses the
+Controllers (``Controller.kind``, one row each of ``LAWS``): ``kinematic`` (ch. 4),
+``locked4`` (4th-order locked system, (5.16)-(5.22)), ``locked2`` (2nd-order,
+(5.28)-(5.35)). ``model="perfect"`` uses the
 true parameters in the controller; ``model="imperfect"`` uses ``estimate`` (its own
 pytree, so mismatch can be swept) and the robust terms. ``derivative="exact"`` takes the
 time derivatives of the controller's signals as Lie derivatives along the true closed loop
@@ -13,7 +14,8 @@ time derivatives of the controller's signals as Lie derivatives along the true c
 sampled-data controller at the 1 kHz sample rate, its outputs (Fq, Fx and the kinematic
 controller's flywheel torque) held over the sample, as the xPC target did;
 ``sampled=False`` evaluates them at every integrator stage (the continuous-time design of
-the theorems, for verification; ~24x the cost).
+the theorems, for verification; many times the cost: ``docs/performance.md``, "The
+continuous-time law").
 ``load`` (kinematic controller only): ``"model"`` designs on the kinematic model's FL = Fe
 (4.8), ``"measured"`` feeds it the FL of the pressures.
 ``derivative="fd"`` replaces the exact Lie derivatives by first-order-filtered backward
@@ -36,7 +38,17 @@ import jax
 import jax.numpy as jnp
 
 from hydrojax.controllers import bondgraph, kinematic
-from hydrojax.numerics import adaptive, integrate, linalg, rk4, runtime, smooth, soa, solvers
+from hydrojax.numerics import (
+    adaptive,
+    integrate,
+    linalg,
+    paths,
+    rk4,
+    runtime,
+    smooth,
+    soa,
+    solvers,
+)
 from hydrojax.numerics import adjoint as adjoint_
 from hydrojax.plant import environment
 from hydrojax.plant import rig as rig_
@@ -59,7 +71,6 @@ LEDGER = (
     "operator_in",        # max(rho q'^T Tq, 0): energy in through the operator port
     "environment_in",     # max(-x'^T Fe, 0): energy in through the environment port
 )
-KINDS = ("kinematic", "locked4", "locked2")
 
 
 class TeleopState(NamedTuple):
@@ -126,7 +137,7 @@ class Controller:
         if self.load not in ("model", "measured"):
             raise ValueError(f"Controller.load: expected 'model' (FL = Fe, (4.8)) or "
                              f"'measured' (FL from the pressures), got {self.load!r}")
-        if self.kind == "kinematic" and self.derivative == "fd":
+        if self.derivative == "fd" and not LAWS[self.kind].order:
             raise ValueError("Controller.derivative: the kinematic controller needs no "
                              "derivative estimates; use 'exact'")
         if self.derivative == "fd" and not self.sampled:
@@ -143,19 +154,29 @@ class Controller:
         return "continuous" if self.continuous else "sampled"
 
     @property
-    def order(self):
-        return 4 if self.kind == "locked4" else 2
+    def order(self) -> int:
+        """The locked system's order (4 or 2; 0 for the kinematic controller)."""
+        return LAWS[self.kind].order
+
+    @property
+    def locked(self) -> bool:
+        """A locked-system (chapter 5) law, whose derivative estimates may be ``fd``."""
+        return LAWS[self.kind].order > 0
 
 
-class Setup(NamedTuple):
+@pytree_dataclass
+class Setup:
     """Everything traced: true plant, controller estimates, gains, scenario, and the rig's
-    sensors and valve deadband (``hydrojax.plant.rig.Rig``; None: ideal sensors)."""
+    sensors and valve deadband (``hydrojax.plant.rig.Rig``; None: ideal sensors). Update a
+    field with ``dataclasses.replace(setup, params=p)``, a nested one with
+    ``paths.put(setup, "gains.rho", 18.0)``."""
 
     params: Params
     estimate: Params
     gains: Any
     scenario: Scenario
     rig: Any = None
+    _optional = ("rig",)
 
 
 # --- plant ------------------------------------------------------------------------------
@@ -294,15 +315,40 @@ def _powers(X, t, Fq, Fx, Tq, Fe, setup):
     ])
 
 
+def _kinematic_outputs(X, t, controller, setup):
+    Fq, Fx, info = kinematic_law(X, t, setup, controller.load)
+    return Fq, Fx, info["Ff"] / jnp.asarray(setup.gains.Mf)
+
+
+def _locked_outputs(X, t, controller, setup):
+    Fq, Fx, _ = bondgraph_exact(X, t, setup, controller.order)
+    return Fq, Fx, jnp.zeros_like(X.fly)
+
+
+@dataclasses.dataclass(frozen=True)
+class Law:
+    """What a controller kind is: its outputs ``(X, t, controller, setup) -> (Fq, Fx,
+    fly_acc)`` with exact Lie derivatives, the gains it starts from, and the order of its
+    locked system (0: none)."""
+
+    outputs: Any
+    gains: Any
+    order: int
+
+
+#: the controller kinds, one row each: ch. 4's kinematic controller (4.10)-(4.12), and the
+#: locked-system controllers of 4th order (5.16)-(5.22) and 2nd order (5.28)-(5.35)
+LAWS = {"kinematic": Law(_kinematic_outputs, kinematic.KinematicGains, 0),
+        "locked4": Law(_locked_outputs, bondgraph.BondgraphGains, 4),
+        "locked2": Law(_locked_outputs, bondgraph.BondgraphGains, 2)}
+KINDS = tuple(LAWS)
+
+
 def control(X, t, controller, setup):
     """The controller's outputs at (X, t): ``(Fq, Fx, fly_acc)``, the joystick torque, the
     valve command and the kinematic controller's flywheel acceleration ``Ff/Mf`` (4.2)
-    (zero for the locked-system controllers), with exact Lie derivatives."""
-    if controller.kind == "kinematic":
-        Fq, Fx, info = kinematic_law(X, t, setup, controller.load)
-        return Fq, Fx, info["Ff"] / jnp.asarray(setup.gains.Mf)
-    Fq, Fx, _ = bondgraph_exact(X, t, setup, controller.order)
-    return Fq, Fx, jnp.zeros_like(X.fly)
+    (zero for the locked-system controllers), with exact Lie derivatives (``LAWS``)."""
+    return LAWS[controller.kind].outputs(X, t, controller, setup)
 
 
 def field(t, X, u, ctx):
@@ -377,8 +423,9 @@ def initial_state(setup, E0=(0.0, 0.0), t0=0.0):
     return TeleopState(q0, z, s0, fly, jnp.zeros(len(LEDGER)), z)
 
 
-def default_gains(kind):
-    return kinematic.KinematicGains() if kind == "kinematic" else bondgraph.BondgraphGains()
+def default_gains(kind: str):
+    """The gains controller kind ``kind`` starts from (``LAWS``)."""
+    return LAWS[kind].gains()
 
 
 def make_setup(controller=None, params=None, estimate=None, gains=None, scenario=None,
@@ -431,9 +478,8 @@ def sampled_control(controller: Controller, dt=integrate.SAMPLE_DT, fd_tau=0.0):
             op = setup.scenario.operator
             dTq = (dTq + environment.operator_torque(X.q, X.qd, t, op, X.op)
                    - environment.operator_torque(Xm.q, Xm.qd, t, op, Xm.op))
-            f = setup.scenario.forcing
-            seen = setup._replace(scenario=dataclasses.replace(
-                setup.scenario, forcing=dataclasses.replace(f, Tq_bias=f.Tq_bias + dTq)))
+            seen = paths.put(setup, "scenario.forcing.Tq_bias",
+                             setup.scenario.forcing.Tq_bias + dTq)
         if controller.derivative == "fd":
             u, c = fd_control(Xm, t, c, seen, controller.order, dt, fd_tau)
         else:  # exact Lie derivatives at the sample instant, held over the sample
@@ -565,7 +611,8 @@ def storage(X, setup):
 def signals(traj, setup):
     """Per-sample signals for plots and summaries: Tq, Fe, the locked-system force
     ``rho Tq - alpha Fe`` (Fe with gravity and friction), E, and the supply integral
-    ``int (rho q'^T Tq - x'^T Fe)`` (jitted; ~5x faster than eager on a first call)."""
+    ``int (rho q'^T Tq - x'^T Fe)`` (jitted: called on logged runs outside any jit,
+    where each eager operation would compile on its own)."""
     p, g = setup.params, setup.gains
 
     def one(X, t):
@@ -586,7 +633,7 @@ def haptic_torque(traj, controller, setup):
     the continuous controllers and for the sampled ones with exact derivatives (held from
     each sample instant); the ``fd`` implementation's filter state is not logged. With a
     rig it is the torque the law gives the true state (the applied one read the sensors)."""
-    if controller.derivative == "fd" and controller.kind != "kinematic":
+    if controller.derivative == "fd" and controller.locked:
         raise ValueError("teleop.haptic_torque: controller.derivative='fd': the filtered "
                          "differences are not logged; use derivative='exact'")
     return jax.vmap(lambda X, t: control(X, t, controller, setup)[0])(traj.y, traj.t)

@@ -48,7 +48,7 @@ import numpy as np
 import optax
 
 from hydrojax.io import atomic
-from hydrojax.numerics import runtime
+from hydrojax.numerics import compiler, runtime
 from identification.parameters import get
 
 METHODS = ("lm", "gauss-newton", "adam", "lbfgs")
@@ -152,9 +152,10 @@ def _programs(residual, space, base, n_extra, raw, jacobian, with_data):
         r = r_of(z, data)
         return 0.5 * r @ r
 
-    progs = SimpleNamespace(r=jax.jit(r_of), loss=jax.jit(loss_of),
-                            rj=jax.jit(lambda z, d: (r_of(z, d), jac_of(z, d))),
-                            loss_of=loss_of, G=jax.jit(_leaves_jacobian(space)), steps={})
+    progs = SimpleNamespace(r=compiler.jit(r_of), loss=compiler.jit(loss_of),
+                            rj=compiler.jit(lambda z, d: (r_of(z, d), jac_of(z, d))),
+                            loss_of=loss_of, G=compiler.jit(_leaves_jacobian(space)),
+                            steps={})
     per[key] = ((space, base), progs)
     return progs
 
@@ -309,7 +310,7 @@ def _optax(progs, z, data, it, history, extra, method, steps, lr, tol, resume, e
         vg = optax.value_and_grad_from_state(loss_of) if method == "lbfgs" else \
             jax.value_and_grad(loss_of)
 
-        @jax.jit
+        @compiler.jit
         def step(z, state, data):
             if method == "lbfgs":
                 val, g = vg(z, data, state=state)
@@ -443,7 +444,7 @@ def cramer_rao(jacobian, space, z=None, *, n_extra=0, target=0.01):
     ``target`` (relative) — no unbiased estimator recovers them to that precision from
     these data; ``unidentifiable``: those on the Jacobian's null space."""
     z = jnp.zeros(space.size + n_extra) if z is None else jnp.asarray(z)
-    J = np.asarray(jax.jit(jacobian)(z))
+    J = np.asarray(compiler.jit(jacobian)(z))
     G = np.asarray(_leaves_jacobian(space)(z))
     std, _, ident, _ = _uncertainty(space, np.zeros(J.shape[0]), J, G, s2=1.0)
     vals = space.values(z[:space.size])

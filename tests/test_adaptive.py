@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import pytest
 
 from hydrojax import teleop
-from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics import compiler, integrate, paths
 from hydrojax.numerics.solvers import RK4, Adaptive, DiscreteAdjoint
 
 CTRL = teleop.Controller(kind="kinematic", sampled=False)
@@ -83,12 +83,11 @@ def test_adaptive_refuses_what_it_does_not_integrate():
 def test_adaptive_vmaps_and_its_gradient_matches_finite_differences():
     """Reverse mode through diffrax's adjoint against central differences of the same
     tight-tolerance solve, w.r.t. rho; and a vmap over rho equals the single runs."""
-    import dataclasses
 
     setup = teleop.make_setup(CTRL)
 
     def end(rho):
-        s = setup._replace(gains=dataclasses.replace(setup.gains, rho=rho))
+        s = paths.put(setup, "gains.rho", rho)
         tr = teleop.simulate(CTRL, s, 0.05, solver=Adaptive(rtol=1e-10, atol=1e-13))
         return tr.y.slave.P1[-1, 0] * 1e-6 + tr.y.q[-1, 1]
 

@@ -1,13 +1,15 @@
 """``integrate.simulate(adjoint=DiscreteAdjoint())``: the same forward pass, and a reverse mode
 computed across time (hydrojax/numerics/adjoint.py) that must be the scan's gradient."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from hydrojax import simulate
-from hydrojax.numerics import adjoint, rk4
+from hydrojax.numerics import adjoint, compiler, rk4
 from hydrojax.numerics.solvers import RK4, Adaptive, Checkpointed, DiscreteAdjoint
 from hydrojax.studies import slave_demo
 
@@ -41,7 +43,7 @@ def _loss(ck, n, dt=0.01, substeps=3, t0=0.25):
 
 
 def _grads(ck, n, **kw):
-    return jax.jit(jax.grad(_loss(ck, n, **kw), argnums=(0, 1, 2), allow_int=True))(
+    return compiler.jit(jax.grad(_loss(ck, n, **kw), argnums=(0, 1, 2), allow_int=True))(
         Y0, ARGS, _inputs(n))
 
 
@@ -78,7 +80,7 @@ def test_state_leaves_of_several_shapes():
         def loss(y0, args, u):
             y = simulate(_coupled, y0, args, u, dt=0.02, t0=0.1, adjoint=ck, solver=RK4(2)).y
             return jnp.sum(y["a"] ** 2) + jnp.sum(jnp.sin(y["b"])) + jnp.sum(y["m"][-40:] ** 3)
-        return jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(y0, args, u)
+        return compiler.jit(jax.grad(loss, argnums=(0, 1, 2)))(y0, args, u)
 
     got, ref = grads(DiscreteAdjoint()), grads(Checkpointed())
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref), strict=True):
@@ -87,9 +89,10 @@ def test_state_leaves_of_several_shapes():
 
 def test_gradient_matches_finite_differences():
     n = 120
-    loss = jax.jit(_loss(DiscreteAdjoint(), n))
+    loss = compiler.jit(_loss(DiscreteAdjoint(), n))
     u = _inputs(n)
-    g = jax.grad(loss, argnums=1, allow_int=True)(Y0, ARGS, u)
+    g = compiler.jit(jax.grad(_loss(DiscreteAdjoint(), n), argnums=1, allow_int=True))(
+        Y0, ARGS, u)
     for name, idx in (("k", 1), ("c", ()), ("eps", ())):
         e = 1e-6 * max(1.0, abs(float(ARGS[name][idx])))
 
@@ -129,8 +132,8 @@ def test_forward_pass_is_rk4():
     loop computes it (to rounding)."""
     n = 250
     for ck in (DiscreteAdjoint(), Checkpointed()):
-        y = jax.jit(lambda ck=ck: simulate(_oscillator, Y0, ARGS, _inputs(n), dt=0.01, adjoint=ck,
-                                           solver=RK4(3)))().y
+        y = compiler.jit(lambda ck=ck: simulate(_oscillator, Y0, ARGS, _inputs(n), dt=0.01,
+                                                adjoint=ck, solver=RK4(3)))().y
         np.testing.assert_allclose(y["x"], _numpy_rk4(n), rtol=1e-12, atol=1e-13)
 
 
@@ -163,7 +166,7 @@ def test_unread_leaf_is_dropped_only_when_its_cotangent_is_zero():
                 ys = rk4.sample_loop(field, y0, args, u, n, 0.01, 3, 0.2, True, True)
             return jnp.sum(ys["x"] ** 2) + (jnp.sum(ys["e"][-1] ** 2) if uses_energy else 0.0)
         return jax.tree_util.tree_leaves(
-            jax.jit(jax.grad(loss, argnums=(0, 1), allow_int=True))(y0, ARGS))
+            compiler.jit(jax.grad(loss, argnums=(0, 1), allow_int=True))(y0, ARGS))
 
     def close(got, ref):
         return all(np.allclose(a, b, rtol=1e-11, atol=1e-12 * np.max(np.abs(b)))
@@ -200,7 +203,7 @@ def test_sampled_controller_gradient_is_the_scans_gradient():
                          solver=RK4(3)).y
             return jnp.sum(jnp.linspace(0.5, 1.5, n + 1)[:, None] * y["x"] ** 2) + \
                 0.3 * jnp.sum(y["v"][-1] ** 3)
-        return jax.jit(jax.grad(loss, argnums=(0, 1, 2), allow_int=True))(Y0, args,
+        return compiler.jit(jax.grad(loss, argnums=(0, 1, 2), allow_int=True))(Y0, args,
                                                                           _inputs(n))
 
     got, ref = grads(DiscreteAdjoint()), grads(Checkpointed())
@@ -219,9 +222,9 @@ def test_without_inputs_and_under_vmap():
         return jnp.sum(y["x"] ** 2)
 
     ks = jnp.array([[4.0, 9.0], [2.0, 5.0], [6.0, 1.0]])
-    batched = jax.jit(jax.vmap(jax.grad(loss)))(ks)
+    batched = compiler.jit(jax.vmap(jax.grad(loss)))(ks)
     for k, g in zip(ks, batched):
-        np.testing.assert_allclose(g, jax.jit(jax.grad(loss))(k), rtol=1e-12)
+        np.testing.assert_allclose(g, compiler.jit(jax.grad(loss))(k), rtol=1e-12)
 
     def free(y0):
         def f(t, y, u, args):
@@ -242,7 +245,7 @@ def test_without_inputs_and_under_vmap():
                                 solver=RK4(2)).y["x"][-1])
 
     ref = jax.grad(scan)(Y0)
-    got = jax.jit(jax.grad(free))(Y0)
+    got = compiler.jit(jax.grad(free))(Y0)
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
         np.testing.assert_allclose(a, b, rtol=1e-12)
 
@@ -258,7 +261,7 @@ def test_hydraulic_slave_gradient(params):
         def loss(p):
             y = simulate(slave_demo.field, s0, p, u, adjoint=ck).y
             return jnp.sum((y.x * 1e2) ** 2) + jnp.sum((y.P1 * 1e-6) ** 2)
-        return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(params))
+        return jax.tree_util.tree_leaves(compiler.jit(jax.grad(loss))(params))
 
     p = jax.tree_util.tree_leaves(params)
     ref = [g * v for g, v in zip(grad(Checkpointed()), p)]
@@ -301,10 +304,10 @@ def test_closed_loop_gradient_is_the_scans_gradient(kind, rigged, ledger):
 
     def grad(ck):
         def loss(p):
-            tr = teleop.simulate(ctrl, s._replace(params=p), 0.02, adjoint=ck)
+            tr = teleop.simulate(ctrl, dataclasses.replace(s, params=p), 0.02, adjoint=ck)
             return (jnp.sum(tr.y.slave.x[:, 0] ** 2) * 1e3 + jnp.sum(tr.y.q ** 2)
                     + (jnp.sum(tr.y.ledger[-1]) if ledger else 0.0))
-        return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(s.params))
+        return jax.tree_util.tree_leaves(compiler.jit(jax.grad(loss))(s.params))
 
     got, ref = grad(DiscreteAdjoint()), grad(Checkpointed())
     scale = max(float(np.max(np.abs(r))) for r in ref)
@@ -321,5 +324,5 @@ def test_adjoint_gradient_of_30s_needs_little_memory(params):
     def loss(p):
         return jnp.sum(simulate(slave_demo.field, s0, p, u, adjoint=DiscreteAdjoint()).y.x ** 2)
 
-    mem = jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis()
+    mem = compiler.jit(jax.grad(loss)).lower(params).compile().memory_analysis()
     assert mem.temp_size_in_bytes < 64 * 2**20, mem.temp_size_in_bytes

@@ -7,6 +7,7 @@ import pytest
 
 from hydrojax import simulate
 from hydrojax.io.units import INCH
+from hydrojax.numerics import compiler
 from hydrojax.plant.models import backhoe, rigid_body
 
 N = 2000
@@ -119,13 +120,13 @@ def test_frictionless_backhoe_conserves_energy(params, dof):
     p = dataclasses.replace(params, backhoe=b)
     x0 = jnp.array([0.0, 2.0, 1.0][-dof:]) * INCH
     xd0 = jnp.array([0.1, -0.3, 0.5][-dof:])
-    traj = jax.jit(lambda p: simulate(_free_field, (x0, xd0), p, n_steps=2000))(p)
+    traj = compiler.jit(lambda p: simulate(_free_field, (x0, xd0), p, n_steps=2000))(p)
     E = jax.vmap(lambda x, xd: backhoe.storage(x, xd, b))(*traj.y)
     swing = float(jnp.max(jnp.abs(traj.y[1])))
     assert swing > 0.1  # it really moved (falls under gravity, swings)
     assert float(jnp.max(jnp.abs(E - E[0]))) < 1e-9 * (1 + float(jnp.abs(E[0])))
     # with friction the energy decays monotonically (up to integration error)
-    trf = jax.jit(lambda p: simulate(_free_field, (x0, xd0), p, n_steps=2000))(params)
+    trf = compiler.jit(lambda p: simulate(_free_field, (x0, xd0), p, n_steps=2000))(params)
     Ef = jax.vmap(lambda x, xd: backhoe.storage(x, xd, params.backhoe))(*trf.y)
     assert float(jnp.max(jnp.diff(Ef))) < 1e-9 and float(Ef[-1]) < float(Ef[0]) - 1e-3
 

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 import hydrojax
 from hydrojax.controllers import bondgraph
 from hydrojax.controllers import cascade as cc
+from hydrojax.numerics import compiler
 from hydrojax.numerics.solvers import RK4
 from hydrojax.passivity import cascade as pcascade
 from hydrojax.passivity.ledger import Record
@@ -73,7 +74,7 @@ def _pointwise_jit(ctl):
             1.0 + jnp.max(jnp.abs(s)) + jnp.max(jnp.abs(W)))
         return dc, want, scale
 
-    return jax.jit(f)
+    return compiler.jit(f)
 
 
 def _pointwise(ctl, P, eff, s, t, variants=frozenset()):
@@ -96,7 +97,7 @@ def _runs_jit(ctl, n_steps, dt, substeps):
                             finite=tr.finite))
         return out
 
-    return jax.jit(f)
+    return compiler.jit(f)
 
 
 def _runs(ctl, P, eff, X0, n_steps, dt, substeps, variants=frozenset()):
@@ -165,7 +166,7 @@ def test_cascade_transformed_system_equals_model(case):
     m, n, p, seed, _ = case
     P = cc.random_params(seed, m, n, p)
     pm = cc.plant_matrices(P)
-    ts = jax.jit(cc.transformed_system)(P)
+    ts = compiler.jit(cc.transformed_system)(P)
     rng = np.random.default_rng(seed)
     s = rng.standard_normal((m + n) * p)
     T, u = rng.standard_normal(2 * p), rng.standard_normal(2 * p)
@@ -489,19 +490,19 @@ def test_cascade_vmap_over_gain_equals_individual_runs():
         return ctl.storage(tr.t[-1], X, a)["coordination"], tr.y.x
 
     a_np = ctl.prepare(eff)  # NumPy path (concrete params) = jax path (traced params)
-    a_jx = jax.jit(lambda q: ctl.prepare(eff, q))(ctl.params)
+    a_jx = compiler.jit(lambda q: ctl.prepare(eff, q))(ctl.params)
     for u, v in zip(jax.tree_util.tree_leaves(a_np), jax.tree_util.tree_leaves(a_jx)):
         np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=1e-11,
                                    atol=1e-12 * max(1.0, float(np.max(np.abs(u)))))
     gs = jnp.array([0.0, 0.5, 2.0])
-    Vb, xb = jax.jit(jax.vmap(final_V))(gs)
-    f1 = jax.jit(final_V)
+    Vb, xb = compiler.jit(jax.vmap(final_V))(gs)
+    f1 = compiler.jit(final_V)
     for i, g in enumerate(gs):
         Vi, xi = f1(g)
         np.testing.assert_allclose(Vb[i], Vi, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(xb[i], xi, rtol=1e-12, atol=1e-12)
     assert float(Vb[2]) < float(Vb[0])  # extra damping coordinates faster
-    grad = jax.jit(jax.grad(lambda g: final_V(g)[0]))(0.5)
+    grad = compiler.jit(jax.grad(lambda g: final_V(g)[0]))(0.5)
     h = 1e-4
     fd = (f1(0.5 + h)[0] - f1(0.5 - h)[0]) / (2 * h)
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
@@ -524,7 +525,7 @@ def test_cascade_field_with_integrate_simulate_and_function_efforts():
     X0 = _random_state(ctl, 1)
     a1, a2 = ctl.prepare(eff), ctl.prepare(fe)
     tr1 = hydrojax.simulate(ctl.field, X0, a1, n_steps=50, dt=DT, solver=RK4(SUB))
-    tr2 = jax.jit(lambda a: hydrojax.simulate(ctl.field, X0, a, n_steps=50, dt=DT,
+    tr2 = compiler.jit(lambda a: hydrojax.simulate(ctl.field, X0, a, n_steps=50, dt=DT,
                                               solver=RK4(SUB)))(a2)
     np.testing.assert_allclose(tr1.y.x, tr2.y.x, rtol=1e-11, atol=1e-12)
 

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from hydrojax.cli import main
 from hydrojax.cli.demo import DEMO_SUBSTEPS
+from hydrojax.numerics import paths
 from hydrojax.numerics.solvers import RK4
 
 
@@ -30,7 +31,6 @@ def test_demo_substeps_reach_the_sampled_benchmarks_accuracy():
     """The demo's sub-steps (fewer than the library's default) keep its locked2 loop within
     forward_sampled's stated accuracy of a 40 sub-step reference, one sample at a time and
     over the run, at the demo's larger rho."""
-    import dataclasses
 
     import jax
 
@@ -42,7 +42,7 @@ def test_demo_substeps_reach_the_sampled_benchmarks_accuracy():
 
     ctrl = teleop.Controller(kind="locked2", model="perfect")
     base = teleop.make_setup(ctrl, alpha=5.0 * INCH)
-    setup = base._replace(gains=dataclasses.replace(base.gains, rho=18.0))
+    setup = paths.put(base, "gains.rho", 18.0)
 
     def sim(S):
         return compiler.jit(lambda s: teleop.simulate(ctrl, s, 1.0, solver=RK4(S)).y)(setup)

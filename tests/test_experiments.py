@@ -12,6 +12,7 @@ import pytest
 
 from experiments import _digging, benchmarks, claims
 from hydrojax import teleop
+from hydrojax.numerics import compiler
 from hydrojax.numerics.solvers import RK4
 from hydrojax.plant.models import joystick
 
@@ -44,13 +45,13 @@ def test_haptic_torque_is_the_torque_that_drove_the_joystick():
     start-up transient), and not without it."""
     ctrl = teleop.Controller(kind="kinematic")
     s = teleop.make_setup(ctrl)
-    tr = jax.jit(lambda s: teleop.simulate(ctrl, s, 0.4))(s)
+    tr = compiler.jit(lambda s: teleop.simulate(ctrl, s, 0.4))(s)
     Fq = np.asarray(teleop.haptic_torque(tr, ctrl, s))
     Tq = np.asarray(teleop.signals(tr, s)["Tq"])
     qd = np.asarray(tr.y.qd)
     dt = float(tr.t[1] - tr.t[0])
     fd = (qd[1:] - qd[:-1]) / dt
-    a = jax.jit(jax.vmap(lambda q, v, f, T: joystick.acceleration(q, v, f, T,
+    a = compiler.jit(jax.vmap(lambda q, v, f, T: joystick.acceleration(q, v, f, T,
                                                                   s.params.joystick)))
 
     def acc(F):  # the sample's Fq at both ends of the sample
@@ -183,7 +184,7 @@ def test_profile_attribution_charges_kernels_to_their_source_functions():
     def light_part(x):
         return jnp.cumsum(x)  # a reduce-window: its own kernel
 
-    fn = jax.jit(lambda x: light_part(heavy_part(x)))
+    fn = compiler.jit(lambda x: light_part(heavy_part(x)))
     hlo = fn.lower(jnp.ones(64)).compile().as_text()
     kernels = re.findall(r"%([\w.-]+) = \S+ fusion\(", hlo)
     assert kernels, "expected fused kernels in the compiled program"
@@ -218,7 +219,7 @@ def test_contact_rings_the_kinematic_haptics_only():
             tr = teleop.simulate(c, s, duration)
             return tr, {**teleop.signals(tr, s), "Fq": teleop.haptic_torque(tr, c, s)}
 
-        tr, sig = jax.jit(one)(s)
+        tr, sig = compiler.jit(one)(s)
         on = _digging.contact_onsets(tr, s)
         assert len(on) > 0, (kind, sampled)  # the operator reaches the box
         f = np.asarray(sig[key])

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import hydrojax as hj
+from hydrojax.numerics import compiler
 from hydrojax.studies import synthetic_logs
 from identification import core, inertia, parameters
 
@@ -201,8 +202,8 @@ def test_multiple_shooting_jacobian_is_the_residuals_jacobian(truth):
     sp = parameters.space(truth, ("valve.KQ", "actuator.beta", "backhoe.viscous"))
     res, jac = trajectory.residual_and_jacobian(sp, data)
     z = 0.05 * jnp.sin(jnp.arange(sp.size + data["K"] * trajectory.N_STATE, dtype=float))
-    np.testing.assert_allclose(np.asarray(jax.jit(jac)(z)),
-                               np.asarray(jax.jit(jax.jacfwd(res))(z)), rtol=1e-9,
+    np.testing.assert_allclose(np.asarray(compiler.jit(jac)(z)),
+                               np.asarray(compiler.jit(jax.jacfwd(res))(z)), rtol=1e-9,
                                atol=1e-9)
 
 

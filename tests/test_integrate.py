@@ -8,7 +8,7 @@ import pytest
 import hydrojax as hj
 from hydrojax import simulate
 from hydrojax.io.units import INCH
-from hydrojax.numerics import integrate
+from hydrojax.numerics import compiler, integrate
 from hydrojax.numerics.solvers import RK4, Checkpointed
 from hydrojax.plant.models import slave
 from hydrojax.studies import slave_demo
@@ -24,8 +24,8 @@ def _inputs(params, n):
 
 def _run(params, n, substeps, **kw):
     s0, u = _inputs(params, n)
-    return jax.jit(lambda p, u: simulate(slave_demo.field, s0, p, u, **kw, solver=RK4(substeps)))(
-        params, u)
+    return compiler.jit(lambda p, u: simulate(slave_demo.field, s0, p, u, **kw,
+                                              solver=RK4(substeps)))(params, u)
 
 
 def test_harmonic_oscillator_fourth_order():
@@ -51,13 +51,13 @@ def test_stage_loop_is_the_same_rk4_step(params):
     def step(p, loop):
         return integrate.rk4_step(slave_demo.field, 0.0, s0, u, p, 1e-4, stage_loop=loop)
 
-    ref = jax.jit(lambda p: step(p, False))(params)
-    for got in (jax.jit(lambda p: step(p, True))(params),
-                jax.jit(lambda p: hj.soa.evaluate(lambda q: step(q, True), p))(params)):
+    ref = compiler.jit(lambda p: step(p, False))(params)
+    for got in (compiler.jit(lambda p: step(p, True))(params),
+                compiler.jit(lambda p: hj.soa.evaluate(lambda q: step(q, True), p))(params)):
         for a, b in zip(got, ref):
             np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
     leaves = jax.tree_util.tree_leaves(params)
-    sens = [[g * v for g, v in zip(jax.tree_util.tree_leaves(jax.jit(jax.grad(
+    sens = [[g * v for g, v in zip(jax.tree_util.tree_leaves(compiler.jit(jax.grad(
         lambda p, loop=loop: jnp.sum(step(p, loop).P1 * 1e-6)))(params)), leaves)]
         for loop in (False, True)]  # g * p, as test_checkpoint_modes_give_the_same_gradient
     scale = max(float(np.max(np.abs(r))) for r in sens[0])
@@ -84,12 +84,12 @@ def test_packed_sample_loop_is_the_same_loop(params):
     assert v.shape == (8,) and len(rest) == 1
     for a, b in zip(packing.unpack((v, rest)), s0):
         np.testing.assert_array_equal(a, b)
-    ref = jax.jit(lambda p: run(p, False))(params)
-    got = jax.jit(lambda p: run(p, True))(params)
+    ref = compiler.jit(lambda p: run(p, False))(params)
+    got = compiler.jit(lambda p: run(p, True))(params)
     for a, b in zip(got, ref):
         assert a.shape == b.shape
         np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13 * float(jnp.max(jnp.abs(b))))
-    grads = [jax.jit(jax.grad(lambda p, f=f: jnp.sum(run(p, f).x[-1]) / INCH))(params)
+    grads = [compiler.jit(jax.grad(lambda p, f=f: jnp.sum(run(p, f).x[-1]) / INCH))(params)
              for f in (False, True)]
     for a, b in zip(*(jax.tree_util.tree_leaves(g) for g in grads)):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(b))))
@@ -133,9 +133,9 @@ def test_agrees_with_scipy_radau(params):
     s0, (Fx, Fe) = _inputs(params, n)
     fine = _run(params, n, 64)
     default = _run(params, n, integrate.SUBSTEPS)
-    f = jax.jit(lambda y, a, b: slave.flatten(slave.vector_field(slave.unflatten(y), a, b,
+    f = compiler.jit(lambda y, a, b: slave.flatten(slave.vector_field(slave.unflatten(y), a, b,
                                                                    params)))
-    jac = jax.jit(jax.jacfwd(lambda y, a, b: slave.flatten(
+    jac = compiler.jit(jax.jacfwd(lambda y, a, b: slave.flatten(
         slave.vector_field(slave.unflatten(y), a, b, params))))
     y = np.asarray(slave.flatten(s0))
     ys = [y]
@@ -187,15 +187,15 @@ FIELDS = [("actuator", "V1"), ("valve", "KQ"), ("valve", "Gamma"), ("backhoe", "
 
 
 def test_reverse_and_forward_gradients_match_finite_differences(params):
-    loss = jax.jit(_loss)
-    g = jax.jit(jax.grad(_loss))(params)
+    loss = compiler.jit(_loss)
+    g = compiler.jit(jax.grad(_loss))(params)
     for path in FIELDS:
         fd = _fd(loss, params, path)
         ad = np.asarray(getattr(getattr(g, path[0]), path[1]))
         np.testing.assert_allclose(ad, fd, rtol=2e-5, atol=1e-9 * np.max(np.abs(fd)),
                                    err_msg=str(path))
     # forward mode: jacfwd w.r.t. one group agrees with reverse mode
-    jf = jax.jit(jax.jacfwd(lambda v: _loss(dataclasses.replace(
+    jf = compiler.jit(jax.jacfwd(lambda v: _loss(dataclasses.replace(
         params, valve=dataclasses.replace(params.valve, KQ=v)))))(params.valve.KQ)
     np.testing.assert_allclose(jf, g.valve.KQ, rtol=1e-9)
 
@@ -208,9 +208,9 @@ def _band_run(p, n=300):
 
 
 # jitted once at module level with the parameters traced: the three bands share one program
-_band_grad = jax.jit(jax.value_and_grad(
+_band_grad = compiler.jit(jax.value_and_grad(
     lambda p: (lambda y: jnp.sum(y.x**2) + jnp.sum(y.xv**2))(_band_run(p).y)))
-_band_xv = jax.jit(lambda p: _band_run(p).y.xv)
+_band_xv = compiler.jit(lambda p: _band_run(p).y.xv)
 
 
 @pytest.mark.slow  # three more reverse-mode runs of the slave
@@ -233,7 +233,7 @@ def test_checkpointed_gradient_of_30s_fits_in_1gib(params):
     def loss(p):
         return jnp.sum(simulate(slave_demo.field, s0, p, u).y.x ** 2)
 
-    mem = jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis()
+    mem = compiler.jit(jax.grad(loss)).lower(params).compile().memory_analysis()
     assert mem.temp_size_in_bytes < 2**30
     assert mem.temp_size_in_bytes < 64 * 2**20  # O(samples x state): a few MiB
 
@@ -249,7 +249,7 @@ def test_checkpoint_modes_give_the_same_gradient(params):
         def loss(p):
             y = simulate(slave_demo.field, s0, p, u, adjoint=ck).y
             return jnp.sum(y.x**2) + jnp.sum((y.P1 * 1e-6) ** 2)
-        return jax.tree_util.tree_leaves(jax.jit(jax.grad(loss))(params))
+        return jax.tree_util.tree_leaves(compiler.jit(jax.grad(loss))(params))
 
     # compared as sensitivities to relative changes, g * p (one unit for every leaf):
     # a leaf whose gradient cancels to ~1e-24 differs by round-off only
@@ -269,7 +269,8 @@ def test_without_checkpoint_the_30s_gradient_needs_more(params):
     def mem(ck):
         def loss(p):
             return jnp.sum(simulate(slave_demo.field, s0, p, u, adjoint=ck).y.x ** 2)
-        return jax.jit(jax.grad(loss)).lower(params).compile().memory_analysis().temp_size_in_bytes
+        compiled = compiler.jit(jax.grad(loss)).lower(params).compile()
+        return compiled.memory_analysis().temp_size_in_bytes
 
     stored, both = Checkpointed(samples=False, substeps=False), Checkpointed()
     assert mem(stored) > 50 * mem(both)

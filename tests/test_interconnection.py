@@ -10,6 +10,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hydrojax.io.units import INCH, PSI
+from hydrojax.numerics import compiler
 from hydrojax.passivity import interconnection as ic
 from hydrojax.plant.models import actuator, backhoe, slave, valve
 
@@ -187,7 +188,7 @@ def test_thesis_cascade_supplies_telescope(params, rng):
                  backhoe.supply(s.xd, FL, Fe))
         return jnp.stack(parts), slave.supply(s, Fx, Fe, params)
 
-    parts, total = jax.jit(jax.vmap(one))(S, Fx, Fe)
+    parts, total = compiler.jit(jax.vmap(one))(S, Fx, Fe)
     scale = jnp.sum(jnp.abs(parts), axis=1) + 1e-9
     assert float(jnp.max(jnp.abs(jnp.sum(parts, axis=1) - total) / scale)) < 1e-12
     # the internal powers are not small: the cancellation is not vacuous
@@ -222,7 +223,7 @@ def test_thesis_cascade_is_the_slave(params, rng):
                 sys.dissipation(x, Fx, -Fe) - slave.dissipation(s, params), ex / (sc + 1e-9),
                 slave.storage(s, params), slave.supply(s, Fx, Fe, params))
 
-    rate_err, dW, ds, dD, rel_ex, W, s = jax.jit(jax.vmap(one))(S, Fx, Fe)
+    rate_err, dW, ds, dD, rel_ex, W, s = compiler.jit(jax.vmap(one))(S, Fx, Fe)
     assert float(jnp.max(rate_err)) < 1e-12
     assert float(jnp.max(jnp.abs(dW) / jnp.abs(W))) < 1e-12
     assert float(jnp.max(jnp.abs(ds) / (jnp.abs(s) + 1.0))) < 1e-12

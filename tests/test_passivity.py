@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import jax
@@ -8,6 +9,7 @@ import pytest
 import hydrojax as hj
 from hydrojax import cli, teleop
 from hydrojax.controllers import bondgraph
+from hydrojax.numerics import compiler
 from hydrojax.passivity import adversary, certificate, ledger, verdict, verify
 from hydrojax.passivity.ledger import Record
 
@@ -97,7 +99,7 @@ def test_energy_ledger_closes_and_ports_add_up():
     # block's closure is integration error (the sampled law's is not: sampled_passivity)
     c = teleop.Controller(kind="kinematic", sampled=False)
     s = teleop.make_setup(c)
-    tr = jax.jit(lambda s: teleop.simulate(c, s, 1.0))(s)
+    tr = compiler.jit(lambda s: teleop.simulate(c, s, 1.0))(s)
     L = ledger.energy_ledger(tr, c, s)
     scale = float(ledger.energy_scale(L))
     for name, r in L["residual"].items():
@@ -116,7 +118,7 @@ def test_broken_controller_shows_in_the_valve_closure():
     not integration error: the ledger locates the slip in the valve."""
     c = teleop.Controller(kind="kinematic", sampled=False)
     s = adversary.broken(teleop.make_setup(c))
-    tr = jax.jit(lambda s: teleop.simulate(c, s, 0.5))(s)
+    tr = compiler.jit(lambda s: teleop.simulate(c, s, 0.5))(s)
     L = ledger.energy_ledger(tr, c, s)
     res = {k: float(jnp.max(jnp.abs(v))) for k, v in L["residual"].items()}
     assert res["valve"] > 1e3 * res["actuator"] and res["valve"] > 1e-6
@@ -170,7 +172,7 @@ def test_imperfect_model_is_nearly_passive_with_delta_shrinking():
                           gains=bondgraph.BondgraphGains(KE=(4.0e4, 1.0e4), BE=(6.0e2, 1.5e2)))
 
     def family(setup, eps):
-        return setup._replace(estimate=teleop.mismatched_estimate(
+        return dataclasses.replace(setup, estimate=teleop.mismatched_estimate(
             setup.params, inertia=1.0, friction=1.0 + eps))
 
     vs, _ = verify.closed_loop(c, s, [12.0], 0.4, eps=(0.4, 0.2, 0.1), family=family)
@@ -201,7 +203,7 @@ def test_unpassified_valve_in_the_loop_is_a_violation_for_every_rho():
     passive."""
     c = teleop.Controller(kind="kinematic", sampled=False)
     s = teleop.make_setup(c)
-    s = s._replace(scenario=teleop.ports_scenario((0.5, 0.5), (300.0, 300.0)))
+    s = dataclasses.replace(s, scenario=teleop.ports_scenario((0.5, 0.5), (300.0, 300.0)))
     bad, _ = verify.closed_loop(c, adversary.broken(s), RHOS, 0.3)
     good, _ = verify.closed_loop(c, s, RHOS, 0.3)
     assert [v.verdict for v in bad] == ["violation"] * len(RHOS), bad

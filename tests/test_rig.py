@@ -11,6 +11,7 @@ from scipy.signal import lfilter
 
 from hydrojax import teleop
 from hydrojax.io.units import PSI
+from hydrojax.numerics import compiler
 from hydrojax.plant import rig
 
 
@@ -85,7 +86,7 @@ def test_rig_imperfections_raise_the_sampled_laws_errors():
     grows from the ideal sensors' to the order of the thesis's hardware 0.01 in
     (experiments/rig_errors.py has every controller and each imperfection's share)."""
     c = teleop.Controller(kind="locked2", model="imperfect")
-    run = jax.jit(lambda s: teleop.metrics(teleop.simulate(c, s, 2.0), s))
+    run = compiler.jit(lambda s: teleop.metrics(teleop.simulate(c, s, 2.0), s))
     ideal = run(teleop.make_setup(c, rig=rig.thesis_rig(scale=0.0)))
     real = run(teleop.make_setup(c, rig=rig.thesis_rig()))
     assert bool(real["finite"]) and bool(ideal["finite"])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hydrojax import teleop
-from hydrojax.numerics import soa
+from hydrojax.numerics import compiler, soa
 from hydrojax.numerics.solvers import RK4
 from hydrojax.studies import sweep
 
@@ -40,7 +40,7 @@ def _close(a, b, tol=1e-14):
 def test_evaluate_equals_the_array_function_under_jit_vmap_and_grad():
     want = _mixed(X, MAT)
     _close(soa.evaluate(_mixed, X, MAT), want)
-    _close(jax.jit(lambda x, m: soa.evaluate(_mixed, x, m))(X, MAT), want)
+    _close(compiler.jit(lambda x, m: soa.evaluate(_mixed, x, m))(X, MAT), want)
     xs = jnp.stack([X, -2 * X, X + 0.7])
     _close(jax.vmap(lambda x: soa.evaluate(_mixed, x, MAT))(xs),
            jax.vmap(lambda x: _mixed(x, MAT))(xs))
@@ -162,7 +162,7 @@ def test_closed_loop_soa_layout_equals_array_layout(kind):
     ``reshard`` once made every sharded SoA sweep fail)."""
     ctrl = teleop.Controller(kind=kind)
     s = teleop.make_setup(ctrl)
-    array = jax.jit(lambda s: teleop.simulate(ctrl, s, 0.03, layout="array", solver=RK4(4)))(s)
+    array = compiler.jit(lambda s: teleop.simulate(ctrl, s, 0.03, layout="array", solver=RK4(4)))(s)
     soa_sweep = sweep.sharded(lambda v: teleop.simulate(ctrl, sweep.apply(s, ("gains.rho",), v),
                                                         0.03, layout="soa", solver=RK4(4)).y,
         tuple(jax.devices()[:1]))

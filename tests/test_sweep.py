@@ -14,7 +14,7 @@ import pytest
 
 from hydrojax import teleop
 from hydrojax.controllers import bondgraph
-from hydrojax.numerics import paths
+from hydrojax.numerics import compiler, paths
 from hydrojax.studies import sweep
 
 # The fast tests sweep the kinematic controller: the sweep's machinery does not depend on the
@@ -66,20 +66,21 @@ def test_bad_sweeps_are_refused_naming_the_field(call, match):
 def test_apply_builds_the_setup_of_a_point():
     s = teleop.make_setup(LOCKED2)
     names = ("gains.rho", "params.valve.KQ[1]", "gains.BE", "mismatch.inertia")
-    got = jax.jit(lambda v: sweep.apply(s, names, v))(np.array([7.0, 0.05, 300.0, 0.9]))
+    got = compiler.jit(lambda v: sweep.apply(s, names, v))(np.array([7.0, 0.05, 300.0, 0.9]))
     p = paths.put(s.params, "valve.KQ[1]", 0.05)
     exact = dict(friction=1.0, volume=1.0, flow=1.0)  # factors not swept stay exact
     # an axis on BE writes the base setup's placed KE in (placed at its rho, 12; compiled,
     # as the sweep's is)
-    placed = jax.jit(bondgraph.place)(s.gains, s.estimate)
-    want = s._replace(params=p, gains=dataclasses.replace(placed, rho=7.0, BE=(300.0, 300.0)),
-                      estimate=teleop.mismatched_estimate(p, inertia=0.9, **exact))
+    placed = compiler.jit(bondgraph.place)(s.gains, s.estimate)
+    want = dataclasses.replace(s, params=p,
+                               gains=dataclasses.replace(placed, rho=7.0, BE=(300.0, 300.0)),
+                               estimate=teleop.mismatched_estimate(p, inertia=0.9, **exact))
     _same_tree(got, want)
     # a swept plant carries its estimate with it: perfect model = the swept plant itself
     got = sweep.apply(s, ("params.valve.KQ[1]",), np.array([0.05]), "perfect")
-    _same_tree(got, s._replace(params=p, estimate=p))
+    _same_tree(got, dataclasses.replace(s, params=p, estimate=p))
     got = sweep.apply(s, ("params.valve.KQ[1]",), np.array([0.05]), "imperfect")
-    _same_tree(got, s._replace(params=p, estimate=teleop.mismatched_estimate(p)))
+    _same_tree(got, dataclasses.replace(s, params=p, estimate=teleop.mismatched_estimate(p)))
     # ... unless the estimate is an axis of its own
     got = sweep.apply(s, ("params.valve.KQ[1]", "estimate.valve.KQ[1]"), np.array([0.05, 0.04]))
     assert float(got.params.valve.KQ[1]) == 0.05 and float(got.estimate.valve.KQ[1]) == 0.04
@@ -106,7 +107,7 @@ def small_table(small_design):
 
 def _points_equal_single_simulations(ctrl, design, table):
     s0 = teleop.make_setup(ctrl)
-    sim = jax.jit(lambda s: teleop.metrics(teleop.simulate(ctrl, s, T), s))
+    sim = compiler.jit(lambda s: teleop.metrics(teleop.simulate(ctrl, s, T), s))
     for i in (0, 3):
         s = sweep.apply(s0, design.names, design.values[i])
         m = sim(s)

@@ -10,6 +10,7 @@ import hydrojax as hj
 from hydrojax import teleop
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.io.units import INCH
+from hydrojax.numerics import compiler, paths
 from hydrojax.numerics.solvers import RK4
 from hydrojax.plant import environment
 from hydrojax.plant.models import backhoe, joystick
@@ -26,7 +27,7 @@ def setup2():
 def _sim(controller, duration):
     """``simulate`` jitted with the setup and E0 traced: the tests of one controller and
     duration share one compiled program (a locked2 loop compiles for ~20 s)."""
-    return jax.jit(lambda s, E0: teleop.simulate(controller, s, duration, E0=E0))
+    return compiler.jit(lambda s, E0: teleop.simulate(controller, s, duration, E0=E0))
 
 
 def _random_states(rng, setup, n=N):
@@ -57,7 +58,7 @@ def test_decomposition_splits_energy_and_keeps_skew_structure(setup2, rng):
         return (jnp.abs(ke - ke_split) / ke, jnp.max(jnp.abs(sE + sE.T)),
                 jnp.max(jnp.abs(sL + sL.T)), jnp.max(jnp.abs(d["CEL"] + d["CLE"].T)))
 
-    rel, skE, skL, cel = jax.jit(jax.vmap(check))(q, qd, x, xd)
+    rel, skE, skL, cel = compiler.jit(jax.vmap(check))(q, qd, x, xd)
     assert float(jnp.max(rel)) < 1e-12
     assert float(jnp.max(skE)) < 1e-10 and float(jnp.max(skL)) < 1e-10
     assert float(jnp.max(cel)) < 1e-10
@@ -88,7 +89,7 @@ def test_coordination_law_gives_5_13_pointwise(setup2, rng):
         r = d["ME"] @ Edd + d["CE"] @ Ed + BE * Ed + KE * E
         return jnp.max(jnp.abs(r)) / (jnp.max(jnp.abs(KE * E)) + jnp.max(jnp.abs(FL)))
 
-    assert float(jnp.max(jax.jit(jax.vmap(residual))(q, qd, x, xd, FL, Tq, Fe))) < 1e-10
+    assert float(jnp.max(compiler.jit(jax.vmap(residual))(q, qd, x, xd, FL, Tq, Fe))) < 1e-10
 
 
 def _coordination_poles(params, gains, rho, x=None):
@@ -162,8 +163,8 @@ def test_sampled_locked_laws_stay_finite_at_rho_1(kind):
     finite and coordinated."""
     c = teleop.Controller(kind=kind, model="imperfect")
     base = teleop.make_setup(c)
-    s = base._replace(gains=dataclasses.replace(base.gains, rho=jnp.asarray(1.0)))
-    tr = jax.jit(lambda s: teleop.simulate(c, s, 1.5))(s)
+    s = paths.put(base, "gains.rho", jnp.asarray(1.0))
+    tr = compiler.jit(lambda s: teleop.simulate(c, s, 1.5))(s)
     assert bool(tr.finite)
     assert float(jnp.max(jnp.abs(teleop.coordination_error(tr, s)))) < 0.1 * INCH
 
@@ -223,7 +224,7 @@ def test_states_follow_the_desired_locked_dynamics(order):
     tr = _sim(c, 0.3 if order == 4 else 1.0)(setup, jnp.array([0.05 * INCH, 0.0]))
     assert bool(tr.finite)
     idx = np.linspace(10, tr.t.shape[0] - 1, 6).astype(int)
-    res = jax.jit(lambda X, t: _locked_residuals(X, t, setup, order))
+    res = compiler.jit(lambda X, t: _locked_residuals(X, t, setup, order))
     for k in idx:
         X = jax.tree_util.tree_map(lambda a, k=k: a[k], tr.y)
         rq, r1, r2, _ = res(X, tr.t[k])
@@ -237,7 +238,7 @@ def test_kinematic_controller_is_lossless_against_its_flywheel():
     experiments/sampled_passivity.py)."""
     c = teleop.Controller(kind="kinematic", sampled=False)
     setup = teleop.make_setup(c)
-    tr = jax.jit(lambda s: teleop.simulate(c, s, 0.5, E0=(0.1 * INCH, -0.1 * INCH)))(setup)
+    tr = compiler.jit(lambda s: teleop.simulate(c, s, 0.5, E0=(0.1 * INCH, -0.1 * INCH)))(setup)
     assert bool(tr.finite)
     Wf = jax.vmap(lambda f: kinematic.flywheel_storage(f, setup.gains))(tr.y.fly)
     supply_int = tr.y.ledger[:, teleop.LEDGER.index("controller_supply")]
@@ -249,7 +250,7 @@ def test_kinematic_controller_is_lossless_against_its_flywheel():
         sc = kinematic.controller_supply(X.qd, X.slave.xv, Fq, Fx, setup.estimate,
                                          setup.gains)
         return sc - X.fly @ info["Ff"]
-    e = jax.jit(jax.vmap(excess))(tr.y, tr.t)  # jitted: eager vmap compiles op by op
+    e = compiler.jit(jax.vmap(excess))(tr.y, tr.t)  # jitted: eager vmap compiles op by op
     assert float(jnp.max(jnp.abs(e))) < 1e-9
 
 
@@ -263,7 +264,7 @@ def test_environment_is_passive(setup2, rng):
         return xd @ environment.force(x, xd, soil, bh) - dU, environment.dissipation(x, xd,
                                                                                       soil, bh)
 
-    s_minus_dU, D = jax.jit(jax.vmap(excess))(x, xd)
+    s_minus_dU, D = compiler.jit(jax.vmap(excess))(x, xd)
     np.testing.assert_allclose(s_minus_dU, D, atol=1e-9)
     assert float(jnp.min(D)) >= 0 and float(jnp.max(D)) > 0  # really in contact somewhere
 
@@ -294,7 +295,7 @@ def test_sampled_locked4_is_stable_on_the_calibrated_arm_not_on_the_literal_one(
     rig ran it, diverges within 0.3 s on the literal reading of Table 3.2 (its coupling mode
     lies above the sample rate) and stays finite and coordinated on the calibrated one."""
     c = teleop.Controller(kind="locked4")
-    run = jax.jit(lambda s: teleop.simulate(c, s, 0.3))
+    run = compiler.jit(lambda s: teleop.simulate(c, s, 0.3))
     lit = run(teleop.make_setup(c, params=hj.default_params("literal")))
     assert not bool(lit.finite)
     s = teleop.make_setup(c)
@@ -315,11 +316,11 @@ def _imperfect_digging(kind):
     duration = 6.0
 
     def one(rho):
-        s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
+        s = paths.put(base, "gains.rho", rho)
         tr = teleop.simulate(c, s, duration)
         return jnp.max(jnp.abs(teleop.coordination_error(tr, s)), axis=0), tr.finite
 
-    e, fin = jax.jit(jax.vmap(one))(jnp.asarray(RHOS))
+    e, fin = compiler.jit(jax.vmap(one))(jnp.asarray(RHOS))
     return np.asarray(e), np.asarray(fin)
 
 
@@ -371,7 +372,7 @@ def _linearised_field():
         f = lambda y: ravel_pytree(teleop.field(jnp.asarray(0.0), unravel(y), None, (c, s)))[0]  # noqa: E731
         return jax.jacfwd(f)(y0)
 
-    return c, jax.jit(A)
+    return c, compiler.jit(A)
 
 
 def _max_growth(flow):
@@ -401,7 +402,7 @@ def test_finite_differences_agree_with_exact_as_the_step_shrinks():
         for deriv in ("exact", "fd"):
             c = teleop.Controller(kind="locked2", derivative=deriv)
             s = teleop.make_setup(c)
-            tr = jax.jit(lambda s, c=c, dt=dt, sub=sub: teleop.simulate(c, s, 1.0, dt=dt,
+            tr = compiler.jit(lambda s, c=c, dt=dt, sub=sub: teleop.simulate(c, s, 1.0, dt=dt,
                                                                         solver=RK4(sub)))(s)
             out.append(np.asarray(tr.y.slave.x)[:: int(round(1e-3 / dt))])
         diffs.append(np.max(np.abs(out[0] - out[1])))
@@ -417,10 +418,10 @@ def test_model_mismatch_can_be_swept_with_vmap():
 
     def one(k):
         est = dataclasses.replace(p, valve=dataclasses.replace(p.valve, KQ=p.valve.KQ * k))
-        tr = teleop.simulate(c, base._replace(estimate=est), 0.3, E0=(0.01 * INCH, 0.0))
+        tr = teleop.simulate(c, dataclasses.replace(base, estimate=est), 0.3, E0=(0.01 * INCH, 0.0))
         return jnp.max(jnp.abs(teleop.coordination_error(tr, base)[-50:])), tr.finite
 
-    err, fin = jax.jit(jax.vmap(one))(jnp.array([1.0, 1.05, 1.10]))
+    err, fin = compiler.jit(jax.vmap(one))(jnp.array([1.0, 1.05, 1.10]))
     assert bool(jnp.all(fin))
     assert float(err[0]) < 1e-4 * INCH  # exact estimate: coordinated
     assert float(err[2]) > float(err[0])  # mismatch shows up in the coordination error
@@ -450,7 +451,7 @@ def test_the_ledger_is_read_by_neither_the_field_nor_the_controller(kind, rigged
                                teleop.initial_state(setup))
     law = teleop.sampled_control(ctrl)
 
-    @jax.jit
+    @compiler.jit
     def tangents(L):
         def outputs(ledger):
             Y = X._replace(ledger=ledger)

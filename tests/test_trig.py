@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hydrojax.numerics import trig
+from hydrojax.numerics import compiler, trig
 
-_SINCOS = jax.jit(trig.sincos)
+_SINCOS = compiler.jit(trig.sincos)
 
 
 def _ulps(got, want):
@@ -77,5 +77,5 @@ def test_each_result_is_computed_once_however_many_kernels_read_it():
         s, c = trig.sincos(x)
         return [jnp.exp(k * s) * (c + k) for k in range(1, 7)] + [jnp.exp(-k * c) * s
                                                                    for k in range(1, 7)]
-    hlo = jax.jit(f).lower(jnp.linspace(-3.0, 3.0, 256)).compile().as_text()
+    hlo = compiler.jit(f).lower(jnp.linspace(-3.0, 3.0, 256)).compile().as_text()
     assert hlo.count(" floor(") <= 4, hlo.count(" floor(")

@@ -8,6 +8,7 @@ import pytest
 import hydrojax as hj
 from hydrojax import simulate
 from hydrojax.io.units import PSI
+from hydrojax.numerics import compiler
 from hydrojax.plant.models import actuator, spool, valve
 
 N = 4000
@@ -115,7 +116,7 @@ def test_unpassified_valve_is_not_passive(params):
     out = {}
     for passified in (False, True):
         field = _valve_field(passified)
-        tr = jax.jit(lambda p, u, f=field: simulate(f, y0, p, u))(params, (Fx, FL))
+        tr = compiler.jit(lambda p, u, f=field: simulate(f, y0, p, u))(params, (Fx, FL))
         out[passified] = np.asarray(tr.y[1])
     assert out[False].min() < -W0 - 100.0
     # the deficit grows linearly: no bound c^2 can hold

@@ -6,7 +6,6 @@ Prints a table (stderr) and one JSON line (stdout). Quote the ratios, not the ti
 Run: ``python experiments/perf/bench_teleop.py [seconds]``.
 """
 
-import dataclasses
 import json
 import sys
 import time
@@ -15,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from hydrojax import teleop
+from hydrojax.numerics import paths
 
 
 def timed(fn, *a):
@@ -43,7 +43,7 @@ def main(seconds=2.0):
     s = teleop.make_setup(c)
 
     def one(rho):
-        return teleop.simulate(c, s._replace(gains=dataclasses.replace(s.gains, rho=rho)),
+        return teleop.simulate(c, paths.put(s, "gains.rho", rho),
                                seconds).y.q
 
     rhos = jnp.linspace(1.0, 24.0, 8)

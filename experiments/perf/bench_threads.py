@@ -2,7 +2,7 @@
 
 XLA CPU runs a program's independent kernels concurrently on its thread pool. A single
 trajectory's kernels are tiny (2-element and scalar loops), so handing them between
-threads can cost more than it gives (docs/results.md, "Threads"). Each variant runs in its
+threads can cost more than it gives (docs/performance.md, "Threads"). Each variant runs in its
 own process — the pool is created with the backend, so the affinity must be set before
 JAX starts — alternating, ``pairs`` times: ``free`` (every core) and ``pinned``
 (``os.sched_setaffinity`` to the first allowed core, which is what ``taskset -c 0`` does).

@@ -112,12 +112,11 @@ def _stopped(args):
 def entry():
     """The ``hydrojax`` console script: ``main`` on the command line's arguments.
 
-    ``gc.freeze()`` before it moves what is imported by then (JAX and hydrojax, ~90k
-    objects) out of every later collection's way, and after it moves what the command
-    made, so that the interpreter's exit does not traverse it all once more (a full
-    collection after a demo: ~0.2 s over ~220k objects). Together ~0.6 s of a stored
-    demo's rerun (docs/performance.md, "cold_start"). Only the console script does this:
-    ``main`` called from Python leaves the host program's collector alone."""
+    ``gc.freeze()`` before it moves what is imported by then (JAX and hydrojax) out of
+    every later collection's way, and after it moves what the command made, so that the
+    interpreter's exit does not traverse it all once more (docs/performance.md, "The
+    command line's runs"). Only the console script does this: ``main`` called from Python
+    leaves the host program's collector alone."""
     gc.freeze()
     _answer_ctrl_c()
     code = main()

@@ -34,14 +34,13 @@ def run_teleop(kind, model, rhos, alpha_in, duration, plant, derivative="exact",
                   solver=repr(solver))
 
     def build():
-        import dataclasses
 
         from hydrojax.io.units import INCH
 
         base = teleop.make_setup(ctrl, params=plant.params, alpha=alpha_in * INCH, rig=rig_)
 
         def one(rho):
-            s = base._replace(gains=dataclasses.replace(base.gains, rho=rho))
+            s = paths.put(base, "gains.rho", rho)
             traj = teleop.simulate(ctrl, s, duration, solver=solver)
             return traj, teleop.signals(traj, s), teleop.metrics(traj, s), s
 

@@ -6,6 +6,7 @@ import time
 
 from hydrojax.cli import checks, output
 from hydrojax.cli import plant as cli_plant
+from hydrojax.numerics import paths
 
 
 def add_parser(sub, parents):
@@ -80,7 +81,6 @@ def _verify_subsystem(args):
 
 
 def _verify_controller(args):
-    import dataclasses
 
     from hydrojax import teleop
     from hydrojax.cli import plots
@@ -92,9 +92,7 @@ def _verify_controller(args):
     ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
     setup = teleop.make_setup(ctrl, params=plant.params, alpha=args.alpha * 0.0254)
     if args.valve_feedback != 1.0:
-        p = setup.params
-        setup = setup._replace(params=dataclasses.replace(
-            p, valve=dataclasses.replace(p.valve, feedback=args.valve_feedback)))
+        setup = paths.put(setup, "params.valve.feedback", args.valve_feedback)
     output.log(args, f"verifying {args.controller} ({args.model}, "
                f"{'sampled 1 kHz' if sampled else 'continuous-time'}), rho = {args.rho}, "
                f"{args.duration} s, step and step/2 ...")
@@ -111,7 +109,7 @@ def _verify_controller(args):
     if args.plot:
 
         os.makedirs(args.plot, exist_ok=True)
-        s = setup._replace(gains=dataclasses.replace(setup.gains, rho=float(args.rho[0])))
+        s = paths.put(setup, "gains.rho", float(args.rho[0]))
         tr = compiler.jit(lambda s: teleop.simulate(ctrl, s, args.duration))(s)
         led = ledger.energy_ledger(tr, ctrl, s)
         out["figures"] = [

@@ -9,21 +9,23 @@ stiff: its fastest mode over the first second of the digging task is a real one 
 step there is a few short transients: the pressures' lightly damped ringing of the first
 ~50 ms, and the moments a link sticks. To keep those within 1e-4 of each state's range
 the fixed RK4 needs 16 sub-steps of every 1 ms sample. An error-controlled step is small
-there and several ms long elsewhere (docs/results.md, "forward"). A sampled-data law holds
+there and several ms long elsewhere (``docs/performance.md``, "forward"). A sampled-data
+law holds
 its output over each sample, so it has a discontinuity at every sample instant and gains
 nothing from an adaptive step: ``rk4.sample_loop`` remains the integrator for those.
 
 Tolerances. Each step keeps the local error estimate of every state component ``i`` below
 ``atol + rtol |y_i|`` (diffrax's RMS norm of the ratio). The states are integrated as one
-flat vector (``jax.flatten_util.ravel_pytree``: one array for the solver's own arithmetic,
-~2x faster than the pytree of small leaves).
+flat vector (``jax.flatten_util.ravel_pytree``): one array for the solver's own
+arithmetic, not one per small leaf (``docs/performance.md``, "forward").
 
 Failure. A run that needs more than ``max_steps`` steps, or whose step size collapses, is
 returned as NaN (``Trajectory.finite`` is then False, and ``integrate.check_finite`` says
 so) instead of raising inside a jitted or vmapped caller.
 
 Differentiable in reverse mode through diffrax's checkpointed adjoint
-(``RecursiveCheckpointAdjoint``), jittable and vmappable (the tolerances may be traced).
+(``RecursiveCheckpointAdjoint``), jittable and vmappable; the tolerances are static
+(``solvers.Adaptive``).
 """
 
 import jax

@@ -1,7 +1,7 @@
 """Discrete adjoint of ``integrate.simulate`` with the linearisations computed across time.
 
-``integrate.simulate(..., checkpoint="adjoint")`` and ``teleop.simulate(...,
-checkpoint="adjoint")`` run the same RK4 forward pass, and their reverse mode is this
+``integrate.simulate(..., adjoint=DiscreteAdjoint())`` and ``teleop.simulate(...,
+adjoint=DiscreteAdjoint())`` run the same RK4 forward pass, and their reverse mode is this
 module's ``jax.custom_vjp`` instead of JAX's transpose of the scan. The result is the exact
 gradient of the same discrete map (the same RK4 steps, the same floating-point operations
 forward; the tests compare it with the scan's gradient to 1e-10), computed in a different order:
@@ -29,17 +29,13 @@ forward; the tests compare it with the scan's gradient to 1e-10), computed in a 
    d. the cotangents of the parameters and inputs, ``sum_i (df/d(args, u))^T mu_i``, one
       ``vjp`` of the field per stage point, all the chunk's points at once, summed.
 
-Why. XLA CPU executes a small model's field as many tiny kernels whose cost is their
-launch, not their arithmetic. JAX's transpose of the scan runs the adjoint of every
-sub-step one after another: a backward body ~5x the forward's kernels, each launched
-300,000 times for 30 s at 10 sub-steps (docs/results.md, "grad"). Here only step (c) is
-sequential and it is a few kernels per sub-step; the Jacobians and vjps run as wide,
-vectorised batches (the batched simulation's throughput advantage, ``docs/sweep.md``).
-The cost is up to N tangents per field evaluation in (b) (N: the state's size), so it pays
-for small states; ``experiments/benchmarks.py`` (grad) measures it against the scan's
-gradient. Differentiating the field stage by stage rather than ``jacfwd`` of the whole
-RK4 step is what lets (b) use the symbolic zeros (in a whole step every tangent reaches
-every stage through ``k_1``): 3.6x cheaper Jacobians on the slave (docs/results.md).
+Why. Only step (c) is sequential, a few kernels per sub-step, where JAX's transpose of the
+scan runs every sub-step's whole adjoint one after another; the Jacobians and vjps run as
+wide, vectorised batches. The cost is up to N tangents per field evaluation in (b) (N: the
+state's size), so it pays for small states. Differentiating the field stage by stage
+rather than ``jacfwd`` of the whole RK4 step is what lets (b) use the symbolic zeros (in
+a whole step every tangent reaches every stage through ``k_1``). The measurements:
+``docs/performance.md``, "The discrete adjoint".
 
 Sampled-data controllers. Given ``control`` (``rk4.sample_loop``: the input held over
 sample k is ``u_k = g(y_k)``, computed from the state at the sample instant, as
@@ -60,16 +56,16 @@ symbolic zero: ``defvjp(..., symbolic_zeros=True)``), its cotangent is zero at e
 sample and nothing it feeds reaches the loss, so the backward pass drops it: the state
 carried is the other leaves (N = 18 of the closed loop's 32), the field's rates of the
 dropped leaf are never computed (XLA removes them), and its Jacobians, ``df/du`` and vjps
-shrink with it — the closed loop's gradient runs ~2x faster (docs/results.md,
-"grad_closed_loop"). A loss that uses the ledger carries every leaf. Naming a leaf that
-is read gives a wrong gradient (``tests/test_adjoint.py`` shows it, and checks the
-closed loop's gradient both ways against the scan's).
+shrink with it (``docs/performance.md``, "The discrete adjoint"). A loss that uses the
+ledger carries every leaf. Naming a leaf that is read gives a wrong gradient
+(``tests/test_adjoint.py`` shows it, and checks the closed loop's gradient both ways
+against the scan's).
 
 Memory: the trajectory (n x N, returned anyway), one chunk's stage points and Jacobians
 (CHUNK x substeps x 4 x N x N), and the chunk's vjp residuals.
 
 Limits. Reverse mode only: ``jax.jvp``/``jacfwd`` through it raise JAX's error for
-``custom_vjp`` functions (use ``checkpoint=True`` for forward mode). The state's leaves
+``custom_vjp`` functions (use ``adjoint=Checkpointed()`` for forward mode). The state's leaves
 must be floating point; parameters and inputs may hold integer or boolean leaves (their
 cotangents are ``float0`` zeros). Cotangents flow to ``y0``, ``args`` and ``inputs``.
 """
@@ -96,8 +92,8 @@ class Config(NamedTuple):
     # the state's leaves that neither the field nor the controller reads, as a pytree of
     # bools shaped like the state (None: every leaf is read); see "Unread leaves" above
     unread: Any = None
-    # the forward pass as ``rk4.sample_loop``'s ``stage_loop`` and ``flat`` (the large
-    # closed-loop field run alone: both faster; teleop.simulate sets them)
+    # the forward pass as ``rk4.sample_loop``'s ``stage_loop`` and ``flat`` (for the large
+    # closed-loop field; teleop.simulate sets them)
     stage_loop: bool = False
     flat: bool = False
 
@@ -270,8 +266,8 @@ def _bwd(field, cfg, control, res, ct_ys):
                 u = held(yf, ul, k, af)
                 return u, u
 
-            # one jacfwd of the flat state: per leaf, as the field's, runs as fast and
-            # compiles a third slower
+            # one jacfwd of the flat state: per leaf, as the field's, runs no faster and
+            # compiles longer
             G, u_flat = jax.vmap(jax.jacfwd(held_twice, has_aux=True), (0, 0, 0, None))(
                 st, uin, kc, a_f)  # (C, nu, N), (C, nu)
             uc = [u_flat]
@@ -361,7 +357,7 @@ def _unroll(S):
 def _tmv(A, v):
     """``A^T v`` as a multiply and a sum: XLA fuses it with the slice of ``A`` it reads
     and with the elementwise work around it, where a ``dot`` is a kernel of its own beside
-    a copy of its operand (the chain: 63 kernels a sample against 148)."""
+    a copy of its operand (``docs/performance.md``, "The discrete adjoint")."""
     return jnp.sum(A * v[:, None], axis=0)
 
 

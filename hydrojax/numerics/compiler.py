@@ -1,15 +1,15 @@
-"""XLA CPU options that hydrojax's own programs ask for, per program (``docs/results.md``,
-"Compiler"). Nothing here touches the process: no ``XLA_FLAGS``, no ``jax.config``.
+"""XLA CPU options that hydrojax's own programs ask for, per program. Nothing here touches
+the process: no ``XLA_FLAGS``, no ``jax.config``.
 
 The closed loop is thousands of scalar operations per vector-field evaluation (the
-locked-system controllers take nested Lie derivatives, (5.16)/(5.28)). XLA CPU's newer
-MLIR fusion emitters compile such a program 1.2–1.8x slower than its classic elemental
-emitters, and the code they produce runs a single trajectory 1.2–1.8x slower; for the
-batched structure-of-arrays program of a sweep, whose kernels are vectors over the batch,
-they are 1.5x faster at batch 256. So ``options()`` asks for the classic emitters for one
-trajectory and ``options(batched=True)`` keeps the fusion emitters and asks for 512-bit
-vectors where the CPU has AVX-512 (LLVM's default of 256 bits left the batched locked2
-sweep 1.24x slower). Both agree to rounding (tested): a vector width changes no element's
+locked-system controllers take nested Lie derivatives, (5.16)/(5.28)). For such a program
+run one trajectory at a time XLA CPU's classic elemental emitters compile faster, and
+give faster code, than its newer MLIR fusion emitters; for the batched
+structure-of-arrays program of a sweep, whose kernels are vectors over the batch, the
+fusion emitters win, with 512-bit vectors where the CPU has AVX-512
+(``docs/performance.md``, "Compiler"). So ``options()`` asks for the classic emitters for
+one trajectory and ``options(batched=True)`` keeps the fusion emitters and asks for
+512-bit vectors. Both agree to rounding (tested): a vector width changes no element's
 arithmetic, and the emitters' transcendental functions differ in the last bits.
 
 The options are given only on the CPU backend and only for the jaxlib versions in

@@ -14,7 +14,8 @@ needs sub-steps; the default ``SUBSTEPS`` keeps ``|lambda| h`` near 0.4 for the 
 default mode, and ``tests/test_integrate.py`` measures the convergence.
 """
 
-from typing import Any, Callable, NamedTuple
+import dataclasses
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -36,8 +37,12 @@ SAMPLE_DT = 1e-3  # s, the thesis's 1 kHz loop
 SUBSTEPS = solvers.SUBSTEPS
 
 
-class Trajectory(NamedTuple):
-    t: jax.Array  # (n + 1,) sample times
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """A simulation's result, logged at the sample rate."""
+
+    t: jax.Array  # (n + 1,) sample times (s)
     y: Any  # state pytree, leaves with leading axis n + 1 (y[0] = y0)
     finite: jax.Array  # bool: every logged state finite
 

@@ -20,12 +20,11 @@ def tie(init, *refs):
     traced twice by each of JAX's scan rules — ``vmap`` (is the carry batched?), ``jvp``
     (does it have a tangent?), partial evaluation (is it known?) — once to find out, once
     more with the answer; nested loops multiply the passes. Tied to the parameters it
-    will depend on, the first pass is the last: a vmapped closed loop traces ~2x faster.
-    Each floating leaf gains ``+ z``, where ``z = where(False, sum(refs), -0.0)``:
+    will depend on, the first pass is the last (``docs/performance.md``, "The tied
+    initial state"). Each floating leaf gains ``+ z``, where ``z = where(False, sum(refs), -0.0)``:
     ``x + (-0.0)`` is ``x`` bit for bit (NaN, inf and -0.0 included), ``z`` is batched
     whenever a ref is, and its derivative is exactly zero whatever the refs hold. For a
-    simulation's initial carry, evaluated once: inside a hot loop (the RK4 stage loop's
-    accumulator) the same tie made the batched kinematic loop 2x slower to run."""
+    simulation's initial carry, evaluated once, not for a hot loop's carry."""
     leaves = [x for x in jax.tree_util.tree_leaves(refs) if floating(x)]
     if not leaves:
         return init
@@ -65,10 +64,10 @@ def rk4_step(field, t, y, u, args, h, stage_loop=False):
     (``lax.fori_loop``; the tableau's coefficients picked from the stage index with
     ``where``, so that ``soa.evaluate`` runs it too) instead of four inlined copies, with
     the same operations in the same order (equal to rounding, 1e-14 in the tests). The
-    compiled step is then a quarter of the code: for the large closed-loop field run one
-    trajectory at a time that is ~1.5x faster on XLA CPU; for small fields, batched
-    structure-of-arrays runs and reverse mode the inlined stages are faster
-    (``docs/results.md``)."""
+    compiled step is then a quarter of the code, which pays for the large closed-loop
+    field run one trajectory at a time; small fields, batched structure-of-arrays runs and
+    reverse mode run the inlined stages (``docs/performance.md``, "The stage loop and the
+    packed state")."""
     if not stage_loop:
         return rk4_stages(field, t, y, u, args, h)[0]
 
@@ -149,9 +148,8 @@ def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_s
     as one vector of the leaves the field reads, and the ``unread`` leaves (a pytree of
     bools shaped like the state; those that only accumulate) apart (``Packing``); the field
     and the controller still see the pytree. Each RK4 combination is then one kernel, not
-    one per leaf, and the loops copy one buffer: for the closed loop's 10 leaves a single
-    trajectory runs ~1.3x faster on XLA CPU (``docs/results.md``, "Where one trajectory's
-    time goes"). The arithmetic is the same, element by element."""
+    one per leaf, and the loops copy one buffer (``docs/performance.md``, "The stage loop
+    and the packed state"). The arithmetic is the same, element by element."""
     packing = Packing(y0, unread) if flat and Packing.fits(y0, unread) else None
     if packing is not None:
         y0 = packing.pack(y0)

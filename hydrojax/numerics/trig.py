@@ -20,8 +20,8 @@ Each result is computed once per program. XLA's fusion copies an inexpensive pro
 sines and cosines of its angles in ~30 kernels per field evaluation (the environment's
 softplus and exponentials each start a kernel), so they were evaluated ~30 times, half of
 a batched sub-step's arithmetic. Both results end in a division (by 1, or
-by NaN beyond ``XMAX``), which XLA counts as expensive and does not copy: the batched
-sweep runs ~1.6x faster (``docs/sweep.md``, "Each sine once"). The division is exact.
+by NaN beyond ``XMAX``), which XLA counts as expensive and does not copy
+(``docs/performance.md``, "Each sine once"). The division is exact.
 
 Derivatives are exact rules (``sin' = cos``, ``cos' = −sin``, ``jax.custom_jvp``), so nested
 forward-mode derivatives (the controllers' Lie derivatives) and reverse mode use these same

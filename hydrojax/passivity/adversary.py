@@ -22,7 +22,6 @@ driven by ``environment.Forcing`` on the operator and environment ports and by t
 initial coordination error, with ``passivity.ledger.record``'s storage and supply.
 """
 
-import dataclasses
 import time
 
 import jax
@@ -32,7 +31,7 @@ import optax
 
 from hydrojax import teleop
 from hydrojax.io.units import INCH
-from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics import compiler, integrate, paths
 from hydrojax.numerics.solvers import RK4
 from hydrojax.passivity import ledger
 from hydrojax.plant import environment
@@ -107,7 +106,7 @@ def _loop_run(theta, cfg, substeps, controller, setup):
     f = environment.Forcing(omega, bT * c[1:K + 1, :2], bT * c[K + 1:, :2],
                             bF * c[1:K + 1, 2:], bF * c[K + 1:, 2:], bT * c[0, :2],
                             bF * c[0, 2:])
-    s = setup._replace(scenario=dataclasses.replace(setup.scenario, forcing=f))
+    s = paths.put(setup, "scenario.forcing", f)
     E0 = cfg["E0_max"] * jnp.tanh(theta["x0"])
     tr = teleop.simulate(controller, s, cfg["duration"], E0=E0, solver=RK4(substeps))
     r = ledger.record(tr, controller, s)
@@ -223,6 +222,4 @@ def broken(setup):
     """A deliberately broken controller: the same setup with the valve's passifying
     pressure feedback ``Γ FL`` left out of the command (``ValveParams.feedback = 0``:
     the unpassified valve (3.16) driven by ``Ω12 U = Fx``)."""
-    p = setup.params
-    return setup._replace(params=dataclasses.replace(
-        p, valve=dataclasses.replace(p.valve, feedback=0.0)))
+    return paths.put(setup, "params.valve.feedback", 0.0)

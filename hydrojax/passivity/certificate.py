@@ -20,12 +20,15 @@ inequality at that (state, input), returned as the witness. Targets (``TARGETS``
   not — (5.37) leaves ``q̇LᵀΨ⁻ᵀz1``, bounded only once integrated (theorem 4).
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from hydrojax import teleop
 from hydrojax.io.units import INCH
+from hydrojax.numerics import compiler
 from hydrojax.passivity import ledger
 from hydrojax.plant.models import actuator, backhoe, joystick, slave, valve
 from hydrojax.plant.params import default_params
@@ -144,7 +147,7 @@ def _closed_loop_fn(p, kind="kinematic"):
 
     def excess(z):
         X, Tq, Fe = z
-        setup = base._replace(scenario=teleop.ports_scenario(Tq, Fe))
+        setup = dataclasses.replace(base, scenario=teleop.ports_scenario(Tq, Fe))
         t = jnp.asarray(0.0)
         rate = teleop.field(t, X, None, (c, setup))
 
@@ -174,7 +177,7 @@ def certificate(target, key=None, n=2048, params=None):
     key = jax.random.PRNGKey(0) if key is None else key
     sample, excess = _excess_fn(target, p)
     z = jax.vmap(sample)(jax.random.split(key, n))
-    ex, scale = jax.jit(jax.vmap(excess))(z)
+    ex, scale = compiler.jit(jax.vmap(excess), batched=True)(z)
     ex, scale = np.asarray(ex), np.asarray(scale)
     i = int(np.argmax(ex))
     tol = 64 * EPS * float(np.max(scale))

@@ -71,7 +71,7 @@ def element_storages(X, setup):
 def locked_storages(X, t, controller, setup):
     """``W_locked`` (5.23) and ``V`` (5.25, ε1 = 0) of a locked-system controller (J),
     evaluated with the controller's estimates at one state."""
-    if controller.kind == "kinematic":
+    if not controller.locked:
         raise ValueError("locked_storages: controller.kind: expected 'locked4' or "
                          "'locked2', got 'kinematic'")
     est, g = setup.estimate, setup.gains
@@ -95,7 +95,7 @@ def energy_ledger(traj, controller, setup):
     ``residual`` (closure of the teleoperator and of each block)."""
     t = traj.t
     stored = jax.vmap(lambda X: element_storages(X, setup))(traj.y)
-    if controller.kind != "kinematic":
+    if controller.locked:
         stored.update(jax.vmap(lambda X, s: locked_storages(X, s, controller, setup))(
             traj.y, t))
     sup = {n: _col(traj, n) for n in teleop.LEDGER}
@@ -141,7 +141,7 @@ def record(traj, controller, setup, supply="default", led=None):
     ``energy_ledger``, whose storages are then reused rather than evaluated again."""
     if supply not in ("default", "2port"):
         raise ValueError(f"record: supply: expected 'default' or '2port', got {supply!r}")
-    if controller.kind == "kinematic":
+    if not controller.locked:
         st = led["stored"] if led is not None else jax.vmap(
             lambda X: element_storages(X, setup))(traj.y)
         W = (st["joystick"] + st["valve"] + st["fluid"] + st["backhoe_kinetic"]

@@ -66,7 +66,7 @@ from jax.flatten_util import ravel_pytree
 
 from hydrojax import teleop
 from hydrojax.io.units import INCH
-from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics import compiler, integrate, paths
 from hydrojax.numerics.solvers import RK4, Checkpointed
 from hydrojax.plant import environment
 from hydrojax.plant.models import slave, valve
@@ -96,7 +96,7 @@ class Linearization(NamedTuple):
 
 def _with_bias(setup, Tq, Fe):
     f = dataclasses.replace(setup.scenario.forcing, Tq_bias=Tq, Fe_bias=Fe)
-    return setup._replace(scenario=dataclasses.replace(setup.scenario, forcing=f))
+    return paths.put(setup, "scenario.forcing", f)
 
 
 def _parts(controller, X):
@@ -135,7 +135,7 @@ def linearize(controller, setup, X0=None) -> Linearization:
     if not controller.continuous:
         raise ValueError("linearize: controller: expected a continuous-time law "
                          "(Controller(kind=..., sampled=False))")
-    setup = setup._replace(scenario=teleop.ports_scenario())
+    setup = dataclasses.replace(setup, scenario=teleop.ports_scenario())
     X0 = teleop.initial_state(setup) if X0 is None else X0
     f, h, unravel, _ = _closed_loop(controller, setup, X0)
     z0, _ = ravel_pytree(_parts(controller, X0))
@@ -264,7 +264,7 @@ def supply_drift(controller, setup, omega, direction, amplitude, duration, seen=
     same scan. ``seen=True``: u' is a ``Forcing`` series, so the controller's exact Lie
     derivatives include its rate (the thesis's design); ``seen=False``: u' is held per
     1 kHz sample as a bias, invisible to the differentiator (what ``linearize`` models)."""
-    setup = setup._replace(scenario=teleop.ports_scenario())
+    setup = dataclasses.replace(setup, scenario=teleop.ports_scenario())
     X0 = teleop.initial_state(setup)
     rho = setup.gains.rho
     d = jnp.asarray(direction)
@@ -276,7 +276,7 @@ def supply_drift(controller, setup, omega, direction, amplitude, duration, seen=
         c, s = cos_c * scale, sin_c * scale
         f = environment.Forcing(jnp.array([omega]), c[None, :2], s[None, :2], c[None, 2:],
                                 s[None, 2:], jnp.zeros(2), jnp.zeros(2))
-        st = setup._replace(scenario=dataclasses.replace(setup.scenario, forcing=f))
+        st = paths.put(setup, "scenario.forcing", f)
         inputs = jnp.zeros((n, 4))
     else:
         st = setup

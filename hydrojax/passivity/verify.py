@@ -9,13 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from hydrojax import teleop
-from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics import compiler, integrate, paths
 from hydrojax.numerics.solvers import RK4
 from hydrojax.passivity import ledger, verdict
 
 
 def _with_rho(setup, rho):
-    return setup._replace(gains=dataclasses.replace(setup.gains, rho=rho))
+    return paths.put(setup, "gains.rho", rho)
 
 
 def member(controller, setup, duration, *, substeps=integrate.SUBSTEPS, E0=(0.0, 0.0),

@@ -183,7 +183,7 @@ def _placed_where_swept(setup, names):
     g = setup.gains
     if isinstance(g, bondgraph.BondgraphGains) and (g.KE is None or g.BE is None) and any(
             paths.split(n)[0] in ("gains.KE", "gains.BE") for n in names):
-        setup = setup._replace(gains=bondgraph.place(g, setup.estimate))
+        setup = dataclasses.replace(setup, gains=bondgraph.place(g, setup.estimate))
     return setup
 
 
@@ -207,12 +207,12 @@ def apply(setup, names, v, model="perfect"):
         setup = paths.put_traced(setup, name, val)
     if factors:
         exact = {f: 1.0 for f in MISMATCH}
-        setup = setup._replace(estimate=teleop.mismatched_estimate(
+        setup = dataclasses.replace(setup, estimate=teleop.mismatched_estimate(
             setup.params, **dict(exact, **factors)))
     elif any(n.startswith("params.") for n in names) and not any(
             n.startswith("estimate.") for n in names):
         est = setup.params if model == "perfect" else teleop.mismatched_estimate(setup.params)
-        setup = setup._replace(estimate=est)
+        setup = dataclasses.replace(setup, estimate=est)
     return setup
 
 
@@ -542,7 +542,8 @@ def cascade(ctl, efforts, design, state0, n_steps, *, dt=1e-2, substeps=2, refin
                 "record": pcascade.record(ctl, tr, a, "teleop")}
 
     vals = jnp.asarray(design.values, dtype=float)
-    out = [jax.jit(jax.vmap(lambda v, s=substeps * refine**lv: one(v, s)))(vals)
+    out = [compiler.jit(jax.vmap(lambda v, s=substeps * refine**lv: one(v, s)),
+                        batched=True)(vals)
            for lv in (0, 1)]
     rows = []
     for j in range(len(design)):

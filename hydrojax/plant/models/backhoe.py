@@ -30,8 +30,8 @@ from hydrojax.plant.models import rigid_body
 # The configuration enters Mx only through c2, c3, c23 and every entry is affine in them,
 # so Mx and its partials dMx/dtheta_i are one expression. Entries are kept as nested tuples
 # of scalars down to the solve: no jacfwd or matrix assembly in the vector field, which
-# fuses into a few elementwise kernels (a single trajectory runs 1.3x faster; docs/sweep.md,
-# "Where the time goes"); the matrix forms below stack them for callers that want arrays.
+# fuses into a few elementwise kernels (docs/performance.md, "The backhoe's inertia as
+# scalars"); the matrix forms below stack them for callers that want arrays.
 
 
 def _mass_terms(p, c2, c3, c23, const=True):
