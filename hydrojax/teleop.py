@@ -114,7 +114,24 @@ def ports_scenario(Tq=(0.0, 0.0), Fe=(0.0, 0.0)) -> Scenario:
 
 @dataclasses.dataclass(frozen=True)
 class Controller:
-    """Static description of the controller (hashable; changes it recompile)."""
+    """Static description of the controller (hashable: a jitted caller takes it static, and
+    a change recompiles).
+
+    Attributes:
+        kind: ``"kinematic"`` (ch. 4), ``"locked4"`` or ``"locked2"`` (ch. 5): a row of
+            ``LAWS``.
+        model: ``"perfect"`` (the controller knows the plant) or ``"imperfect"`` (it uses
+            the setup's ``estimate`` and the robust terms).
+        derivative: ``"exact"`` (Lie derivatives along the true loop) or ``"fd"``
+            (filtered backward differences; locked-system laws, sampled only).
+        sampled: True: the 1 kHz sampled-data law, outputs held over each sample; False:
+            the continuous-time law of the theorems.
+        load: the kinematic controller's load: ``"model"`` (FL = Fe, (4.8)) or
+            ``"measured"`` (FL from the pressures).
+
+    Raises:
+        ValueError: a value outside those above, or ``fd`` with a law that cannot use it.
+    """
 
     kind: str = "locked2"
     model: str = "perfect"
@@ -428,13 +445,27 @@ def default_gains(kind: str):
     return LAWS[kind].gains()
 
 
-def make_setup(controller=None, params=None, estimate=None, gains=None, scenario=None,
-               rho=None, alpha=None, rig=None):
-    """A ``Setup`` with defaults: Tables 3.1-3.2 plant, the controller kind's default gains,
-    the digging task, ideal sensors; the estimate is the plant itself for
-    ``model="perfect"`` and ``mismatched_estimate(params)`` for ``"imperfect"`` unless given.
-    ``rig``: a ``hydrojax.plant.rig.Rig`` (``rig.thesis_rig()``) for the sampled law's sensors and
-    the valve's deadband."""
+def make_setup(controller: "Controller | None" = None, params: Params | None = None,
+               estimate: Params | None = None, gains=None, scenario: "Scenario | None" = None,
+               rho: float | None = None, alpha: float | None = None, rig=None) -> "Setup":
+    """A ``Setup`` with defaults.
+
+    Args:
+        controller: the law (default ``Controller()``: locked2, perfect model, sampled).
+        params: the true plant (default: Tables 3.1-3.2, ``default_params()``).
+        estimate: the controller's model of the plant; for ``model="perfect"`` it is
+            ``params`` itself, for ``"imperfect"`` ``mismatched_estimate(params)`` unless
+            given.
+        gains: the controller's gains (default: the kind's, ``default_gains``).
+        scenario: the task (default: ``digging()``).
+        rho: the power scaling ρ (W/W), replacing the gains' one.
+        alpha: the kinematic scaling α (m/rad), replacing the gains' one.
+        rig: a ``hydrojax.plant.rig.Rig`` (``rig.thesis_rig()``) for the sampled law's sensors
+            and the valve's deadband (default None: ideal sensors).
+
+    Returns:
+        A ``Setup`` (a pytree: trace it, vmap over its leaves, differentiate by it).
+    """
     controller = controller or Controller()
     params = params or default_params()
     gains = gains or default_gains(controller.kind)

@@ -175,16 +175,44 @@ def _leaves_jacobian(space):
 def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="lm",
         steps=100, lr=1e-2, tol=1e-12, resume_file=None, save_every=1, progress=None,
         n_extra=0, extra0=None, raw=False, jacobian=None):
-    """Minimise ``½|residual(params)|²`` over ``space`` (module docstring); ``base``: the
-    pytree the frozen parameters come from (default: the space's nominal). The start:
-    ``start`` (a parameter pytree) or ``z0`` (the unconstrained vector, ``space.to_z``),
-    default the nominal. ``data``: a pytree of arrays given to the residual as its last
-    argument, so the compiled programs are reused across data sets. With ``n_extra > 0``
-    the residual is ``residual(params, extra[, data])`` and ``extra`` (a vector, from
-    ``extra0`` or zeros) is fitted too — multiple shooting's segment states; the standard
-    errors of the parameters then account for them. ``raw=True``: ``residual`` takes the
-    whole vector z = [z_params, extra] instead; ``jacobian(z[, data])``: a structured
-    Jacobian to use instead of ``jax.jacfwd`` (multiple shooting's block structure)."""
+    """Minimise ``½|residual(params)|²`` over ``space`` (module docstring).
+
+    Args:
+        residual: a pure JAX function ``residual(params[, data]) -> array`` (any shape,
+            raveled), or see ``n_extra`` and ``raw``.
+        space: the fitted parameters (``parameters.Space``: paths, bounds, scales).
+        base: the pytree the frozen parameters come from (default: the space's nominal).
+        z0, start: the start, as the unconstrained vector (``space.to_z``) or as a
+            parameter pytree; not both (default: the nominal).
+        data: a pytree of arrays given to the residual as its last argument, so the
+            compiled programs are reused across data sets.
+        method: ``"lm"``, ``"gauss-newton"`` (forward-mode Jacobian), ``"adam"`` or
+            ``"lbfgs"`` (optax, reverse-mode gradient).
+        steps: iterations at most (an integer >= 0; 0 returns the start).
+        lr: Adam's learning rate.
+        tol: the relative loss decrease below which the fit has converged.
+        resume_file: an ``.npz`` path: the fit's progress is saved there every
+            ``save_every`` iterations, and a later call with the same problem resumes
+            from it.
+        progress: ``progress(iteration, loss)`` after each iteration.
+        n_extra, extra0: with ``n_extra > 0`` the residual is ``residual(params, extra[,
+            data])`` and ``extra`` (a vector, from ``extra0`` or zeros) is fitted too —
+            multiple shooting's segment states; the parameters' standard errors account
+            for them.
+        raw: ``residual`` takes the whole vector z = [z_params, extra] instead.
+        jacobian: ``jacobian(z[, data])``, a structured Jacobian to use instead of
+            ``jax.jacfwd`` (multiple shooting's block structure).
+
+    Returns:
+        A ``FitResult``: values, standard errors (white and robust), loss, status and
+        message, history, identifiability and whiteness.
+
+    Raises:
+        ValueError: an unknown method, a bad ``steps``, ``z0`` or ``extra0``, a residual
+            not finite at the start, or a resume file that is unreadable or written by
+            another problem.
+        RuntimeError: float64 is off (``hydrojax.configure()``).
+    """
     runtime.require_x64("identification.core.fit")
     if method not in METHODS:
         raise ValueError(f"fit: method: expected one of {METHODS}, got {method!r}")

@@ -148,6 +148,7 @@ def _with_energy(reads_energy=False):
     return field
 
 
+@pytest.mark.slow  # four reverse-mode programs
 def test_unread_leaf_is_dropped_only_when_its_cotangent_is_zero():
     """``Config.unread`` names a leaf nothing reads: the gradient is the scan's whether the
     loss uses that leaf (carried) or not (dropped). A leaf that is read but named unread
@@ -214,6 +215,7 @@ def test_sampled_controller_gradient_is_the_scans_gradient():
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12 * np.max(np.abs(b)))
 
 
+@pytest.mark.slow  # a vmapped gradient and three more programs
 def test_without_inputs_and_under_vmap():
     """inputs=None (n_steps), and a vmapped gradient over a batch of parameter values."""
     def loss(k):

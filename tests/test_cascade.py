@@ -685,6 +685,7 @@ def test_cascade_sweep_trajectories_and_verdicts_slow(case):
     assert v.verdict == "passive", v
 
 
+@pytest.mark.slow  # the example script in a fresh interpreter
 def test_cascade_example_script_runs(tmp_path, capsys):
     """examples/cascade_new_pair.py, the docs' walk-through, runs end to end (2nd-order design,
     with its plot) and reports passive verdicts."""
@@ -702,6 +703,7 @@ def test_cascade_example_script_runs(tmp_path, capsys):
     assert out.count(": passive (") >= 2 and "violation" not in out
 
 
+@pytest.mark.slow  # a batched cascade sweep compiled
 def test_cascade_sweep_points_equal_individual_runs_and_are_passive():
     """sweep.cascade over a grid scaling the coordination damping (a stack) and one slave
     dissipation block: each row equals the run of the correspondingly scaled parameters to

@@ -60,6 +60,7 @@ def test_inertia_and_friction_recovered_from_30_percent_off(inertia_fit, poses_l
         assert 0 < r.std_err[name] < np.inf, name
 
 
+@pytest.mark.slow  # optax's methods compiled (every method reaches the solution in the fast suite)
 def test_gradient_fit_equals_least_squares_on_the_linear_problem(inertia_fit, poses_log, truth):
     ls, rank = inertia.least_squares(poses_log, truth)
     assert rank == 8
@@ -148,6 +149,7 @@ def test_valve_flow_gains_and_poles_recovered_from_prbs(truth):
         assert ff["Omega12"] == pytest.approx(280.0, rel=0.02)
 
 
+@pytest.mark.slow  # the command end to end, with figures
 def test_cli_fit_reports_truth_errors_and_figures(tmp_path, capsys):
     import json
 

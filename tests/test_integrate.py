@@ -65,6 +65,7 @@ def test_stage_loop_is_the_same_rk4_step(params):
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13 * scale)
 
 
+@pytest.mark.slow  # both layouts of the closed loop compiled
 def test_packed_sample_loop_is_the_same_loop(params):
     """sample_loop(flat=True) carries the state as one vector (rk4.Packing), the unread
     leaves apart: the same states as the pytree loop to a few ulps, and the same gradient;
@@ -124,6 +125,7 @@ def test_fourth_order_convergence_on_the_hydraulic_slave(params):
     assert strokes < 1e-6 * float(jnp.max(jnp.abs(ref.y.x)))
 
 
+@pytest.mark.slow  # a second reference (the fourth-order convergence test stays fast)
 def test_agrees_with_scipy_radau(params):
     """Full hydraulic trajectory against scipy's Radau (rtol 1e-9: the fine run's error is
     the same to 1e-11 against rtol 1e-10), sample by sample over 60 ms of valve steps."""
@@ -186,6 +188,8 @@ FIELDS = [("actuator", "V1"), ("valve", "KQ"), ("valve", "Gamma"), ("backhoe", "
           ("backhoe", "psi")]
 
 
+@pytest.mark.slow  # the slave's loss, gradient and jacfwd compiled (the fast suite checks the
+# adjoint against finite differences on the oscillator, tests/test_adjoint.py)
 def test_reverse_and_forward_gradients_match_finite_differences(params):
     loss = compiler.jit(_loss)
     g = compiler.jit(jax.grad(_loss))(params)
@@ -278,6 +282,7 @@ def test_without_checkpoint_the_30s_gradient_needs_more(params):
     assert mem(both) < mem(Checkpointed(samples=False)) < mem(stored)
 
 
+@pytest.mark.slow  # a batched slave compiled (sweeps are vmapped in tests/test_sweep.py)
 def test_vmap_over_parameters(params):
     n = 50
     batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), params)

@@ -124,6 +124,7 @@ def test_broken_controller_shows_in_the_valve_closure():
     assert res["valve"] > 1e3 * res["actuator"] and res["valve"] > 1e-6
 
 
+@pytest.mark.slow  # the command end to end (the certificate and adversary are tested directly)
 def test_cli_verify_subsystem(capsys):
     rc = cli.main(["verify", "--subsystem", "valve-unpassified", "--steps", "2",
                    "--samples", "256", "--json", "--quiet"])

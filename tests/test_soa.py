@@ -37,6 +37,8 @@ def _close(a, b, tol=1e-14):
         np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=tol, atol=tol)
 
 
+@pytest.mark.slow  # the closed loop under four transformations, both layouts (the sweep tests run
+# the SoA layout)
 def test_evaluate_equals_the_array_function_under_jit_vmap_and_grad():
     want = _mixed(X, MAT)
     _close(soa.evaluate(_mixed, X, MAT), want)

@@ -156,7 +156,8 @@ def test_placed_gains_follow_rho_and_are_differentiable(setup2):
     assert np.isfinite(dk) and abs(dk - fd) <= 1e-5 * abs(fd)
 
 
-@pytest.mark.parametrize("kind", ["locked2", pytest.param("locked4", marks=pytest.mark.slow)])
+@pytest.mark.slow  # a locked closed loop of 1 s at rho = 1 compiled, each kind
+@pytest.mark.parametrize("kind", ["locked2", "locked4"])
 def test_sampled_locked_laws_stay_finite_at_rho_1(kind):
     """At rho = 1 the constant gains tuned for rho = 12 put a coordination pole past the
     1 kHz law's Nyquist frequency and the sampled law diverged; the placed gains keep it
@@ -346,6 +347,7 @@ def test_kinematic_controller_coordinates_worst():
     assert worst["kinematic"] > worst["locked2"] and worst["kinematic"] > worst["locked4"], worst
 
 
+@pytest.mark.slow  # two kinematic closed loops compiled
 def test_kinematic_load_reading_is_selectable():
     """(4.8) FL = Fe is the default; the measured FL (pressures) is the alternative. They
     differ by the neglected inertia, gravity and friction, so the laws differ."""
