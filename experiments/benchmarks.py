@@ -79,7 +79,7 @@ from experiments import bench_fit, bench_sampled, bench_sweep
 from experiments._accuracy import diffrax_rk4, rel_error
 from experiments._common import OUT, alternating, best_of, log
 from hydrojax import teleop
-from hydrojax.numerics import adaptive, compiler, integrate
+from hydrojax.numerics import adaptive, compiler, integrate, solvers
 from hydrojax.numerics.solvers import RK4, Adaptive, Checkpointed, DiscreteAdjoint
 from hydrojax.studies import slave_demo
 
@@ -278,9 +278,9 @@ def forward_section(seconds=30.0, cap_s=600.0, accuracy=ACCURACY, quick=False):
             "hydrojax_s": hj_s, "hydrojax_method": hj_method,
             "hydrojax_rk4_s": hj_rk4_s, "hydrojax_traced_s": hj_traced_s,
             "hydrojax_rel_error": hj_err,
-            "adaptive": {"how": "teleop.simulate(method='adaptive'): diffrax Tsit5, PI "
+            "adaptive": {"how": "teleop.simulate(solver=Adaptive(rtol)): diffrax Tsit5, PI "
                                 "step control, atol the library's "
-                                f"{adaptive.ATOL:g}; the loosest rtol reaching the accuracy",
+                                f"{solvers.ATOL:g}; the loosest rtol reaching the accuracy",
                          "rtol": ad_rtol, "reached_accuracy": ad_ok, "s": ad_s,
                          "rel_error": ad_tried[-1]["rel_error"], "steps": steps,
                          "tried": ad_tried},

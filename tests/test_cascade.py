@@ -423,7 +423,9 @@ def test_cascade_uncoordinated_start_transient_is_theorem_3_term():
     assert np.max(np.abs(led[:, 2])) > 1e-3  # the controllers exchange energy
 
 
-@pytest.mark.parametrize("variant", ["u1_factor", "D_signs"])
+# one printed form in the quick suite; the other compiles its own closed loop
+@pytest.mark.parametrize("variant", [pytest.param("u1_factor", marks=pytest.mark.slow),
+                                     "D_signs"])
 def test_cascade_printed_forms_flagged_by_verdict(variant):
     """The verdict tool is not blind: the print's (6.24) (extra M_{m-1}ᵀ) and (6.17) (signs)
     laws give a 'violation' of (6.13) with the storage W_L + V (from a coordinated start)."""
@@ -508,6 +510,7 @@ def test_cascade_vmap_over_gain_equals_individual_runs():
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
 
+@pytest.mark.slow  # two more cascade programs (the field runs under simulate in every verdict)
 def test_cascade_field_with_integrate_simulate_and_function_efforts():
     """``field`` runs under ``hydrojax.simulate`` directly; efforts given as a JAX function
     (nested-jvp jets) give the same run as the equivalent Sinusoids; Sinusoids' jets are the

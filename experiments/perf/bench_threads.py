@@ -25,10 +25,10 @@ if sys.argv[1] == "pinned":
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 import jax
 jax.config.update("jax_enable_x64", True)
-from hydrojax import teleop
+from hydrojax import RK4, teleop
 ctrl = teleop.Controller(kind="kinematic", sampled=False)  # the continuous-time loop
 setup = teleop.make_setup(ctrl)
-f = jax.jit(lambda: teleop.simulate(ctrl, setup, float(sys.argv[2]), substeps=4).y)
+f = jax.jit(lambda: teleop.simulate(ctrl, setup, float(sys.argv[2]), solver=RK4(4)).y)
 jax.block_until_ready(f())
 best = float("inf")
 for _ in range(3):
