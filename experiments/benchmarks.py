@@ -79,9 +79,10 @@ from experiments import bench_fit, bench_sampled, bench_sweep
 from experiments._accuracy import diffrax_rk4, rel_error
 from experiments._common import OUT, alternating, best_of, log
 from hydrojax import teleop
+from hydrojax.io import units
 from hydrojax.numerics import adaptive, compiler, integrate, solvers
 from hydrojax.numerics.solvers import RK4, Adaptive, Checkpointed, DiscreteAdjoint
-from hydrojax.studies import slave_demo
+from hydrojax.studies import slave_demo, sweep
 
 CHECKPOINTED = Checkpointed()
 STORED = Checkpointed(samples=False, substeps=False)  # no checkpointing
@@ -315,8 +316,8 @@ def grad_section(seconds=30.0, quick=False):
 
     def outputs(params, ck=CHECKPOINTED):
         y = hj.simulate(slave_demo.field, s0, params, u, adjoint=ck).y
-        return jnp.concatenate([y.x / hj.units.INCH, y.P1 / hj.units.PSI,
-                                y.P2 / hj.units.PSI], axis=1)
+        return jnp.concatenate([y.x / units.INCH, y.P1 / units.PSI,
+                                y.P2 / units.PSI], axis=1)
 
     data = compiler.jit(outputs)(p) * 1.01  # any log: the cost does not depend on it
 
@@ -365,7 +366,7 @@ def grad_closed_loop_section(seconds=30.0, quick=False):
     ctrl = teleop.Controller(kind="kinematic")
     setup = teleop.make_setup(ctrl)
     p = setup.params
-    scale = jnp.array([hj.units.INCH, hj.units.PSI, hj.units.PSI])
+    scale = jnp.array([units.INCH, units.PSI, units.PSI])
 
     def outputs(params, ck=CHECKPOINTED):
         y = teleop.simulate(ctrl, dataclasses.replace(setup, params=params), seconds, adjoint=ck).y
@@ -456,7 +457,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
         return flops_of(compiler.jit(jax.vmap(fn)).lower(vals).compile())
 
     def state(rho):
-        s = hj.sweep.apply(setup, ("gains.rho",), rho[None])
+        s = sweep.apply(setup, ("gains.rho",), rho[None])
         return s, teleop.initial_state(s)
 
     def controller(rho):  # the initial state and, if sampled, the controller at it
@@ -466,8 +467,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
     def one_substep(rho):  # the same, then one RK4 sub-step of the sample's length / S
         s, X0 = state(rho)
         h = integrate.SAMPLE_DT / S
-        return teleop.simulate(ctrl, s, h, dt=h, solver=RK4(1), adjoint=Checkpointed(samples=False,
-                                                                                     substeps=False)).y
+        return teleop.simulate(ctrl, s, h, dt=h, solver=RK4(1), adjoint=STORED).y
 
     batched = bench_sweep._batched(seconds, layout=layout, kind=kind)  # the batch section's
     c_ctrl = cost(controller)

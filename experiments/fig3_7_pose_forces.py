@@ -17,6 +17,7 @@ import numpy as np
 import hydrojax as hj
 from experiments._common import OUT, log, scaled, write_json
 from hydrojax.cli import plots
+from hydrojax.io import units
 from hydrojax.studies import synthetic_logs
 from identification import inertia
 
@@ -41,7 +42,7 @@ def main(duration=40.0, out_dir=OUT):
         t = np.asarray(truth[key], float).ravel()[int(i[:-1]) if i else 0]
         rel[name] = abs(v - t) / abs(t)
     out = {"duration_s": duration, "noise": 1.0, "poses_strokes_in": (np.asarray(
-               data.meta["poses"]["strokes_m"]) / hj.units.INCH).tolist(),
+               data.meta["poses"]["strokes_m"]) / units.INCH).tolist(),
            "iterations": res.iterations, "rel_error": rel,
            "std_err": res.std_err,
            "r2": (1 - np.var(resid, axis=0) / np.var(FL, axis=0)).tolist(),

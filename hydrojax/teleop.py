@@ -615,7 +615,8 @@ def simulate(controller: Controller, setup: Setup, duration: float, *,
                              scan=soa.scan if layout == "soa" else jax.lax.scan)
     ys = integrate.stack_with_initial(X0, ys)
     t0 = jnp.asarray(t0, dtype=float)
-    return integrate.Trajectory(t0 + dt * jnp.arange(n + 1), ys, integrate.all_finite(ys))
+    return integrate.Trajectory(t0 + dt * jnp.arange(n + 1, dtype=float), ys,
+                                integrate.all_finite(ys))
 
 
 def coordination_error(traj, setup):

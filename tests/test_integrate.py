@@ -8,7 +8,7 @@ import pytest
 import hydrojax as hj
 from hydrojax import simulate
 from hydrojax.io.units import INCH
-from hydrojax.numerics import compiler, integrate
+from hydrojax.numerics import compiler, integrate, soa
 from hydrojax.numerics.solvers import RK4, Checkpointed
 from hydrojax.plant.models import slave
 from hydrojax.studies import slave_demo
@@ -53,7 +53,7 @@ def test_stage_loop_is_the_same_rk4_step(params):
 
     ref = compiler.jit(lambda p: step(p, False))(params)
     for got in (compiler.jit(lambda p: step(p, True))(params),
-                compiler.jit(lambda p: hj.soa.evaluate(lambda q: step(q, True), p))(params)):
+                compiler.jit(lambda p: soa.evaluate(lambda q: step(q, True), p))(params)):
         for a, b in zip(got, ref):
             np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
     leaves = jax.tree_util.tree_leaves(params)

@@ -188,7 +188,8 @@ _SHARDED = textwrap.dedent("""
     import json, sys
     import jax
     import hydrojax
-    from hydrojax import sweep, teleop
+    from hydrojax import teleop
+    from hydrojax.studies import sweep
     hydrojax.configure()
     if len(sys.argv) > 1:
         sweep.initialize_distributed(sys.argv[1], 2, int(sys.argv[2]))

@@ -13,7 +13,7 @@ from hydrojax.io.units import INCH
 from hydrojax.numerics import compiler, paths
 from hydrojax.numerics.solvers import RK4
 from hydrojax.plant import environment
-from hydrojax.plant.models import backhoe, joystick
+from hydrojax.plant.models import actuator, backhoe, joystick, valve
 
 N = 500
 
@@ -198,8 +198,8 @@ def _locked_residuals(X, t, setup, order):
     _, _, info = teleop.bondgraph_exact(X, t, setup, order)
     d = info["dec"]
     v, a_ = p.valve, p.actuator
-    KT = hj.models.valve.shunt_conductance(X.slave.xv, info["FL"], v, a_, p.smoothing)
-    delta1 = 1.0 / hj.models.actuator.stiffness(a_)
+    KT = valve.shunt_conductance(X.slave.xv, info["FL"], v, a_, p.smoothing)
+    delta1 = 1.0 / actuator.stiffness(a_)
     Fe_tot = bondgraph.load_force_total(X.slave.x, X.slave.xd, info["Fe"], p)
     r_q = (d["ML"] @ dqLd + d["CL"] @ qLd - d["PsiinvT"] @ z1
            - (g.rho * info["Tq"] - g.alpha * Fe_tot))

@@ -24,7 +24,8 @@ import jax, jax.numpy as jnp
 jax.config.update("jax_enable_x64", True)
 import hydrojax
 assert hydrojax.__file__.startswith(sys.argv[1]), hydrojax.__file__
-from hydrojax import sweep, teleop
+from hydrojax import teleop
+from hydrojax.studies import sweep
 seconds, batch = float(sys.argv[2]), int(sys.argv[3])
 ctrl = teleop.Controller(kind="locked2")
 setup = teleop.make_setup(ctrl)

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 import hydrojax as hj
 from experiments._common import best_of
+from hydrojax.numerics import integrate
 from hydrojax.numerics.solvers import Checkpointed
 from hydrojax.studies import slave_demo
 
@@ -37,7 +38,7 @@ def main(seconds=30.0):
             rows[ck]["forward_s"] = timed(jax.jit(loss), p)
             rows[ck]["grad_s"] = timed(grad, p, repeat=1)
     out = {
-        "simulated_s": seconds, "samples": n, "substeps": hj.integrate.SUBSTEPS,
+        "simulated_s": seconds, "samples": n, "substeps": integrate.SUBSTEPS,
         "forward_s": rows[True]["forward_s"], "grad_s": rows[True]["grad_s"],
         "grad_over_forward": rows[True]["grad_s"] / rows[True]["forward_s"],
         "grad_temp_MiB_checkpoint": rows[True]["grad_temp_MiB"],

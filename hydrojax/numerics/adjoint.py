@@ -252,7 +252,8 @@ def _bwd(field, cfg, control, res, ct_ys):
     xs = (chunked(starts), [chunked(x) for x in u_leaves], cts.reshape(nc, C, N), chunked(ks))
 
     def held(yf, ul, k, af):  # the sample's held input: the controller's output, flat
-        u, _ = control(k, cfg.t0 + k * dt, kept.unpack(yf), inputs_of(ul), None, args_of(af))
+        u, _ = control(k, cfg.t0 + k.astype(float) * dt, kept.unpack(yf), inputs_of(ul), None,
+                       args_of(af))
         return ravel_pytree(u)[0]
 
     def one_chunk(carry, xc):

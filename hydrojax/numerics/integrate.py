@@ -118,7 +118,7 @@ def simulate(field: Callable, y0: Any, args: Any = None, inputs: Any = None, *,
         ys = sample_loop(field, y0, args, inputs, n, dt, solver.substeps, t0, ck_sub,
                          ck_sample, control=control)
     ys = stack_with_initial(y0, ys)
-    return Trajectory(t0 + dt * jnp.arange(n + 1), ys, all_finite(ys))
+    return Trajectory(t0 + dt * jnp.arange(n + 1, dtype=float), ys, all_finite(ys))
 
 
 def check_step(dt: float, where: str = "simulate") -> None:

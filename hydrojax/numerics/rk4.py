@@ -158,7 +158,7 @@ def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_s
     def sample(carry, k_u):
         y, c = carry
         k, u = k_u
-        t = t0 + k * dt
+        t = t0 + k.astype(float) * dt  # float, explicitly: the tests run strict promotion
         if control is not None:
             u, c = control(k, t, y, u, c, args)
         return advance(field, t, y, u, args, dt, substeps, ck_sub, stage_loop), c

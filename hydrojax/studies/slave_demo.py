@@ -20,8 +20,8 @@ def field(t, y, u, params):
 def step_inputs(params, n, x0_in=(5.0, 3.0), step_v=(1.0, -0.5), t_step=0.1, dt=1e-3):
     """Holding command plus spool-signal steps (V, as steady-state xv) at t_step."""
     s0, hold = slave.holding_state(jnp.asarray(x0_in) * INCH, params)
-    k = jnp.arange(n)[:, None]
-    Fx = hold + params.valve.Omega1 * jnp.asarray(step_v) * (k * dt >= t_step)
+    k = jnp.arange(n, dtype=float)[:, None]
+    Fx = hold + params.valve.Omega1 * jnp.asarray(step_v) * jnp.where(k * dt >= t_step, 1.0, 0.0)
     return s0, (Fx, jnp.zeros((n, 2)))
 
 
