@@ -16,8 +16,8 @@ SUBSTEPS_HELP = ("RK4 sub-steps per 1 ms sample (default %(default)s). The kinem
 def run_teleop(kind, model, rhos, alpha_in, duration, plant, derivative="exact", sampled=True,
                rig="ideal", log=None, solver=RK4()):
     """Simulate the digging task at each rho: one jitted program of rho, stored between
-    runs (``cli.programs``), its runs side by side on the cores (docs/performance.md,
-    "cold_start"). ``plant``: a ``cli.plant.Plant``. Returns the controller and, per rho,
+    runs (``cli.programs``), its runs side by side on the cores (docs/performance.md, "The
+    command line's runs"). ``plant``: a ``cli.plant.Plant``. Returns the controller and, per rho,
     (rho, trajectory, signals, metrics, setup)."""
     import jax
     import jax.numpy as jnp
