@@ -464,3 +464,60 @@ def test_the_ledger_is_read_by_neither_the_field_nor_the_controller(kind, rigged
     leaves = jax.tree_util.tree_leaves(tangents(jnp.asarray(rng.standard_normal(14))))
     assert leaves and all(np.all(np.asarray(x) == 0.0) for x in leaves)
     assert jax.tree_util.tree_structure(teleop.UNREAD) == jax.tree_util.tree_structure(X)
+
+
+def _in_contact_states(setup, rng, n=64):
+    """Teleoperator states with the strokes spread over the digging task's range, the tip
+    moving: some of them in the soil or the box (the callers check that)."""
+    X0 = teleop.initial_state(setup)
+    x = jnp.asarray(rng.uniform(0, 8, (n, 2)) * INCH)
+    xd = jnp.asarray(rng.uniform(-0.2, 0.2, (n, 2)))
+    q = jnp.asarray(rng.uniform(0.3, 1.2, (n, 2)))
+    return jax.vmap(lambda x, xd, q: X0._replace(
+        q=q, slave=X0.slave._replace(x=x, xd=xd)))(x, xd, q)
+
+
+def test_the_sampled_law_is_held_over_the_sample(setup2, rng):
+    """With a held output ``u`` the field applies ``u``, not the law evaluated at the stage's
+    state: the joystick's acceleration is (3.1) under u's Fq, the spool's rate (3.17) under
+    u's Fx, and two different held outputs give two different rates."""
+    ctrl = teleop.Controller(kind="locked2")
+    p = setup2.params
+    X = jax.tree_util.tree_map(lambda a: a[0], _in_contact_states(setup2, rng, 1))
+    held = [(jnp.array([0.3, -0.2]), jnp.array([0.02, -0.01]), jnp.zeros(2)),
+            (jnp.array([-0.5, 0.4]), jnp.array([-0.03, 0.015]), jnp.zeros(2))]
+    field = compiler.jit(lambda X, u: teleop.field(0.01, X, u, (ctrl, setup2)))
+    rates = [field(X, u) for u in held]
+    Tq, Fe = teleop.exogenous(X, 0.01, p, setup2.scenario)
+    for (Fq, Fx, _), r in zip(held, rates):
+        np.testing.assert_allclose(r.qd, joystick.acceleration(X.q, X.qd, Fq, Tq, p.joystick),
+                                   rtol=1e-12, atol=1e-12)
+        want = teleop.slave.vector_field(X.slave, Fx, Fe, p).xv
+        np.testing.assert_allclose(r.slave.xv, want, rtol=1e-12, atol=1e-15)
+    assert not np.allclose(rates[0].qd, rates[1].qd)
+
+
+def test_the_ledger_books_the_environments_dissipation(setup2, rng):
+    """The ledger's own entries close on the environment's storage pointwise: the power
+    into the environment x'ᵀFe (its "environment" entry) is dU/dt of the soil's and box's
+    springs plus its "environment_dissipation" entry, which is > 0 in contact. Dropping the
+    soil's dissipation from the ledger breaks it."""
+    ctrl = teleop.Controller(kind="locked2")
+    soil, bh = setup2.scenario.soil, setup2.params.backhoe
+    X = _in_contact_states(setup2, rng)
+    held = (jnp.zeros(2), jnp.zeros(2), jnp.zeros(2))
+    env, diss = (teleop.LEDGER.index("environment"),
+                 teleop.LEDGER.index("environment_dissipation"))
+
+    @compiler.jit
+    def books(X):
+        def one(X):
+            rate = teleop.field(0.0, X, held, (ctrl, setup2)).ledger
+            dU = jax.jvp(lambda r: environment.potential(r, soil, bh), (X.slave.x,),
+                         (X.slave.xd,))[1]
+            return rate[env], dU, rate[diss]
+        return jax.vmap(one)(X)
+
+    power, dU, D = books(X)
+    np.testing.assert_allclose(power, dU + D, rtol=1e-9, atol=1e-9)
+    assert float(jnp.min(D)) >= 0 and int(jnp.sum(D > 1e-3)) >= 5  # in contact, really
