@@ -425,9 +425,15 @@ def fd_control(X, t, c, setup, order, dt, tau):
 # --- set-up and simulation ---------------------------------------------------------------------
 
 
-def initial_state(setup, E0=(0.0, 0.0), t0=0.0):
-    """Joystick on the operator's reference at t0, backhoe at x = alpha q - E0 at rest,
-    chamber pressures holding gravity and the environment's static force."""
+def initial_state(setup: Setup, E0=(0.0, 0.0), t0: float = 0.0) -> TeleopState:
+    """The task's initial state: the joystick on the operator's reference at ``t0`` (s), the
+    backhoe at x = alpha q - ``E0`` (m, per link) at rest, the chamber pressures holding
+    gravity and the environment's static force, the ledger at zero.
+
+    Returns:
+        A ``TeleopState`` of unbatched leaves (q, qd: (2,); slave: 2-vectors; ledger:
+        ``(len(LEDGER),)``).
+    """
     p, g, scen = setup.params, setup.gains, setup.scenario
     q0, _ = environment.reference(jnp.asarray(t0), scen.operator)
     x0 = g.alpha * q0 - jnp.asarray(E0)
@@ -619,8 +625,9 @@ def simulate(controller: Controller, setup: Setup, duration: float, *,
                                 integrate.all_finite(ys))
 
 
-def coordination_error(traj, setup):
-    """E = alpha q - x along a trajectory (m)."""
+def coordination_error(traj: integrate.Trajectory, setup: Setup) -> jax.Array:
+    """E = alpha q - x along a trajectory (m): shape ``(n + 1, 2)`` (with any batch axes of
+    ``traj`` in front)."""
     return setup.gains.alpha * traj.y.q - traj.y.slave.x
 
 
@@ -628,9 +635,10 @@ def coordination_error(traj, setup):
 # --- outputs ---------------------------------------------------------------------------------
 
 
-def storage(X, setup):
-    """Physical energy of the teleoperator (J): rho-scaled joystick kinetic energy, valves,
-    fluid, backhoe kinetic + gravitational, environment springs and the flywheel."""
+def storage(X: TeleopState, setup: Setup) -> jax.Array:
+    """Physical energy of the teleoperator at one state (J, a scalar): rho-scaled joystick
+    kinetic energy, valves, fluid, backhoe kinetic + gravitational, environment springs
+    and the kinematic controller's flywheel."""
     p, g = setup.params, setup.gains
     W = (g.rho * joystick.storage(X.q, X.qd, p.joystick) + slave.storage(X.slave, p)
          + environment.potential(X.slave.x, setup.scenario.soil, p.backhoe))
@@ -640,11 +648,16 @@ def storage(X, setup):
 
 
 @jax.jit  # called on logged runs outside any jit: eagerly, each op would compile on its own
-def signals(traj, setup):
-    """Per-sample signals for plots and summaries: Tq, Fe, the locked-system force
-    ``rho Tq - alpha Fe`` (Fe with gravity and friction), E, and the supply integral
-    ``int (rho q'^T Tq - x'^T Fe)`` (jitted: called on logged runs outside any jit,
-    where each eager operation would compile on its own)."""
+def signals(traj: integrate.Trajectory, setup: Setup) -> dict:
+    """Per-sample signals for plots and summaries (jitted: called on logged runs outside any
+    jit, where each eager operation would compile on its own).
+
+    Returns:
+        A dict of arrays with leading axis n + 1: ``Tq`` (N m) and ``Fe`` (N), (n + 1, 2);
+        ``locked_force`` ``rho Tq - alpha Fe`` (Fe with gravity and friction; N m),
+        (n + 1, 2); ``W`` the storage (J), (n + 1,); ``E`` = alpha q - x (m), (n + 1, 2);
+        ``supply_integral`` ``int (rho q'^T Tq - x'^T Fe)`` (J), (n + 1,).
+    """
     p, g = setup.params, setup.gains
 
     def one(X, t):
@@ -672,13 +685,18 @@ def haptic_torque(traj, controller, setup):
 
 
 @jax.jit
-def metrics(traj, setup):
+def metrics(traj: integrate.Trajectory, setup: Setup) -> dict:
     """Per-run scalars and per-link arrays (jittable, vmappable; the sweep's table and
-    ``hydrojax simulate``'s JSON): coordination error E = alpha q - x (in) max |E| and RMS,
-    the locked-system force ``rho Tq - alpha Fe`` min/max/range (N m: alpha is in m/rad, so
-    it is a torque on the joystick's axes), the peak chamber pressure (psi), min over t of
-    the supply integral (J), the initial storage (J), ``finite`` and ``diverged_at_s``, the
-    time of the first sample with a non-finite state (NaN for a finite run)."""
+    ``hydrojax simulate``'s JSON).
+
+    Returns:
+        A dict: coordination error E = alpha q - x (in), max |E| and RMS, per link (2,);
+        the locked-system force ``rho Tq - alpha Fe`` min/max/range (N m: alpha is in
+        m/rad, so it is a torque on the joystick's axes), per link; the peak chamber
+        pressure (psi), per link; min over t of the supply integral (J); the initial
+        storage (J); ``finite`` (bool) and ``diverged_at_s``, the time of the first sample
+        with a non-finite state (NaN for a finite run).
+    """
     from hydrojax.io.units import INCH, PSI
 
     sig = signals(traj, setup)

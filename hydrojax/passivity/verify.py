@@ -43,9 +43,28 @@ def judge(records, i, *, steps, refine=2, eps=None, witness=None):
 def closed_loop(controller, setup, rhos, duration, *, substeps=integrate.SUBSTEPS, refine=2,
                 supply="default", E0=(0.0, 0.0), eps=None, family=None):
     """Verdicts for the closed loop at each ρ in ``rhos`` (one vmapped simulation per step
-    level). ``family(setup, eps) -> setup`` with ``eps`` (largest first) gives the
-    parameter a nearly-passive deficit should shrink with (e.g. the model error).
-    Returns ``(verdicts, ledgers)``: one ``Verdict`` and one ledger summary per ρ."""
+    level).
+
+    Args:
+        controller: the law (``teleop.Controller``), as ``teleop.simulate`` runs it.
+        setup: the setup whose ``gains.rho`` each ρ replaces.
+        rhos: the power scalings (W/W), a number or a 1-D sequence.
+        duration: the verdict's horizon (s).
+        substeps: RK4 sub-steps per sample of the coarse run; the refined run has
+            ``substeps * refine``.
+        refine: the step refinement of the error budget.
+        supply: ``"default"`` ((3.25)/(5.10)) or ``"2port"`` ((5.26)).
+        E0: the initial coordination error (m).
+        eps, family: ``family(setup, eps) -> setup`` with ``eps`` (largest first) gives
+            the parameter a nearly-passive deficit should shrink with (e.g. the model
+            error).
+
+    Returns:
+        ``(verdicts, ledgers)``: one ``Verdict`` and one ledger summary (a dict) per ρ.
+
+    Raises:
+        ValueError: ``eps`` without ``family``.
+    """
     rhos = jnp.asarray(rhos, dtype=float).reshape(-1)
     if family is None and eps is not None:
         raise ValueError("closed_loop: eps: given without a family(setup, eps) function")
