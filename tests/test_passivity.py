@@ -150,6 +150,8 @@ def test_passified_closed_loop_is_passive_for_every_rho():
     assert all(r["ledger_residual"] < 1e-12 * r["initial_storage"] for r in rows), rows
 
 
+@pytest.mark.slow  # the joystick verified at coarse steps for every rho (the rule itself:
+# test_verdict_rules_on_synthetic_runs)
 def test_coarse_step_is_a_numerical_leak():
     """The joystick is lossless: at a 10 ms step (RK4, operator impedance on the digging
     reference) its energy balance leaks, and the leak shrinks at the integrator's order;
