@@ -13,6 +13,7 @@ from hydrojax.numerics import paths
 from hydrojax.numerics.solvers import RK4
 
 
+@pytest.mark.slow  # two locked2 runs of 12 s and their figures (simulate's JSON: quick suite)
 def test_demo_json_and_files(tmp_path, capsys):
     rc = main(["demo", "--out", str(tmp_path), "--json", "--quiet", "--duration", "1.0"])
     assert rc == 0

@@ -217,6 +217,7 @@ def _shooting_log(seed=0, n=120, dt=0.1):
     return u, np.asarray(x[:-1]) + rng.normal(0, 1e-3, (n, 1))
 
 
+@pytest.mark.slow  # a 12-segment shooting fit compiled (the core's fits: quick suite)
 def test_multiple_shooting_enforces_continuity_and_recovers_a_users_model():
     from identification import shooting
 
