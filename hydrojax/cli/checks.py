@@ -7,6 +7,8 @@ import math
 import os
 import sys
 
+from hydrojax.numerics.integrate import SAMPLE_DT
+
 
 class Parser(argparse.ArgumentParser):
     """argparse, with a bad argument reported in one line on stderr (exit 2)."""
@@ -165,7 +167,6 @@ def available_memory():
 # state and logged signals per sample (TeleopState's 32 floats, the signals' ~10), and the
 # copies a run holds of them (the scan's stack, the signals, the host copy)
 FLOATS_PER_SAMPLE, COPIES = 42, 3
-SAMPLE_DT = 1e-3  # s: the 1 kHz law's sample, as hydrojax.numerics.integrate.SAMPLE_DT
 
 
 def run_bytes(duration, floats=FLOATS_PER_SAMPLE):
