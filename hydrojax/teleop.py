@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from hydrojax.controllers import bondgraph, kinematic
+from hydrojax.controllers import passivation as passivation_
 from hydrojax.numerics import (
     adaptive,
     integrate,
@@ -128,9 +129,14 @@ class Controller:
             the continuous-time law of the theorems.
         load: the kinematic controller's load: ``"model"`` (FL = Fe, (4.8)) or
             ``"measured"`` (FL from the pressures).
+        passivation: how the sampled law is made passive as implemented
+            (``hydrojax.controllers.passivation``): ``"tank"`` (the default for a sampled
+            law), ``"midpoint"``, ``"observer"``, or None, the thesis's plain hold. The
+            continuous-time law has none (None).
 
     Raises:
-        ValueError: a value outside those above, or ``fd`` with a law that cannot use it.
+        ValueError: a value outside those above, ``fd`` with a law that cannot use it, or a
+            passivation given to the continuous-time law.
     """
 
     kind: str = "locked2"
@@ -138,8 +144,17 @@ class Controller:
     derivative: str = "exact"
     sampled: bool = True  # the 1 kHz sampled-data law; False: the continuous-time design
     load: str = "model"
+    passivation: str | None = "default"
 
     def __post_init__(self):
+        if self.passivation == "default":  # the sampled law's default; none in continuous time
+            object.__setattr__(self, "passivation",
+                               passivation_.DEFAULT if self.sampled is True else None)
+        passivation_.check(self.passivation)
+        if self.passivation is not None and self.sampled is False:
+            raise ValueError(f"Controller.passivation: the continuous-time law "
+                             f"(sampled=False) has no hold to passivate; got "
+                             f"{self.passivation!r}, expected None")
         if not isinstance(self.sampled, bool):
             raise ValueError(f"Controller.sampled: expected True or False, got "
                              f"{self.sampled!r}")
@@ -169,6 +184,14 @@ class Controller:
     @property
     def law(self):
         return "continuous" if self.continuous else "sampled"
+
+    @property
+    def implementation(self) -> str:
+        """The law as run: ``"continuous"``, ``"sampled"`` (the thesis's plain hold) or
+        ``"sampled+<passivation>"``."""
+        if self.passivation is None:
+            return self.law
+        return f"sampled+{self.passivation}"
 
     @property
     def order(self) -> int:
@@ -280,7 +303,7 @@ def bondgraph_exact(X, t, setup, order):
            - v.Gamma / v.KQ * g.gx * smooth.sign(z, g.width))
     Fx = rhs / (1.0 + b)
     margin = jnp.min(jnp.abs(1.0 + b))
-    return parts["Fq"], Fx, dict(parts, z1=z1, z=z, w=w, solve_margin=margin)
+    return parts["Fq"], Fx, dict(parts, z1=z1, z=z, w=w, b=b, solve_margin=margin)
 
 
 def kinematic_law(X, t, setup, load="model"):
@@ -334,18 +357,43 @@ def _powers(X, t, Fq, Fx, Tq, Fe, setup):
 
 def _kinematic_outputs(X, t, controller, setup):
     Fq, Fx, info = kinematic_law(X, t, setup, controller.load)
-    return Fq, Fx, info["Ff"] / jnp.asarray(setup.gains.Mf)
+    est, g = setup.estimate, setup.gains
+    # the observer's design storage: the teleoperator's energy with the estimates, the
+    # environment's springs outside it as in ledger.record, and the flywheel's (its supply
+    # is (3.25), _observed_supply)
+    H = (g.rho * joystick.storage(X.q, X.qd, est.joystick) + slave.storage(X.slave, est)
+         + kinematic.flywheel_storage(X.fly, g))
+    obs = dict(H=H, zeta=X.slave.xv, gain=jnp.ones(2),
+               weight=est.valve.KQ / est.valve.Gamma,
+               Mq=joystick.mass_matrix(X.q, est.joystick), qd=X.qd, rho=g.rho)
+    return (Fq, Fx, info["Ff"] / jnp.asarray(g.Mf)), obs
+
+
+def _locked_observed(X, info, setup, gain):
+    """The observer's signals of a locked-system law: the design storage ``W_locked + V``,
+    the valve law's storage coordinate z, and the joystick's inertia and rate (the passivity
+    controller's two channels)."""
+    est, g = setup.estimate, setup.gains
+    dec = info["dec"]
+    H = bondgraph.design_storage(dec, info["z1"], info["z"], g.alpha * X.q - X.slave.x, est, g)
+    return dict(H=H["locked"] + H["coordination"],
+                zeta=info["z"],
+                gain=gain, weight=est.valve.KQ / est.valve.Gamma, Mq=dec["Mq"], qd=X.qd,
+                rho=g.rho)
 
 
 def _locked_outputs(X, t, controller, setup):
-    Fq, Fx, _ = bondgraph_exact(X, t, setup, controller.order)
-    return Fq, Fx, jnp.zeros_like(X.fly)
+    Fq, Fx, info = bondgraph_exact(X, t, setup, controller.order)
+    # Fx enters z' through (1 + b) (bondgraph: w depends on xv): a correction dFx moves
+    # z' by (1 + b) dFx
+    return (Fq, Fx, jnp.zeros_like(X.fly)), _locked_observed(X, info, setup, 1.0 + info["b"])
 
 
 @dataclasses.dataclass(frozen=True)
 class Law:
-    """What a controller kind is: its outputs ``(X, t, controller, setup) -> (Fq, Fx,
-    fly_acc)`` with exact Lie derivatives, the gains it starts from, and the order of its
+    """What a controller kind is: its outputs ``(X, t, controller, setup) -> ((Fq, Fx,
+    fly_acc), observed)`` with exact Lie derivatives (``observed``: the passivity
+    observer's signals, ``_passivate``), the gains it starts from, and the order of its
     locked system (0: none)."""
 
     outputs: Any
@@ -365,7 +413,7 @@ def control(X, t, controller, setup):
     """The controller's outputs at (X, t): ``(Fq, Fx, fly_acc)``, the joystick torque, the
     valve command and the kinematic controller's flywheel acceleration ``Ff/Mf`` (4.2)
     (zero for the locked-system controllers), with exact Lie derivatives (``LAWS``)."""
-    return LAWS[controller.kind].outputs(X, t, controller, setup)
+    return LAWS[controller.kind].outputs(X, t, controller, setup)[0]
 
 
 def field(t, X, u, ctx):
@@ -404,7 +452,9 @@ def _fd_init():
 
 def fd_control(X, t, c, setup, order, dt, tau):
     """One sample of the real-time implementation: derivatives of Psi^T D and w by
-    first-order-filtered backward differences; returns (Fq, Fx) held over the sample."""
+    first-order-filtered backward differences; returns ``((Fq, Fx, 0), observed)``, the
+    outputs to hold over the sample and the passivity observer's signals, and the filter
+    state."""
     est, g = setup.estimate, setup.gains
     parts = _bondgraph_parts(X, t, setup)
     gD = parts["gD"]
@@ -419,7 +469,9 @@ def fd_control(X, t, c, setup, order, dt, tau):
     v = est.valve
     Fx = (-v.Gamma * (z1 - parts["FL"]) - v.Omega1 * w - dw
           - v.Gamma / v.KQ * g.gx * smooth.sign(z, g.width))
-    return (parts["Fq"], Fx, jnp.zeros(2)), FDState(gD, dgD, w, dw, jnp.ones((), bool))
+    obs = _locked_observed(X, dict(parts, z1=z1, z=z), setup, jnp.ones(2))
+    return ((parts["Fq"], Fx, jnp.zeros(2)), obs), FDState(gD, dgD, w, dw,
+                                                            jnp.ones((), bool))
 
 
 # --- set-up and simulation ---------------------------------------------------------------------
@@ -503,11 +555,57 @@ def mismatched_estimate(params, inertia=0.9, volume=1.0, flow=1.0, friction=0.8)
     return dataclasses.replace(params, backhoe=b, joystick=j, actuator=a, valve=v)
 
 
+def _passivate(u, obs, c, passivation, dt, supply, rate):
+    """The held outputs of one sample under ``passivation``
+    (``hydrojax.controllers.passivation``) and the implementation's next state: the
+    law's outputs ``u`` extrapolated to the hold's midpoint, and/or the passivity
+    controller's damping of the valve law's storage coordinate and of the joystick,
+    ``Fx -= beta zeta``, ``Fq -= beta Mq q'``. ``supply(X)``: the observer's supply rate
+    at the (measured) state; ``rate(u)``: the loop's rate there with ``u`` held (the
+    supply's one-sided slopes at the sample, for the observer's quadrature)."""
+    held = passivation_.hold(u, c, passivation_.uses_midpoint(passivation))
+    if not passivation_.uses_observer(passivation):
+        return held, c._replace(u=u, started=jnp.ones((), bool))
+    s, slope = supply()
+    T = passivation_.observe(c, obs["H"], s, slope(rate(c.held)), dt)
+    Mqd = linalg.mv(obs["Mq"], obs["qd"])
+    room = jnp.sum(obs["weight"] * obs["zeta"]**2) + obs["rho"] * linalg.dot(obs["qd"], Mqd)
+    beta = passivation_.damping(T, room, dt, passivation_.reserve(passivation))
+    Fq, Fx, ffly = held
+    held = (Fq - beta * Mqd, Fx - beta * obs["zeta"] / obs["gain"], ffly)
+    return held, passivation_.State(u, held, T, obs["H"], s, slope(rate(held)),
+                                    jnp.ones((), bool))
+
+
+def _observed_supply(X, t, controller, setup):
+    """The passivity observer's supply rate (W) at a (measured) state, with the estimates:
+    (5.10) for the locked-system laws, (3.25) for the kinematic controller."""
+    est, g = setup.estimate, setup.gains
+    Tq, Fe = exogenous(X, t, est, setup.scenario)
+    if not controller.locked:
+        return g.rho * linalg.dot(X.qd, Tq) - linalg.dot(X.slave.xd, Fe)
+    dec = bondgraph.decomposition(X.q, X.qd, X.slave.x, X.slave.xd, est, g)
+    return bondgraph.locked_supply(dec, Tq, bondgraph.load_force_total(
+        X.slave.x, X.slave.xd, Fe, est), g)
+
+
+def controller_state0(controller: Controller):
+    """The sampled controller's state before its first sample: ``(fd filter, passivation)``
+    (each None where unused), or None for the plain law with exact derivatives."""
+    fd = _fd_init() if controller.derivative == "fd" else None
+    pas = None
+    if controller.passivation is not None:
+        z = jnp.zeros(2)
+        pas = passivation_.initial((z, z, z))
+    return None if fd is None and pas is None else (fd, pas)
+
+
 def sampled_control(controller: Controller, dt=integrate.SAMPLE_DT, fd_tau=0.0):
     """The 1 kHz sampled-data controller as ``rk4.sample_loop``'s ``control(k, t, X, _, c,
     setup) -> (u, c')``: with a rig it reads ``rig.measure(X)`` (the JR3 reads the true Tq
     plus its noise) and adds the passifying feedback Gamma FL of the measured pressures to
-    ``u``; ``c`` is the ``fd`` implementation's filter state (None otherwise)."""
+    ``u``; ``c`` is ``controller_state0``'s pair, the ``fd`` implementation's filter state
+    and the passivation's state (``_passivate``), or None."""
     def control_at(k, t, X, _, c, setup):
         Xm, seen = X, setup
         if setup.rig is not None:
@@ -517,14 +615,24 @@ def sampled_control(controller: Controller, dt=integrate.SAMPLE_DT, fd_tau=0.0):
                    - environment.operator_torque(Xm.q, Xm.qd, t, op, Xm.op))
             seen = paths.put(setup, "scenario.forcing.Tq_bias",
                              setup.scenario.forcing.Tq_bias + dTq)
+        c_fd, c_pas = (None, None) if c is None else c
         if controller.derivative == "fd":
-            u, c = fd_control(Xm, t, c, seen, controller.order, dt, fd_tau)
+            (u, obs), c_fd = fd_control(Xm, t, c_fd, seen, controller.order, dt, fd_tau)
         else:  # exact Lie derivatives at the sample instant, held over the sample
-            u = control(Xm, t, controller, seen)
-        if setup.rig is not None:
-            u = (*u, valve.pressure_feedback(slave.load_force(Xm.slave, setup.params),
-                                             setup.params.valve))
-        return u, c
+            u, obs = LAWS[controller.kind].outputs(Xm, t, controller, seen)
+        fb = () if setup.rig is None else (
+            valve.pressure_feedback(slave.load_force(Xm.slave, setup.params),
+                                    setup.params.valve),)
+        if controller.passivation is not None:
+            def supply():  # s and its derivative along a rate, at the measured state
+                s, lin = jax.linearize(lambda Y: _observed_supply(Y, t, controller, seen), Xm)
+                return s, lin
+
+            u, c_pas = _passivate(u, obs, c_pas, controller.passivation, dt, supply,
+                                  lambda v: field(t, Xm, (*v, *fb), (controller, setup)))
+        if c is not None:
+            c = (c_fd, c_pas)
+        return (*u, *fb), c
 
     return control_at
 
@@ -555,6 +663,11 @@ def check_strategies(controller: Controller, solver, adjoint, layout: str,
         if controller.continuous or controller.derivative == "fd":
             raise TypeError(f"{where}: adjoint=DiscreteAdjoint() needs the sampled law with "
                             "exact derivatives (sampled=True, derivative='exact')")
+        if controller.passivation is not None:
+            raise TypeError(f"{where}: adjoint=DiscreteAdjoint() differentiates a law "
+                            "without a state of its own; passivation="
+                            f"{controller.passivation!r} carries one: use "
+                            "Controller(passivation=None) or adjoint=Checkpointed()")
         if layout != "array":
             raise TypeError(f"{where}: adjoint=DiscreteAdjoint() runs layout='array'")
 
@@ -600,6 +713,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *,
                          f"{duration!r}")
     n = int(round(duration / dt))
     X0 = initial_state(setup, E0, t0)
+    log = None
 
     def plant(t, X, u, s):  # the controller is static, the setup traced
         return field(t, X, u, (controller, s))
@@ -614,15 +728,19 @@ def simulate(controller: Controller, setup: Setup, duration: float, *,
     else:
         ck_sub, ck_sample = integrate.checkpoint_flags(adjoint)
         law = None if controller.continuous else sampled_control(controller, dt, fd_tau)
-        c0 = _fd_init() if controller.derivative == "fd" and law is not None else None
+        c0 = None if law is None else controller_state0(controller)
+        observed = law is not None and passivation_.uses_observer(controller.passivation)
         ys = rk4.sample_loop(plant, X0, setup, None, n, dt, solver.substeps, t0, ck_sub,
                              ck_sample, control=law, c0=c0, stage_loop=layout == "array",
                              flat=layout == "array", unread=UNREAD,
-                             scan=soa.scan if layout == "soa" else jax.lax.scan)
+                             scan=soa.scan if layout == "soa" else jax.lax.scan,
+                             control_log=(lambda c: {"tank": c[1].T}) if observed else None)
+        if observed:
+            ys, log = ys
     ys = integrate.stack_with_initial(X0, ys)
     t0 = jnp.asarray(t0, dtype=float)
     return integrate.Trajectory(t0 + dt * jnp.arange(n + 1, dtype=float), ys,
-                                integrate.all_finite(ys))
+                                integrate.all_finite(ys), log)
 
 
 def coordination_error(traj: integrate.Trajectory, setup: Setup) -> jax.Array:

@@ -95,6 +95,10 @@ def ledger_figure(led, path):
     net = (np.asarray(led["ports"]["operator"]["net"]) + np.asarray(
         led["ports"]["environment"]["net"]) + np.asarray(led["ports"]["controller"]["net"]))
     ax.plot(t, net, "k--", lw=1.5, label="net in: operator + environment + controller")
+    if "passivation" in led:
+        pas = led["passivation"]
+        ax.plot(np.asarray(pas["t"]), np.asarray(pas["tank"]), "m-", lw=1.2,
+                label="passivity observer's tank (design energy)")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("energy since t = 0 (J)")
     ax.legend(fontsize=6, loc="upper left")

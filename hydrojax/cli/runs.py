@@ -13,8 +13,35 @@ SUBSTEPS_HELP = ("RK4 sub-steps per 1 ms sample (default %(default)s). The kinem
                  "3, 2e-5 at 2 (docs/performance.md, \"forward_sampled\")")
 
 
+PASSIVATIONS = ("tank", "midpoint", "observer", "none")
+
+
+def add_law_arguments(p):
+    """``--continuous`` and ``--passivation``: which implementation of the law runs."""
+    p.add_argument("--continuous", action="store_true",
+                   help="the continuous-time law of the theorems (default: the 1 kHz sampled "
+                        "law, as the rig ran it)")
+    p.add_argument("--passivation", default=None, choices=PASSIVATIONS,
+                   help="how the sampled law is made passive as implemented: tank (default: "
+                        "midpoint hold + energy tank), midpoint, observer (Hannaford-Ryu) or "
+                        "none (the thesis's plain hold); docs/passivity.md")
+
+
+def passivation_of(args):
+    """The ``Controller.passivation`` of ``--passivation`` (``ValueError`` with
+    ``--continuous``, which has no hold to passivate)."""
+    if args.continuous:
+        if args.passivation not in (None, "none"):
+            raise ValueError(f"--passivation {args.passivation}: the continuous-time law "
+                             "(--continuous) has no hold to passivate; drop one of them")
+        return None
+    if args.passivation is None:
+        return "default"
+    return None if args.passivation == "none" else args.passivation
+
+
 def run_teleop(kind, model, rhos, alpha_in, duration, plant, derivative="exact", sampled=True,
-               rig="ideal", log=None, solver=RK4()):
+               rig="ideal", log=None, solver=RK4(), passivation="default"):
     """Simulate the digging task at each rho: one jitted program of rho, stored between
     runs (``cli.programs``), its runs side by side on the cores (docs/performance.md, "The
     command line's runs"). ``plant``: a ``cli.plant.Plant``. Returns the controller and, per rho,
@@ -26,9 +53,11 @@ def run_teleop(kind, model, rhos, alpha_in, duration, plant, derivative="exact",
     from hydrojax.cli import programs as cli_programs
     from hydrojax.numerics import paths
 
-    ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative, sampled=sampled)
+    ctrl = teleop.Controller(kind=kind, model=model, derivative=derivative, sampled=sampled,
+                             passivation=passivation)
     rig_ = cli_plant.rig_of(rig, plant)
     config = dict(kind=kind, model=model, derivative=derivative, sampled=sampled,
+                  passivation=ctrl.passivation,
                   plant=paths.fingerprint((plant.params, rig_)), rig=rig,
                   alpha_in=float(alpha_in), duration=float(duration),
                   solver=repr(solver))

@@ -21,9 +21,7 @@ def add_parser(sub, parents):
     s.add_argument("--duration", type=checks.seconds, default=12.0, help="simulated seconds")
     s.add_argument("--out", default=None, type=checks.out_file(".npz"),
                    help="write the trajectory to this .npz")
-    s.add_argument("--continuous", action="store_true",
-                   help="the continuous-time law of the theorems (default: the 1 kHz sampled "
-                        "law, as the rig ran it)")
+    runs.add_law_arguments(s)
     s.add_argument("--method", default="rk4", choices=["rk4", "adaptive"],
                    help="rk4: --substeps fixed RK4 steps per sample (default); adaptive "
                         "(with --continuous): an error-controlled step, --rtol "
@@ -44,6 +42,7 @@ def check(args):
     if args.method == "adaptive" and not args.continuous:
         raise ValueError("--method adaptive: integrates the continuous-time law; add "
                          "--continuous (a sampled law holds its output over each sample)")
+    runs.passivation_of(args)
     checks.check_memory("--duration", checks.run_bytes(args.duration))
 
 
@@ -61,11 +60,13 @@ def run(args):
     ctrl, results = runs.run_teleop(args.controller, args.model, [args.rho], args.alpha,
                                     args.duration, plant, sampled=not args.continuous,
                                     rig=args.rig, log=lambda m: output.log(args, "  " + m),
-                                    solver=runs.solver_of(args))
+                                    solver=runs.solver_of(args),
+                                    passivation=runs.passivation_of(args))
     rho, traj, sig, met, _ = results[0]
     step = ({"substeps": args.substeps} if args.method == "rk4" else {"rtol": args.rtol})
     summary = {"controller": args.controller, "model": args.model, "rho": rho,
-               "law": ctrl.law, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
+               "law": ctrl.law, "passivation": ctrl.passivation,
+               "implementation": ctrl.implementation, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
                "method": args.method, **step, **plant.identity, "rig": args.rig,
                **runs.run_summary(traj, met), "wall_s": time.perf_counter() - t0}
     if args.out:

@@ -34,9 +34,7 @@ def add_parser(sub, parents):
                    help="kinematic scaling (in/rad)")
     w.add_argument("--duration", type=checks.seconds, default=3.0,
                    help="simulated seconds per point")
-    w.add_argument("--continuous", action="store_true",
-                   help="the continuous-time law of the theorems (default: the 1 kHz sampled "
-                        "law, as the rig ran it)")
+    runs.add_law_arguments(w)
     w.add_argument("--chunk", type=checks.count(0, checks.LIMITS["chunk"]), default=0,
                    help="points per batched call (default: a quarter of the points, at most "
                         f"{CHUNK_MAX}, so that progress shows)")
@@ -67,6 +65,7 @@ def check(args):
     """What argparse cannot check alone (``ValueError`` naming the flag): flags that need
     others, a malformed coordinator, axes given twice, a sweep the machine's memory cannot
     hold. Sets ``args.chunk`` and ``args.layout`` where they were left to choose."""
+    runs.passivation_of(args)
     if args.plot and not args.out:
         raise ValueError("--plot: needs --out (the figures go there)")
     if args.devices and args.coordinator:
@@ -127,7 +126,8 @@ def run(args):
     t0 = time.perf_counter()
     plant = cli_plant.from_args(args)
     sampled = not args.continuous
-    ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
+    ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled,
+                             passivation=runs.passivation_of(args))
     setup = teleop.make_setup(ctrl, params=plant.params, alpha=args.alpha * INCH)
     axes = dict([sweep.parse_axis("rho=" + args.rho)] + [sweep.parse_axis(g)
                                                           for g in args.gains])
@@ -148,6 +148,7 @@ def run(args):
                       progress=_counted(args, len(design)), layout=args.layout,
                       solver=RK4(args.substeps))
     out = {"controller": args.controller, "model": args.model, "law": ctrl.law,
+           "passivation": ctrl.passivation, "implementation": ctrl.implementation,
            **plant.identity,
            "axes": list(design.names), "points": len(design), "batch": args.chunk,
            "layout": args.layout, "substeps": args.substeps,

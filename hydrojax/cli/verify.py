@@ -4,7 +4,7 @@ import os
 import sys
 import time
 
-from hydrojax.cli import checks, output
+from hydrojax.cli import checks, output, runs
 from hydrojax.cli import plant as cli_plant
 from hydrojax.numerics import paths
 
@@ -28,9 +28,7 @@ def add_parser(sub, parents):
                         "the verdicts of 30 s for every law and rho (docs/passivity.md)")
     v.add_argument("--supply", default="default", choices=["default", "2port"],
                    help="(3.25)/(5.10) (default) or the 2-port (5.26)")
-    v.add_argument("--continuous", action="store_true",
-                   help="the continuous-time law of the theorems (default: the 1 kHz sampled "
-                        "law, as the rig ran it)")
+    runs.add_law_arguments(v)
     v.add_argument("--valve-feedback", type=float, default=1.0,
                    help="fraction of the valve's passifying feedback Gamma FL (1 = (3.17), "
                         "0 = unpassified (3.16): a deliberately broken controller)")
@@ -51,6 +49,7 @@ def check(args):
     if not 0.0 <= args.valve_feedback <= 1.0:
         raise ValueError(f"--valve-feedback: expected a number in [0, 1], got "
                          f"{args.valve_feedback:g}")
+    runs.passivation_of(args)
     if args.controller:  # each rho at the step and at step/2
         checks.check_memory("--duration", checks.run_bytes(args.duration) * len(args.rho) * 3)
     else:  # a certificate: ~1.9 kB per sample (262144: 0.49 GB)
@@ -89,23 +88,26 @@ def _verify_controller(args):
 
     plant = cli_plant.from_args(args)
     sampled = not args.continuous
-    ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled)
+    ctrl = teleop.Controller(kind=args.controller, model=args.model, sampled=sampled,
+                             passivation=runs.passivation_of(args))
     setup = teleop.make_setup(ctrl, params=plant.params, alpha=args.alpha * 0.0254)
     if args.valve_feedback != 1.0:
         setup = paths.put(setup, "params.valve.feedback", args.valve_feedback)
-    output.log(args, f"verifying {args.controller} ({args.model}, "
-               f"{'sampled 1 kHz' if sampled else 'continuous-time'}), rho = {args.rho}, "
+    output.log(args, f"verifying {args.controller} ({args.model}, {ctrl.implementation}), "
+               f"rho = {args.rho}, "
                f"{args.duration} s, step and step/2 ...")
     verdicts, rows = verify.closed_loop(ctrl, setup, args.rho, args.duration,
                                         supply=args.supply)
-    runs = [dict(r, **v.to_json()) for r, v in zip(rows, verdicts)]
+    per_rho = [dict(r, **v.to_json()) for r, v in zip(rows, verdicts)]
     order = {"passive": 0, "numerical-leak": 1, "nearly-passive": 2, "violation": 3}
-    worst = max(runs, key=lambda r: (order[r["verdict"]], -r["margin"]))
-    out = {"target": args.controller, "model": args.model, "law": ctrl.law, **plant.identity,
+    worst = max(per_rho, key=lambda r: (order[r["verdict"]], -r["margin"]))
+    out = {"target": args.controller, "model": args.model, "law": ctrl.law,
+           "passivation": ctrl.passivation, "implementation": ctrl.implementation,
+           **plant.identity,
            "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT, "horizon_s": args.duration,
            "supply": args.supply, "verdict": worst["verdict"], "margin": worst["margin"],
-           "margin_unit": "J", "ledger_residual": max(r["ledger_residual"] for r in runs),
-           "witness": worst["witness"], "runs": runs}
+           "margin_unit": "J", "ledger_residual": max(r["ledger_residual"] for r in per_rho),
+           "witness": worst["witness"], "runs": per_rho}
     if args.plot:
 
         os.makedirs(args.plot, exist_ok=True)
@@ -144,5 +146,5 @@ def _verify_why(out):
             parts.append(f"{where}: diverged")
         else:
             parts.append(f"{where}: {r['verdict']}, margin {r['margin']:.3g} J")
-    return (f"{out['target']} ({out['law']} law) is not passive at {len(bad)} of "
+    return (f"{out['target']} ({out.get('implementation', out['law'])} law) is not passive at {len(bad)} of "
             f"{len(out['runs'])} runs: " + "; ".join(parts))

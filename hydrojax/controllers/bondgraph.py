@@ -217,6 +217,26 @@ def locked_disturbance(q, qd, x, xd, FL, Fq, est, g, dec=None):
             - mv(dec["CLE"], dec["Ed"]))
 
 
+def design_storage(dec, z1, z, E, est, g):
+    """The locked-system design's storages (J): ``locked``, ``W_locked`` of (5.23)
+    ``1/2 qL'^T ML qL' + 1/2 Delta1 |z1|^2 + 1/2 (KQ/Gamma) |z|^2`` (z = z2 of the 4th-order,
+    z3 of the 2nd-order system), and ``coordination``, ``V`` of (5.25) with eps1 = 0,
+    ``1/2 E'^T ME E' + 1/2 E^T KE E``; with the controller's estimates ``est``."""
+    delta1 = 1.0 / actuator.stiffness(est.actuator)
+    locked = (0.5 * linalg.quad(dec["qLd"], dec["ML"], dec["qLd"])
+              + 0.5 * jnp.sum(delta1 * z1**2)
+              + 0.5 * jnp.sum(est.valve.KQ / est.valve.Gamma * z**2))
+    coordination = (0.5 * linalg.quad(dec["Ed"], dec["ME"], dec["Ed"])
+                    + 0.5 * jnp.sum(coordination_gains(est, g)[0] * E**2))
+    return {"locked": locked, "coordination": coordination}
+
+
+def locked_supply(dec, Tq, Fe_tot, g):
+    """The locked system's supply rate (5.10) ``qL'^T (rho Tq - alpha Fe)`` (W), Fe the
+    thesis's (environment + gravity - friction, ``load_force_total``)."""
+    return linalg.dot(dec["qLd"], g.rho * Tq - g.alpha * Fe_tot)
+
+
 def w_signal(order, dec, xv, FL, gD, dgD, est, g):
     """w = z - xv of the 4th (5.16) or 2nd (5.28) order locked system (V), for the desired
     z1 row ``Delta1 z1' = [-Psi^-1 qL'] - (KT + Kz) z1 + KQ z``."""

@@ -45,6 +45,7 @@ class Trajectory:
     t: jax.Array  # (n + 1,) sample times (s)
     y: Any  # state pytree, leaves with leading axis n + 1 (y[0] = y0)
     finite: jax.Array  # bool: every logged state finite
+    log: Any = None  # a sampled controller's own signals, leading axis n (None: none)
 
 
 def checkpoint_flags(adjoint: solvers.Checkpointed) -> tuple[bool, bool]:

@@ -133,14 +133,16 @@ class Packing:
 
 def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_sample=False,
                 control=None, c0=None, stage_loop=False, scan=jax.lax.scan, flat=False,
-                unread=None):
+                unread=None, control_log=None):
     """The states after each of the n samples (leading axis n): the one sample loop behind
     ``integrate.simulate`` and ``teleop.simulate``.
 
     Sample k starts at ``t = t0 + k dt`` and holds ``u`` over ``substeps`` RK4 steps: ``u``
     is ``inputs[k]`` or, given ``control``, a sampled-data controller's output
     ``control(k, t, y, inputs[k], c, args) -> (u, c')`` computed from the state at the
-    sample instant (``c``: the controller's own state, starting at ``c0``).
+    sample instant (``c``: the controller's own state, starting at ``c0``);
+    ``control_log(c) -> pytree``, if given, is logged after each sample's control, and the
+    result is then ``(states, logs)``, both with leading axis n.
     ``ck_sub``/``ck_sample``: checkpoint each RK4 step / each sample; ``stage_loop``: as
     ``rk4_step``; ``scan``: ``lax.scan`` or a drop-in (``soa.scan``).
 
@@ -168,10 +170,16 @@ def sample_loop(field, y0, args, inputs, n, dt, substeps, t0, ck_sub=False, ck_s
 
     def body(carry, k_u):
         carry = sample(carry, k_u)
-        return carry, carry[0]
+        if control_log is None:
+            return carry, carry[0]
+        return carry, (carry[0], control_log(carry[1]))
 
     _, ys = scan(body, tie((y0, c0), args, inputs), (jnp.arange(n), inputs))
-    return ys if packing is None else jax.vmap(packing.unpack)(ys)
+    logs = None
+    if control_log is not None:
+        ys, logs = ys
+    ys = ys if packing is None else jax.vmap(packing.unpack)(ys)
+    return ys if control_log is None else (ys, logs)
 
 
 def _packed(field, control, packing):

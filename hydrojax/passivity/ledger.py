@@ -74,25 +74,19 @@ def locked_storages(X, t, controller, setup):
     if not controller.locked:
         raise ValueError("locked_storages: controller.kind: expected 'locked4' or "
                          "'locked2', got 'kinematic'")
-    est, g = setup.estimate, setup.gains
+    g = setup.gains
     info = teleop.bondgraph_exact(X, t, setup, controller.order)[2]
-    dec = info["dec"]
-    E = g.alpha * X.q - X.slave.x
-    delta1 = 1.0 / actuator.stiffness(est.actuator)
-    locked = (0.5 * linalg.quad(dec["qLd"], dec["ML"], dec["qLd"])
-              + 0.5 * jnp.sum(delta1 * info["z1"]**2)
-              + 0.5 * jnp.sum(est.valve.KQ / est.valve.Gamma * info["z"]**2))
-    coordination = (0.5 * linalg.quad(dec["Ed"], dec["ME"], dec["Ed"])
-                    + 0.5 * jnp.sum(bondgraph.coordination_gains(est, g)[0] * E**2))
-    return {"locked": locked, "coordination": coordination}
+    return bondgraph.design_storage(info["dec"], info["z1"], info["z"],
+                                    g.alpha * X.q - X.slave.x, setup.estimate, g)
 
 
 @functools.partial(jax.jit, static_argnums=1)  # on logged runs: eager ops compile one by one
 def energy_ledger(traj, controller, setup):
     """The ledger of one run (arrays over the samples, J): ``ports`` (in, out, net per
     port), ``stored`` (per element, and locked/coordination storages for ch. 5),
-    ``dissipated`` (per element), ``supplied`` (every supply integral of LEDGER) and
-    ``residual`` (closure of the teleoperator and of each block)."""
+    ``dissipated`` (per element), ``supplied`` (every supply integral of LEDGER),
+    ``residual`` (closure of the teleoperator and of each block) and, for a law with a
+    passivity observer, ``passivation`` (its tank, ``_tank_ledger``)."""
     t = traj.t
     stored = jax.vmap(lambda X: element_storages(X, setup))(traj.y)
     if controller.locked:
@@ -122,8 +116,27 @@ def energy_ledger(traj, controller, setup):
     }
     if "flywheel" in d:
         residual["flywheel"] = d["flywheel"] - sup["controller_supply"]
-    return {"t": t, "ports": ports, "stored": stored, "dissipated": dis, "supplied": sup,
-            "residual": residual}
+    out = {"t": t, "ports": ports, "stored": stored, "dissipated": dis, "supplied": sup,
+           "residual": residual}
+    if traj.log is not None and "tank" in traj.log:
+        out["passivation"] = _tank_ledger(traj, controller, setup, stored)
+    return out
+
+
+def _tank_ledger(traj, controller, setup, stored):
+    """The passivity observer's books (``hydrojax.controllers.passivation``), over the n
+    samples at which the controller read them (the last logged state has not been read):
+    ``tank``, its energy T (J); ``design_residual``, ``ΔH + ΔT − ∫s``, the design storage
+    H and the tank against the exact supply integral (the observer's quadrature error
+    on the sampled supply rate; the physical ledger's residuals above close to roundoff
+    whatever the passivity controller does, its work being booked in the controller's
+    supply)."""
+    T = traj.log["tank"]
+    n = T.shape[0]
+    rec = record(traj, controller, setup, "default", {"stored": stored})
+    H, S = rec.storage[:n], rec.supply[:n]
+    return {"t": traj.t[:n], "tank": T,
+            "design_residual": (H - H[0]) + (T - T[0]) - (S - S[0])}
 
 
 def energy_scale(ledger):
@@ -152,3 +165,4 @@ def record(traj, controller, setup, supply="default", led=None):
         lambda X, s: locked_storages(X, s, controller, setup))(traj.y, traj.t)
     S = _col(traj, "locked_supply" if supply == "default" else "teleop_supply")
     return Record(traj.t, S, st["locked"] + st["coordination"])
+

@@ -1,0 +1,125 @@
+"""Passive sampled implementations of the teleoperation laws: what the controller does
+between its samples so that the design storage stays within its supply *as implemented*.
+
+The thesis's laws are passive in continuous time. Run at 1 kHz with their outputs held
+(a zero-order hold), the designed structure is enforced only at each sample instant: the
+locked systems' z-rows (5.20)/(5.32) become ``z' = -Gamma z1 - Omega1bar z + delta(t)``
+with ``delta(t) ~ -(t - t_k) dFx*/dt``, and ``(KQ/Gamma) z^T delta`` is energy the design
+storage ``W_locked + V`` ((5.23) + (5.25)) gains without the supply (5.10) giving it:
+first order in the sample period (docs/passivity.md, "The 1 kHz sampled laws").
+
+``PASSIVATIONS`` names the implementations ``teleop.Controller(passivation=...)`` selects:
+
+* ``None``: the thesis's plain sampled law, each output held from its sample instant.
+* ``"midpoint"``: the hold enforces the z-rows over the hold interval instead of at its
+  start: each held output is the law's value extrapolated to the interval's midpoint,
+  ``u_k = u*(X_k) + (u*(X_k) - u*(X_{k-1}))/2``, so ``delta`` averages to zero over the
+  sample to first order and the created energy is second order in the period.
+* ``"observer"``: the time-domain passivity observer and controller (Hannaford & Ryu,
+  IEEE T-RA 18(1), 2002) on the plain hold. The observer books, at each sample, the energy
+  ``T_k = T_{k-1} + ½dt(s_{k-1} + s_k) - (H_k - H_{k-1})`` the design storage H has not
+  received from its supply rate s (the trapezoid of the sampled port power, as a rig
+  computes it). When ``T_k`` is short of ``reserve`` the passivity controller damps the
+  valve law's own storage coordinate ``zeta`` (z of the locked systems, the spool xv of
+  the kinematic controller), ``Fx -= beta zeta``, with the ``beta`` that dissipates the
+  shortfall over the next sample, ``beta = shortfall / (dt (KQ/Gamma)|zeta|^2)``, capped
+  at ``beta_max``: the energy comes out of the channel the hold puts it into. Hannaford &
+  Ryu's rule is ``reserve = 0``: the correction follows a deficit by one sample.
+* ``"tank"``: the midpoint hold plus the observer run as an energy tank (Franken et al.,
+  IEEE T-RO 27(4), 2011) that keeps a reserve: it harvests the design's own dissipation
+  (the damping BE, Omega1bar and KT terms) and spends it on the hold's residual, and the
+  passivity controller acts before the tank runs dry, not after. The default.
+
+Each leaves coordination to the law: the correction is dissipation on z (a design
+freedom of (5.15)/(5.27)) and is zero while the tank holds its reserve.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+#: the implementations ``teleop.Controller(passivation=...)`` accepts
+PASSIVATIONS = (None, "midpoint", "observer", "tank")
+#: the default: the one that is passive at every rho in [1, 24] at 1 and 2 kHz with the
+#: least coordination cost (docs/passivity.md, "Passive as implemented")
+DEFAULT = "tank"
+#: the tank's reserve (J): the passivity controller acts when the tank holds less
+RESERVE = 1e-3
+#: the largest damping as a fraction of the sample rate: ``beta dt <= BETA_DT`` keeps the
+#: held correction's discrete pole ``1 - beta dt`` in (0, 1)
+BETA_DT = 0.5
+
+
+def check(passivation, where="Controller.passivation"):
+    """Raise ``ValueError`` naming ``where`` unless ``passivation`` is in ``PASSIVATIONS``."""
+    if passivation not in PASSIVATIONS:
+        raise ValueError(f"{where}: expected one of {PASSIVATIONS}, got {passivation!r}")
+
+
+def uses_midpoint(passivation) -> bool:
+    """Whether the held outputs are extrapolated to the hold interval's midpoint."""
+    return passivation in ("midpoint", "tank")
+
+
+def uses_observer(passivation) -> bool:
+    """Whether a passivity observer books the design storage's energy."""
+    return passivation in ("observer", "tank")
+
+
+def reserve(passivation) -> float:
+    """The energy (J) the passivity controller keeps in the observer's tank."""
+    return RESERVE if passivation == "tank" else 0.0
+
+
+class State(NamedTuple):
+    """The implementation's own state, carried from sample to sample: the law's previous
+    outputs (``u``, as the law gave them; ``held``, as applied), the observer's energy
+    ``T`` (J), the design storage ``H`` (J), supply rate ``s`` (W) and the supply's slope
+    ``ds`` just after the previous sample (W/s), and whether there was one."""
+
+    u: tuple
+    held: tuple
+    T: jax.Array
+    H: jax.Array
+    s: jax.Array
+    ds: jax.Array
+    started: jax.Array
+
+
+def initial(u_like, T0=0.0) -> State:
+    """The state before the first sample; ``u_like``: the law's outputs (shapes); ``T0``:
+    the tank's initial energy (J)."""
+    z = jnp.zeros((), dtype=float)
+    u0 = jax.tree_util.tree_map(jnp.zeros_like, u_like)
+    return State(u0, u0, z + T0, z, z, z, jnp.zeros((), bool))
+
+
+def hold(u, state: State, midpoint: bool):
+    """The outputs to hold over the sample: ``u`` itself, or extrapolated to the interval's
+    midpoint from the previous sample's outputs (the first sample holds ``u``)."""
+    if not midpoint:
+        return u
+    return jax.tree_util.tree_map(
+        lambda a, b: jnp.where(state.started, 1.5 * a - 0.5 * b, a), u, state.u)
+
+
+def observe(state: State, H, s, ds, dt):
+    """The observer's energy at this sample (J): the last value plus the supply received
+    over the last sample minus the design storage's change; the initial energy at the
+    first sample. The supply is integrated by the Hermite rule on the sampled rate and its
+    one-sided slopes, ``dt/2 (s_{k-1} + s_k) + dt^2/12 (s'_{k-1}+ - s'_k-)`` (``ds``: the
+    slope just before this sample, the previous output still held): the slope jumps at
+    every sample as the held outputs change, and the trapezoid alone books that kink's
+    error at every sample, a drift that grows with time."""
+    gained = 0.5 * dt * (state.s + s) + dt**2 / 12.0 * (state.ds - ds) - (H - state.H)
+    return jnp.where(state.started, state.T + gained, state.T)
+
+
+def damping(T, zeta2, dt, reserve_J):
+    """The passivity controller's gain ``beta`` (1/s, >= 0) that dissipates the tank's
+    shortfall ``reserve_J - T`` over one sample through the storage ``zeta2``
+    (``(KQ/Gamma)|zeta|^2``, J... times 2: W s), capped at ``BETA_DT / dt``."""
+    short = jnp.maximum(reserve_J - T, 0.0)
+    beta = short / (dt * zeta2 + 1e-300)
+    return jnp.minimum(beta, BETA_DT / dt)
