@@ -81,7 +81,7 @@ def highpass_fraction(t, f, onsets, dt):
 def run(kind, rhos, duration, model="perfect"):
     """Simulate ``kind`` at each rho; returns (controller, [(rho, traj, signals, setup)], wall_s).
     ``signals`` adds the haptic torque ``Fq`` to ``teleop.signals``."""
-    ctrl = teleop.Controller(kind=kind, model=model)
+    ctrl = teleop.Controller(kind=kind, model=model, passivation=None)
     base = teleop.make_setup(ctrl, alpha=ALPHA, scenario=scenario())
 
     def one(rho):

@@ -60,7 +60,7 @@ KIND = "kinematic"
 
 
 def _problem(kind=KIND, rho=None, inertia=None):
-    ctrl = teleop.Controller(kind=kind)
+    ctrl = teleop.Controller(kind=kind, passivation=None)
     setup = teleop.make_setup(ctrl)
     if rho is not None or inertia is not None:
         from hydrojax.studies import sweep

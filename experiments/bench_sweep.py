@@ -39,7 +39,7 @@ def _one(seconds, layout="soa", kind=KIND):
     """``one(v)``, not jitted: the closed loop's final state at rho = v[0] (``layout``: as
     ``teleop.simulate``; ``kind``: the controller). The one program every benchmark of the
     sweep times, each jitting it with its own batching and compiler options."""
-    ctrl = teleop.Controller(kind=kind)
+    ctrl = teleop.Controller(kind=kind, passivation=None)
     setup = teleop.make_setup(ctrl)
 
     def one(v):

@@ -363,7 +363,7 @@ def grad_section(seconds=30.0, quick=False):
 
 
 def grad_closed_loop_section(seconds=30.0, quick=False):
-    ctrl = teleop.Controller(kind="kinematic")
+    ctrl = teleop.Controller(kind="kinematic", passivation=None)
     setup = teleop.make_setup(ctrl)
     p = setup.params
     scale = jnp.array([units.INCH, units.PSI, units.PSI])
@@ -444,7 +444,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
     ``quick``: the sub-step is not compiled on its own (~20 s) but read off the timed batch
     program, whose count holds each loop body once — one sub-step plus the rest of a
     sample's body, so ``SUBSTEPS`` times it over-counts that rest (an upper bound)."""
-    ctrl = teleop.Controller(kind=kind)
+    ctrl = teleop.Controller(kind=kind, passivation=None)
     setup = teleop.make_setup(ctrl)
     vals = jnp.linspace(6.0, 18.0, batch)
     S = integrate.SUBSTEPS

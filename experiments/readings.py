@@ -43,7 +43,7 @@ def scaled_plant(k):
 
 def placed_gains(p):
     """BondgraphGains with KE, BE placed for plant ``p``'s ME(rho)."""
-    s = teleop.make_setup(teleop.Controller(kind="locked2"), params=p)
+    s = teleop.make_setup(teleop.Controller(kind="locked2", passivation=None), params=p)
     return bondgraph.place(s.gains, p)
 
 
@@ -52,7 +52,7 @@ def main(out_dir=OUT, scales=SCALES, duration=DURATION):
                        "KE": np.asarray(placed_gains(scaled_plant(k)).KE).tolist()}
             for k in scales}
     for kind in ("kinematic", "locked4", "locked2"):
-        ctrl = teleop.Controller(kind=kind, model="imperfect")
+        ctrl = teleop.Controller(kind=kind, model="imperfect", passivation=None)
 
         @jax.jit
         def run(p, g, ctrl=ctrl):

@@ -37,7 +37,8 @@ def main(out_dir=OUT, cases=CASES):
     for name, kind, model, sampled, duration, rhos in cases:
         design = sweep.grid({"rho": tuple(float(r) for r in rhos)})
         log(f"rho_sweep: {name}, {len(design)} points, {duration:g} s each ...")
-        ctrl = teleop.Controller(kind=kind, model=model, sampled=sampled)
+        ctrl = teleop.Controller(kind=kind, model=model, sampled=sampled,
+                                   passivation=None if sampled else "default")
         table = sweep.run(ctrl, design, duration, progress=True)
         result["cases"][name] = {"controller": kind, "model": model,
                                  "law": ctrl.law, "duration_s": duration,

@@ -52,7 +52,8 @@ def main(out_dir=OUT, duration=DURATION):
     result = {"duration_s": duration, "rho": 12.0, "model": "imperfect",
               "thesis_in": THESIS_IN, "rig": dataclasses.asdict(full), "controllers": {}}
     for name_c, (kind, load) in CONTROLLERS.items():
-        ctrl = teleop.Controller(kind=kind, model="imperfect", load=load)
+        ctrl = teleop.Controller(kind=kind, model="imperfect", load=load,
+                                   passivation=None)
         run = jax.jit(lambda s, c=ctrl: teleop.metrics(teleop.simulate(c, s, duration), s))
         rows = {}
         for name, r in cases.items():

@@ -1,5 +1,7 @@
-"""Passivity of the three 1 kHz sampled laws over the 30 s digging task (the thesis's
-theorems are continuous-time): the verdict of ``hydrojax.passivity`` for rho in
+"""Passivity of the three 1 kHz sampled laws as the thesis ran them, each output held over
+the sample without a passivation (``Controller(passivation=None)``; the passive
+implementations are measured by ``experiments.passive_sampled``), over the 30 s digging
+task (the thesis's theorems are continuous-time): the verdict of ``hydrojax.passivity`` for rho in
 {1, 6, 12, 18, 24}, and, where sampling breaks passivity, the deficit against rho and the
 sample rate.
 
@@ -37,7 +39,7 @@ CYCLE_S = 6.0
 def deficit(kind, rhos, rate_hz, duration=CYCLE_S):
     """Max over t of the energy created beyond the supply (J), per rho, at ``rate_hz``:
     ``(design storage's, physical energy's)``, None where the run is not finite."""
-    ctrl = teleop.Controller(kind=kind)
+    ctrl = teleop.Controller(kind=kind, passivation=None)
     base = teleop.make_setup(ctrl)
     dt = 1.0 / rate_hz
     substeps = max(1, int(round(10 * 1000.0 / rate_hz)))  # the same RK4 step, 100 us
@@ -58,7 +60,7 @@ def deficit(kind, rhos, rate_hz, duration=CYCLE_S):
 def verdicts(kind, rhos, horizon, finite):
     """Verdicts at the rho whose 1 kHz run stays finite; the others are reported as
     ``diverges`` (the closed loop is unstable there: no verdict to give)."""
-    ctrl = teleop.Controller(kind=kind)
+    ctrl = teleop.Controller(kind=kind, passivation=None)
     keep = [r for r, f in zip(rhos, finite) if f]
     out = {r: {"rho": r, "verdict": "diverges", "margin": None} for r in rhos}
     if keep:

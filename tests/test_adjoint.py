@@ -301,7 +301,7 @@ def test_closed_loop_gradient_is_the_scans_gradient(kind, rigged, ledger):
     from hydrojax import teleop
     from hydrojax.plant import rig
 
-    ctrl = teleop.Controller(kind=kind, model="imperfect")
+    ctrl = teleop.Controller(kind=kind, model="imperfect", passivation=None)
     s = teleop.make_setup(ctrl, rig=rig.thesis_rig() if rigged else None)
 
     def grad(ck):

@@ -20,7 +20,9 @@ from hydrojax.studies import sweep
 # The fast tests sweep the kinematic controller: the sweep's machinery does not depend on the
 # law, and its closed loop compiles ~5x faster than the locked 2nd-order one, which the slow
 # tests sweep (the same equalities, and sharded/multi-process runs)
-CTRL = teleop.Controller(kind="kinematic")
+# the plain hold: its points equal single runs to 1e-12; the tank's passivity controller
+# divides by the tank's shortfall, which magnifies rounding (tests/test_passivation.py)
+CTRL = teleop.Controller(kind="kinematic", passivation=None)
 LOCKED2 = teleop.Controller(kind="locked2")
 T = 0.05  # s: the equalities hold sample by sample; a short run keeps the test fast
 LAYOUT = "array"

@@ -457,7 +457,7 @@ def test_the_ledger_is_read_by_neither_the_field_nor_the_controller(kind, rigged
     def tangents(L):
         def outputs(ledger):
             Y = X._replace(ledger=ledger)
-            u = law(jnp.asarray(3), 0.003, Y, None, None, setup)[0]
+            u = law(jnp.asarray(3), 0.003, Y, None, teleop.controller_state0(ctrl), setup)[0]
             return teleop.field(0.003, Y, u, (ctrl, setup)), u
         return jax.jvp(outputs, (X.ledger,), (L,))[1]
 

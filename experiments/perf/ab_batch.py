@@ -27,7 +27,7 @@ assert hydrojax.__file__.startswith(sys.argv[1]), hydrojax.__file__
 from hydrojax import teleop
 from hydrojax.studies import sweep
 seconds, batch = float(sys.argv[2]), int(sys.argv[3])
-ctrl = teleop.Controller(kind="locked2")
+ctrl = teleop.Controller(kind="locked2", passivation=None)
 setup = teleop.make_setup(ctrl)
 def one(v):
     return teleop.simulate(ctrl, sweep.apply(setup, ("gains.rho",), v), seconds).y.slave.x[-1]

@@ -20,7 +20,7 @@ from hydrojax.studies import sweep
 
 
 def main(kind="kinematic", seconds=0.5, sizes=(1, 64, 256)):
-    ctrl = teleop.Controller(kind=kind)
+    ctrl = teleop.Controller(kind=kind, passivation=None)
     setup = teleop.make_setup(ctrl)
     rows = []
     for layout in ("array", "soa"):

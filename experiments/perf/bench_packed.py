@@ -31,7 +31,7 @@ def main(seconds=3.0, rounds=7, substeps=3):
     jax.config.update("jax_enable_x64", True)
     from experiments.bench_sampled import _diffrax_loop
 
-    ctrl = teleop.Controller(kind="kinematic")
+    ctrl = teleop.Controller(kind="kinematic", passivation=None)
     setup = teleop.make_setup(ctrl)
     n = round(seconds / integrate.SAMPLE_DT)
     law = teleop.sampled_control(ctrl)

@@ -29,8 +29,8 @@ def timed(fn, *a):
 def main(seconds=2.0):
     cases = {
         "kinematic": teleop.Controller(kind="kinematic", sampled=False),
-        "locked2_sampled_exact": teleop.Controller(kind="locked2"),
-        "locked2_sampled_fd": teleop.Controller(kind="locked2", derivative="fd"),
+        "locked2_sampled_exact": teleop.Controller(kind="locked2", passivation=None),
+        "locked2_sampled_fd": teleop.Controller(kind="locked2", derivative="fd", passivation=None),
         "locked2_continuous": teleop.Controller(kind="locked2", sampled=False),
     }
     rows = {}

@@ -41,7 +41,7 @@ def profile(substeps=integrate.SUBSTEPS, seconds=0.05, kind="kinematic", depth=2
     jax.config.update("jax_enable_x64", True)
     from experiments.benchmarks import fp64_peak_gflops
 
-    ctrl = teleop.Controller(kind=kind)
+    ctrl = teleop.Controller(kind=kind, passivation=None)
     setup = teleop.make_setup(ctrl)
     n = round(seconds / integrate.SAMPLE_DT)
     compiled = compiler.jit(lambda: teleop.simulate(ctrl, setup, seconds,

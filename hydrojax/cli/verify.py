@@ -146,5 +146,6 @@ def _verify_why(out):
             parts.append(f"{where}: diverged")
         else:
             parts.append(f"{where}: {r['verdict']}, margin {r['margin']:.3g} J")
-    return (f"{out['target']} ({out.get('implementation', out['law'])} law) is not passive at {len(bad)} of "
+    law = out.get("implementation", out["law"])
+    return (f"{out['target']} ({law} law) is not passive at {len(bad)} of "
             f"{len(out['runs'])} runs: " + "; ".join(parts))

@@ -22,16 +22,23 @@ first order in the sample period (docs/passivity.md, "The 1 kHz sampled laws").
   computes it). When ``T_k`` is short of ``reserve`` the passivity controller damps the
   valve law's own storage coordinate ``zeta`` (z of the locked systems, the spool xv of
   the kinematic controller), ``Fx -= beta zeta``, with the ``beta`` that dissipates the
-  shortfall over the next sample, ``beta = shortfall / (dt (KQ/Gamma)|zeta|^2)``, capped
-  at ``beta_max``: the energy comes out of the channel the hold puts it into. Hannaford &
+  shortfall over the next sample, and the joystick, ``Fq -= beta Mq q'``:
+  ``beta = shortfall / (dt ((KQ/Gamma)|zeta|^2 + rho q'^T Mq q'))``, capped at
+  ``BETA_DT / dt``. The valve's channel is where the hold puts the energy, but z is
+  small between transients; the joystick's has the authority (its kinetic energy is
+  part of W_locked), and the operator feels it as damping while it acts. Hannaford &
   Ryu's rule is ``reserve = 0``: the correction follows a deficit by one sample.
 * ``"tank"``: the midpoint hold plus the observer run as an energy tank (Franken et al.,
   IEEE T-RO 27(4), 2011) that keeps a reserve: it harvests the design's own dissipation
   (the damping BE, Omega1bar and KT terms) and spends it on the hold's residual, and the
   passivity controller acts before the tank runs dry, not after. The default.
 
-Each leaves coordination to the law: the correction is dissipation on z (a design
-freedom of (5.15)/(5.27)) and is zero while the tank holds its reserve.
+The tank starts empty (``T_0 = 0``): the design storage itself, not the storage plus a
+budget, stays within its supply, ``H(t) - H(0) <= int s`` at every sample, up to the
+observer's quadrature error. The observer's supply rate is integrated by the Hermite rule
+(``observe``); the correction is dissipation (on z, a design freedom of (5.15)/(5.27),
+and on the joystick), zero while the tank holds its reserve, so coordination is the
+law's.
 """
 
 from typing import NamedTuple
@@ -116,10 +123,13 @@ def observe(state: State, H, s, ds, dt):
     return jnp.where(state.started, state.T + gained, state.T)
 
 
-def damping(T, zeta2, dt, reserve_J):
+def damping(T, room, dt, reserve_J):
     """The passivity controller's gain ``beta`` (1/s, >= 0) that dissipates the tank's
-    shortfall ``reserve_J - T`` over one sample through the storage ``zeta2``
-    (``(KQ/Gamma)|zeta|^2``, J... times 2: W s), capped at ``BETA_DT / dt``."""
+    shortfall ``reserve_J - T`` (J) over one sample, capped at ``BETA_DT / dt``.
+
+    ``room`` (J) is the power (W) a damping of ``beta`` = 1/s draws,
+    ``(KQ/Gamma)|zeta|^2 + rho q'^T Mq q'`` for ``Fx -= beta zeta``, ``Fq -= beta Mq q'``.
+    The gain is 0 while the tank holds its reserve."""
     short = jnp.maximum(reserve_J - T, 0.0)
-    beta = short / (dt * zeta2 + 1e-300)
+    beta = short / (dt * room + 1e-300)
     return jnp.minimum(beta, BETA_DT / dt)

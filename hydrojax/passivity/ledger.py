@@ -34,7 +34,6 @@ import jax.numpy as jnp
 
 from hydrojax import teleop
 from hydrojax.controllers import bondgraph, kinematic
-from hydrojax.numerics import linalg
 from hydrojax.plant import environment
 from hydrojax.plant.models import actuator, backhoe, joystick, valve
 

@@ -103,7 +103,7 @@ def _poses(params, duration, key, amplitude=0.5 * INCH, freq=2.0):
 
 
 def _digging(setup, duration, key):
-    c = teleop.Controller(kind="locked2")
+    c = teleop.Controller(kind="locked2", passivation=None)
     s = setup
     tr = teleop.simulate(c, s, duration)
     sig = teleop.signals(tr, s)
@@ -165,8 +165,9 @@ def make(scenario, *, params=None, rig=None, duration=None, seed=0, noise=0.0, b
     duration = duration or {"valve-prbs": 4.0, "poses": 8.0, "digging": 12.0}[scenario]
     key_sim, key_noise = jax.random.split(jax.random.PRNGKey(seed))
     gen = {"valve-prbs": _valve_prbs, "poses": _poses, "digging": _digging}[scenario]
-    arg = teleop.make_setup(teleop.Controller(), params=params) if scenario == "digging" \
-        else params  # built outside jit: its defaults become arrays as pytree leaves
+    # built outside jit: its defaults become arrays as pytree leaves
+    arg = (teleop.make_setup(teleop.Controller(passivation=None), params=params)
+           if scenario == "digging" else params)
     t, cols, meta = compiler.jit(gen, static_argnums=(1,))(arg, duration, key_sim)
     rng = np.random.default_rng(int(jax.random.randint(key_noise, (), 0, 2**31 - 1)))
     step = int(round(step))
