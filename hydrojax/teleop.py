@@ -32,6 +32,7 @@ the dissipation of each lossy element, and the energy in through each port
 
 import dataclasses
 import functools
+import warnings
 from typing import Any, NamedTuple
 
 import jax
@@ -521,6 +522,9 @@ def make_setup(controller: "Controller | None" = None, params: Params | None = N
         rig: a ``hydrojax.plant.rig.Rig`` (``rig.thesis_rig()``) for the sampled law's sensors
             and the valve's deadband (default None: ideal sensors).
 
+    Given coordination gains ``KE``, ``BE`` whose poles a sampled law cannot hold fall back
+    to feasible ones, with a ``UserWarning`` that states both (``bondgraph.feasible_gains``).
+
     Returns:
         A ``Setup`` (a pytree: trace it, vmap over its leaves, differentiate by it).
     """
@@ -535,6 +539,10 @@ def make_setup(controller: "Controller | None" = None, params: Params | None = N
         estimate = params
     elif estimate is None:
         estimate = mismatched_estimate(params)
+    if isinstance(gains, bondgraph.BondgraphGains) and controller.sampled:
+        gains, note = bondgraph.feasible_gains(gains, estimate)
+        if note:
+            warnings.warn(note, stacklevel=2)
     return Setup(params, estimate, gains, scenario or digging(), rig)
 
 

@@ -141,6 +141,25 @@ def test_given_coordination_gains_are_used_as_given(setup2):
     assert np.asarray(KE).tolist() == [1e4, 2e4] and np.asarray(BE).tolist() == [3.0, 4.0]
 
 
+def test_given_gains_the_hold_cannot_follow_fall_back_and_say_so():
+    """Constant gains placed for rho = 12 put a coordination pole past the sampled law's
+    reach at rho = 1 (ME ten times smaller): the setup says so and scales them until the
+    fastest pole is w_max; placed gains, and given ones within reach, are kept."""
+    ctrl = teleop.Controller(kind="locked2")
+    est = teleop.make_setup(ctrl).estimate
+    g12 = bondgraph.place(bondgraph.BondgraphGains(), est)
+    g1 = dataclasses.replace(g12, rho=jnp.asarray(1.0))
+    assert float(bondgraph.fastest_pole(est, g1)) > 10 * float(g1.w_max)
+    with pytest.warns(UserWarning, match="above w_max"):
+        s = teleop.make_setup(ctrl, gains=g1)
+    np.testing.assert_allclose(float(bondgraph.fastest_pole(est, s.gains)), float(g1.w_max),
+                               rtol=1e-9)
+    f = float(s.gains.BE[0] / g1.BE[0])
+    np.testing.assert_allclose(np.asarray(s.gains.KE), np.asarray(g1.KE) * f**2, rtol=1e-12)
+    for g in (g12, dataclasses.replace(g12, KE=None, BE=None, rho=jnp.asarray(1.0))):
+        assert bondgraph.feasible_gains(g, est) == (g, None)
+
+
 def test_placed_gains_follow_rho_and_are_differentiable(setup2):
     """ME grows with rho, and so do the placed gains; their derivative in rho is finite
     and matches a central difference."""

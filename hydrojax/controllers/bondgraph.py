@@ -153,6 +153,45 @@ def coordination_gains(est, g):
     return KE, BE
 
 
+def fastest_pole(est, g):
+    """The fastest pole (rad/s) of the coordination error dynamics (5.13)
+    ``ME E'' + BE E' + KE E = 0`` at the strokes ``g.pose``, with the gains the law uses
+    (``coordination_gains``): the largest ``|eig|`` of ``[[0, I], [-ME^-1 KE, -ME^-1 BE]]``."""
+    x = jnp.asarray(g.pose, dtype=float)
+    q = x / g.alpha
+    Mq = joystick.mass_matrix(q, est.joystick)
+    Mx = backhoe.mass_matrix(x, est.backhoe)
+    ME = coordination_inertia(Mq, Mx, psi_matrix(Mq, Mx, g.alpha, g.rho), g.alpha, g.rho)
+    KE, BE = coordination_gains(est, g)
+    Mi = linalg.inv(ME)
+    A = jnp.block([[jnp.zeros((2, 2)), jnp.eye(2)],
+                   [-Mi * jnp.asarray(KE)[None, :], -Mi * jnp.asarray(BE)[None, :]]])
+    return jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
+
+
+def feasible_gains(g, est):
+    """``(gains, note)``: gains whose coordination poles the sampled law can hold. Placed
+    gains (``KE``, ``BE`` None) are feasible by construction (``coordination_gains``) and
+    come back unchanged with ``note`` None. Given ones whose fastest pole (``fastest_pole``)
+    is above ``g.w_max`` fall back to ``KE f^2``, ``BE f`` with ``f = w_max / pole``, which
+    scales every pole by ``f`` and keeps the damping ratios; ``note`` says so, with both
+    values. Concrete gains only (a setup being built, not a traced sweep point)."""
+    if g.KE is None and g.BE is None:
+        return g, None
+    pole = float(fastest_pole(est, g))
+    if not pole > float(g.w_max):
+        return g, None
+    f = float(g.w_max) / pole
+    KE, BE = coordination_gains(est, g)
+    new = dataclasses.replace(g, KE=jnp.asarray(KE) * f**2, BE=jnp.asarray(BE) * f)
+    note = (f"BondgraphGains: the given KE, BE put a coordination pole at {pole:.4g} rad/s, "
+            f"above w_max = {float(g.w_max):.4g} rad/s (a tenth of the 1 kHz law's Nyquist "
+            f"frequency), where the held law loses stability; using KE = "
+            f"{jnp.asarray(new.KE).tolist()} N/m, BE = {jnp.asarray(new.BE).tolist()} N s/m "
+            f"(every pole scaled by {f:.3g}). Set w_max to keep the given gains")
+    return new, note
+
+
 def place(g, est):
     """``g`` with the placed ``KE``, ``BE`` written in (concrete values, for a sweep axis
     that moves one of them)."""
