@@ -150,3 +150,37 @@ def _figure(result, out_dir):
 
 if __name__ == "__main__":
     main()
+
+
+def markdown(result, kind):
+    """The docs' table for ``kind`` from ``main``'s result: one row per model, sensors,
+    implementation and rate."""
+    rhos = result["rho"]
+    i12 = rhos.index(12.0) if 12.0 in rhos else 0
+    head = ("| model | sensors | implementation | rate | deficit (mJ), ρ = "
+            + " / ".join(f"{r:g}" for r in rhos)
+            + " | max \\|E\\| (in), worst ρ | locked range (N·m), ρ = 12 | transparency, "
+              "ρ = 12 | PC active, ρ = 12 |")
+    lines = [head, "| " + " | ".join(["---"] * 9) + " |"]
+
+    def f(v, fmt):
+        return "—" if v is None else format(v, fmt)
+
+    for key, rows in result["laws"][kind].items():
+        parts = key.split("/")
+        model, sensors, impl = parts[:3]
+        rate = f"{float(parts[3]) / 1000:g} kHz" if len(parts) > 3 else "—"
+        if any(not r["finite"] for r in rows):
+            dtxt = " / ".join("diverges" if not r["finite"] else f(1e3 * r["deficit_J"], ".2g")
+                              for r in rows)
+        else:
+            dtxt = " / ".join(f(None if r["deficit_J"] is None else 1e3 * r["deficit_J"],
+                                ".2g") for r in rows)
+        E = [r["max_E_in"] for r in rows if r["max_E_in"] is not None]
+        r12 = rows[i12]
+        pc = r12.get("pc_active")
+        lines.append(f"| {model} | {sensors} | {impl} | {rate} | {dtxt} | "
+                     f"{f(max(E) if E else None, '.2g')} | {f(r12['locked_range_Nm'], '.3g')} | "
+                     f"{f(r12.get('transparency'), '.2g')} | "
+                     f"{'—' if pc is None else format(pc, '.1%')} |")
+    return "\n".join(lines)

@@ -15,7 +15,10 @@ sampled-data controller at the 1 kHz sample rate, its outputs (Fq, Fx and the ki
 controller's flywheel torque) held over the sample, as the xPC target did;
 ``sampled=False`` evaluates them at every integrator stage (the continuous-time design of
 the theorems, for verification; many times the cost: ``docs/performance.md``, "The
-continuous-time law").
+continuous-time law"). ``passivation`` says how the sampled law is made passive as
+implemented (``hydrojax.controllers.passivation``: ``"tank"``, the default, a midpoint
+hold plus an energy tank; None, the thesis's plain hold); its state rides in the sample
+loop's controller state and the tank is logged in ``Trajectory.log["tank"]``.
 ``load`` (kinematic controller only): ``"model"`` designs on the kinematic model's FL = Fe
 (4.8), ``"measured"`` feeds it the FL of the pressures.
 ``derivative="fd"`` replaces the exact Lie derivatives by first-order-filtered backward
