@@ -63,7 +63,7 @@ def runs(kind, model, impl, sensors, rate_hz, rhos=RHOS, duration=CYCLE_S):
         out = {"deficit_J": jnp.max(rec.storage - rec.storage[0] - rec.supply),
                "max_E_in": jnp.max(jnp.abs(sig["E"])) / INCH,
                "locked_range_Nm": jnp.max(jnp.max(lf, 0) - jnp.min(lf, 0)),
-               "pc_active": (jnp.mean(tr.log["tank"] < passivation.reserve(ctrl.passivation))
+               "pc_active": (jnp.mean(tr.log["tank"] < tr.log["reserve"])
                              if tr.log is not None else jnp.nan),
                "finite": tr.finite}
         # Tq at the 1 kHz instants, whatever the rate, so that runs compare sample by sample

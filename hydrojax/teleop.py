@@ -577,15 +577,19 @@ def _passivate(u, obs, c, passivation, dt, supply, rate):
     held = passivation_.hold(u, c, passivation_.uses_midpoint(passivation))
     if not passivation_.uses_observer(passivation):
         return held, c._replace(u=u, started=jnp.ones((), bool))
+    down = passivation_.stands_down(passivation, c)
+    held = jax.tree_util.tree_map(lambda a, b: jnp.where(down, a, b), u, held)
     s, slope = supply()
     T = passivation_.observe(c, obs["H"], s, slope(rate(c.held)), dt)
+    noise = passivation_.noise(c, T)
     Mqd = linalg.mv(obs["Mq"], obs["qd"])
     room = jnp.sum(obs["weight"] * obs["zeta"]**2) + obs["rho"] * linalg.dot(obs["qd"], Mqd)
-    beta = passivation_.damping(T, room, dt, passivation_.reserve(passivation))
+    beta = jnp.where(down, 0.0, passivation_.damping(
+        T, room, dt, passivation_.reserve(passivation, noise)))
     Fq, Fx, ffly = held
     held = (Fq - beta * Mqd, Fx - beta * obs["zeta"] / obs["gain"], ffly)
-    return held, passivation_.State(u, held, T, obs["H"], s, slope(rate(held)),
-                                    jnp.ones((), bool))
+    return held, passivation_.State(u, held, T, obs["H"], s, slope(rate(held)), noise,
+                                    c.k + 1.0, jnp.ones((), bool))
 
 
 def _observed_supply(X, t, controller, setup):
@@ -745,7 +749,13 @@ def simulate(controller: Controller, setup: Setup, duration: float, *,
                              ck_sample, control=law, c0=c0, stage_loop=layout == "array",
                              flat=layout == "array", unread=UNREAD,
                              scan=soa.scan if layout == "soa" else jax.lax.scan,
-                             control_log=(lambda c: {"tank": c[1].T}) if observed else None)
+                             control_log=(lambda c: {
+                                 "tank": c[1].T,
+                                 "reserve": passivation_.reserve(controller.passivation,
+                                                                 c[1].noise),
+                                 "stands_down": passivation_.stands_down(
+                                     controller.passivation, c[1])})
+                             if observed else None)
         if observed:
             ys, log = ys
     ys = integrate.stack_with_initial(X0, ys)

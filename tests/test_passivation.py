@@ -80,7 +80,8 @@ def test_the_passivity_controller_dissipates_the_tanks_shortfall(kind):
     dt = 1e-3
     u = (jnp.array([0.3, -0.2]), jnp.array([0.02, -0.01]), jnp.zeros(2))
     obs = _obs([1e-3, -2e-3], [0.4, -0.3])
-    c = passivation.initial(u)._replace(started=jnp.ones((), bool), T=jnp.asarray(-2e-4))
+    c = passivation.initial(u)._replace(started=jnp.ones((), bool), T=jnp.asarray(-2e-4),
+                                        k=jnp.asarray(1e3))
 
     def supply():  # a port delivering nothing: the tank keeps what it had
         return jnp.asarray(0.0), lambda rate: jnp.asarray(0.0)
@@ -98,6 +99,36 @@ def test_the_passivity_controller_dissipates_the_tanks_shortfall(kind):
     held, _ = teleop._passivate(u, obs, full, kind, dt, supply, lambda v: None)
     for a, b in zip(held, base):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_tank_stands_down_on_books_too_noisy_to_act_on():
+    """Books whose noise puts the reserve above ``NOISY`` (a rig's differentiated encoders)
+    and books not yet measured (the first ``NOISE_SAMPLES``) leave the law's outputs as the
+    plain hold gives them: no midpoint extrapolation, no correction; the reserve follows
+    the noise."""
+    dt = 1e-3
+    u = (jnp.array([0.3, -0.2]), jnp.array([0.02, -0.01]), jnp.zeros(2))
+    prev = (jnp.array([0.1, 0.0]), jnp.array([0.0, 0.0]), jnp.zeros(2))
+    obs = _obs([1e-3, -2e-3], [0.4, -0.3])
+    base = passivation.initial(u)._replace(started=jnp.ones((), bool), T=jnp.asarray(-2e-4),
+                                           u=prev)
+
+    def supply():
+        return jnp.asarray(0.0), lambda rate: jnp.asarray(0.0)
+
+    noisy = (NOISY_RMS := 2 * passivation.NOISY / passivation.NOISE_K) ** 2
+    for c in (base._replace(k=jnp.asarray(1e3), noise=jnp.asarray(noisy)),
+              base._replace(k=jnp.asarray(3.0))):
+        assert passivation.stands_down("tank", c)
+        held, _ = teleop._passivate(u, obs, c, "tank", dt, supply, lambda v: None)
+        for a, b in zip(held, u):
+            np.testing.assert_array_equal(a, b)
+    quiet = base._replace(k=jnp.asarray(1e3))
+    assert not passivation.stands_down("tank", quiet)
+    assert not passivation.stands_down("observer", base._replace(noise=jnp.asarray(noisy)))
+    np.testing.assert_allclose(passivation.reserve("tank", noisy),
+                               passivation.NOISE_K * NOISY_RMS)
+    assert float(passivation.reserve("tank", 0.0)) == passivation.RESERVE
 
 
 @pytest.mark.slow  # two sampled locked2 loops of 6 s compiled

@@ -33,6 +33,12 @@ first order in the sample period (docs/passivity.md, "The 1 kHz sampled laws").
   (the damping BE, Omega1bar and KT terms) and spends it on the hold's residual, and the
   passivity controller acts before the tank runs dry, not after. The default.
 
+The tank measures its books' noise (the RMS of their change per sample) and keeps a
+reserve of at least ``NOISE_K`` times it; on books too noisy to act on (``NOISY``: a
+rig's differentiated encoders) it stands down to the plain hold, since a correction
+driven by noise, damping noisy velocities, heats the loop (docs/passivity.md, "Passive as
+implemented").
+
 The tank starts empty (``T_0 = 0``): the design storage itself, not the storage plus a
 budget, stays within its supply, ``H(t) - H(0) <= int s`` at every sample, up to the
 observer's quadrature error. The observer's supply rate is integrated by the Hermite rule
@@ -51,8 +57,18 @@ PASSIVATIONS = (None, "midpoint", "observer", "tank")
 #: the default: the one that is passive at every rho in [1, 24] at 1 and 2 kHz with the
 #: least coordination cost (docs/passivity.md, "Passive as implemented")
 DEFAULT = "tank"
-#: the tank's reserve (J): the passivity controller acts when the tank holds less
+#: the tank's least reserve (J): the passivity controller acts when the tank holds less
 RESERVE = 1e-3
+#: the reserve is at least this many times the observer's noise, the RMS of its books'
+#: change per sample (measured velocities make the design storage noisy: ~0.06 J with the
+#: thesis rig's encoders), so that the passivity controller does not fire on noise
+NOISE_K = 4.0
+#: the samples over which that RMS is averaged (an exponential moving average)
+NOISE_SAMPLES = 100.0
+#: the tank stands down (plain hold, no correction) while its reserve would exceed this
+#: (J): books that noisy cannot see the hold's energy (1e-5 J a sample), and a correction
+#: driven by them, damping measured velocities, heats the loop instead
+NOISY = 1e-2
 #: the largest damping as a fraction of the sample rate: ``beta dt <= BETA_DT`` keeps the
 #: held correction's discrete pole ``1 - beta dt`` in (0, 1)
 BETA_DT = 0.5
@@ -74,16 +90,22 @@ def uses_observer(passivation) -> bool:
     return passivation in ("observer", "tank")
 
 
-def reserve(passivation) -> float:
-    """The energy (J) the passivity controller keeps in the observer's tank."""
-    return RESERVE if passivation == "tank" else 0.0
+def reserve(passivation, noise=0.0):
+    """The energy (J) the passivity controller keeps in the observer's tank: 0 for the
+    observer (Hannaford & Ryu), for the tank ``RESERVE`` or ``NOISE_K`` times the
+    observer's noise ``sqrt(noise)`` (``State.noise``), the larger."""
+    if passivation != "tank":
+        return 0.0
+    return jnp.maximum(RESERVE, NOISE_K * jnp.sqrt(noise))
 
 
 class State(NamedTuple):
     """The implementation's own state, carried from sample to sample: the law's previous
     outputs (``u``, as the law gave them; ``held``, as applied), the observer's energy
     ``T`` (J), the design storage ``H`` (J), supply rate ``s`` (W) and the supply's slope
-    ``ds`` just after the previous sample (W/s), and whether there was one."""
+    ``ds`` just after the previous sample (W/s), the mean square of the books' change per
+    sample ``noise`` (J^2), the samples seen ``k``, and whether there was a previous
+    sample."""
 
     u: tuple
     held: tuple
@@ -91,6 +113,8 @@ class State(NamedTuple):
     H: jax.Array
     s: jax.Array
     ds: jax.Array
+    noise: jax.Array
+    k: jax.Array
     started: jax.Array
 
 
@@ -99,7 +123,7 @@ def initial(u_like, T0=0.0) -> State:
     the tank's initial energy (J)."""
     z = jnp.zeros((), dtype=float)
     u0 = jax.tree_util.tree_map(jnp.zeros_like, u_like)
-    return State(u0, u0, z + T0, z, z, z, jnp.zeros((), bool))
+    return State(u0, u0, z + T0, z, z, z, z, z, jnp.zeros((), bool))
 
 
 def hold(u, state: State, midpoint: bool):
@@ -121,6 +145,20 @@ def observe(state: State, H, s, ds, dt):
     error at every sample, a drift that grows with time."""
     gained = 0.5 * dt * (state.s + s) + dt**2 / 12.0 * (state.ds - ds) - (H - state.H)
     return jnp.where(state.started, state.T + gained, state.T)
+
+
+def stands_down(passivation, state: State):
+    """Whether the tank stands down: its books too noisy to act on (``NOISY``), or their
+    noise not yet measured (the first ``NOISE_SAMPLES`` samples)."""
+    return (passivation == "tank") & ((NOISE_K * jnp.sqrt(state.noise) > NOISY)
+                                      | (state.k < NOISE_SAMPLES))
+
+
+def noise(state: State, T):
+    """The books' mean square change per sample (J^2) after this sample's ``T``."""
+    k = 1.0 / NOISE_SAMPLES
+    return jnp.where(state.started, state.noise + k * ((T - state.T)**2 - state.noise),
+                     state.noise)
 
 
 def damping(T, room, dt, reserve_J):
