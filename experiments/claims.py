@@ -201,10 +201,13 @@ def claims(out_dir=OUT):
             notes.append(f"{kind} {at}"
                          + (f" (passive at every ρ from {min(restored) / 1000:g} kHz)"
                             if restored else ""))
-        rows.append((f"the three 1 kHz sampled laws, {H:g} s digging, ρ ∈ {{{rhos}}}",
+        rows.append((f"the three 1 kHz sampled laws as the thesis held them "
+                     f"(`--passivation none`), {H:g} s digging, ρ ∈ {{{rhos}}}",
                      "ch. 7 (as run)", "(theorems are continuous-time)", "; ".join(parts), "—",
                      "energy created beyond the supply over one cycle at ρ = 12: "
-                     + "; ".join(notes) + " (docs/passivity.md)"))
+                     + "; ".join(notes) + "; the default implementation (midpoint hold + "
+                     "energy tank) is passive at every ρ (docs/passivity.md, \"Passive as "
+                     "implemented\")"))
     return rows
 
 

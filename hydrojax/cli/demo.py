@@ -46,7 +46,7 @@ def run(args):
     t0 = time.perf_counter()
     plotting = threading.Thread(target=runs.preload_plotting, daemon=True)
     plotting.start()
-    _, results = runs.run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration,
+    ctrl, results = runs.run_teleop("locked2", "perfect", [12.0, 18.0], 5.0, args.duration,
                                  plant, rig=args.rig, log=lambda m: output.log(args, "  " + m),
                                  solver=RK4(args.substeps))
     plotting.join()
@@ -58,7 +58,8 @@ def run(args):
         figs_in.append((rho, traj, sig, setup))
     figs = plots.digging_figures(figs_in, args.out)
     summary = {"scenario": "digging", "controller": "locked2", "model": "perfect",
-               "law": "sampled", "substeps": args.substeps, **plant.identity,
+               "law": "sampled", "implementation": ctrl.implementation,
+               "substeps": args.substeps, **plant.identity,
                "rig": args.rig,
                "alpha_in_per_rad": 5.0, "runs": rows, "figures": figs,
                "finite": all(r["finite"] for r in rows), "wall_s": time.perf_counter() - t0}
