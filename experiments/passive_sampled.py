@@ -83,9 +83,22 @@ def runs(kind, model, impl, sensors, rate_hz, rhos=RHOS, duration=CYCLE_S):
     return rows
 
 
-def main(out_dir=OUT, kinds=KINDS, rhos=RHOS, rates=RATES_HZ, duration=CYCLE_S):
+def main(out_dir=OUT, kinds=KINDS, rhos=RHOS, rates=RATES_HZ, duration=CYCLE_S,
+         merge=False):
+    """Measure ``kinds`` and write the JSON and the figure; ``merge``: keep the other laws
+    of an existing JSON measured with the same settings (one law per call)."""
+    import json
+    import os
+
     result = {"rho": list(rhos), "rates_hz": list(rates), "horizon_s": duration,
               "reserve_J": passivation.RESERVE, "laws": {}}
+    path = os.path.join(out_dir, "passive_sampled.json")
+    if merge and os.path.exists(path):
+        with open(path) as f:
+            old = json.load(f)
+        if {k: old.get(k) for k in ("rho", "rates_hz", "horizon_s")} == {
+                k: result[k] for k in ("rho", "rates_hz", "horizon_s")}:
+            result["laws"] = old["laws"]
     for kind in kinds:
         table = {}
         for model in ("perfect", "imperfect"):

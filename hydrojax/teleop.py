@@ -581,14 +581,14 @@ def _passivate(u, obs, c, passivation, dt, supply, rate):
     held = jax.tree_util.tree_map(lambda a, b: jnp.where(down, a, b), u, held)
     s, slope = supply()
     T = passivation_.observe(c, obs["H"], s, slope(rate(c.held)), dt)
-    noise = passivation_.noise(c, T)
+    dT, noise = passivation_.noise(c, T)
     Mqd = linalg.mv(obs["Mq"], obs["qd"])
     room = jnp.sum(obs["weight"] * obs["zeta"]**2) + obs["rho"] * linalg.dot(obs["qd"], Mqd)
     beta = jnp.where(down, 0.0, passivation_.damping(
         T, room, dt, passivation_.reserve(passivation, noise)))
     Fq, Fx, ffly = held
     held = (Fq - beta * Mqd, Fx - beta * obs["zeta"] / obs["gain"], ffly)
-    return held, passivation_.State(u, held, T, obs["H"], s, slope(rate(held)), noise,
+    return held, passivation_.State(u, held, T, obs["H"], s, slope(rate(held)), dT, noise,
                                     c.k + 1.0, jnp.ones((), bool))
 
 

@@ -59,9 +59,11 @@ PASSIVATIONS = (None, "midpoint", "observer", "tank")
 DEFAULT = "tank"
 #: the tank's least reserve (J): the passivity controller acts when the tank holds less
 RESERVE = 1e-3
-#: the reserve is at least this many times the observer's noise, the RMS of its books'
-#: change per sample (measured velocities make the design storage noisy: ~0.06 J with the
-#: thesis rig's encoders), so that the passivity controller does not fire on noise
+#: the reserve is at least this many times the observer's noise, the RMS noise of its
+#: books, estimated from their second difference from sample to sample, which white noise
+#: has and a drift (the design's dissipation, a model error) does not (measured velocities
+#: make the design storage noisy: ~0.06 J with the thesis rig's encoders), so that the
+#: passivity controller does not fire on noise
 NOISE_K = 4.0
 #: the samples over which that RMS is averaged (an exponential moving average)
 NOISE_SAMPLES = 100.0
@@ -103,9 +105,9 @@ class State(NamedTuple):
     """The implementation's own state, carried from sample to sample: the law's previous
     outputs (``u``, as the law gave them; ``held``, as applied), the observer's energy
     ``T`` (J), the design storage ``H`` (J), supply rate ``s`` (W) and the supply's slope
-    ``ds`` just after the previous sample (W/s), the mean square of the books' change per
-    sample ``noise`` (J^2), the samples seen ``k``, and whether there was a previous
-    sample."""
+    ``ds`` just after the previous sample (W/s), the books' last change ``dT`` (J) and
+    their noise's mean square ``noise`` (J^2), the samples seen ``k``, and whether there
+    was a previous sample."""
 
     u: tuple
     held: tuple
@@ -113,6 +115,7 @@ class State(NamedTuple):
     H: jax.Array
     s: jax.Array
     ds: jax.Array
+    dT: jax.Array
     noise: jax.Array
     k: jax.Array
     started: jax.Array
@@ -123,7 +126,7 @@ def initial(u_like, T0=0.0) -> State:
     the tank's initial energy (J)."""
     z = jnp.zeros((), dtype=float)
     u0 = jax.tree_util.tree_map(jnp.zeros_like, u_like)
-    return State(u0, u0, z + T0, z, z, z, z, z, jnp.zeros((), bool))
+    return State(u0, u0, z + T0, z, z, z, z, z, z, jnp.zeros((), bool))
 
 
 def hold(u, state: State, midpoint: bool):
@@ -155,10 +158,13 @@ def stands_down(passivation, state: State):
 
 
 def noise(state: State, T):
-    """The books' mean square change per sample (J^2) after this sample's ``T``."""
+    """The books' change this sample (J) and their noise's mean square (J^2) after it: a
+    white noise of variance v in the books gives their second difference the variance
+    6 v, while a drift leaves it near zero."""
+    dT = jnp.where(state.started, T - state.T, 0.0)
     k = 1.0 / NOISE_SAMPLES
-    return jnp.where(state.started, state.noise + k * ((T - state.T)**2 - state.noise),
-                     state.noise)
+    fresh = (dT - state.dT)**2 / 6.0
+    return dT, jnp.where(state.k >= 2, state.noise + k * (fresh - state.noise), state.noise)
 
 
 def damping(T, room, dt, reserve_J):
