@@ -816,7 +816,9 @@ def haptic_torque(traj, controller, setup):
     """Fq (N m) per sample, recomputed from the logged states: exactly the applied torque for
     the continuous controllers and for the sampled ones with exact derivatives (held from
     each sample instant); the ``fd`` implementation's filter state is not logged. With a
-    rig it is the torque the law gives the true state (the applied one read the sensors)."""
+    rig it is the torque the law gives the true state (the applied one read the sensors).
+    Under a passivation it is the law's own value at each sample, before the midpoint
+    extrapolation and the passivity controller's correction."""
     if controller.derivative == "fd" and controller.locked:
         raise ValueError("teleop.haptic_torque: controller.derivative='fd': the filtered "
                          "differences are not logged; use derivative='exact'")
