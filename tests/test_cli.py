@@ -31,7 +31,9 @@ def test_demo_json_and_files(tmp_path, capsys):
 def test_demo_substeps_reach_the_sampled_benchmarks_accuracy():
     """The demo's sub-steps (fewer than the library's default) keep its locked2 loop within
     forward_sampled's stated accuracy of a 40 sub-step reference, one sample at a time and
-    over the run, at the demo's larger rho."""
+    over the run, at the demo's larger rho. The plain hold: the one-sample runs start from
+    logged states, without the passivation's own state; the field and its steps are the
+    same."""
 
     import jax
 
@@ -41,7 +43,7 @@ def test_demo_substeps_reach_the_sampled_benchmarks_accuracy():
     from hydrojax.io.units import INCH
     from hydrojax.numerics import compiler
 
-    ctrl = teleop.Controller(kind="locked2", model="perfect")
+    ctrl = teleop.Controller(kind="locked2", model="perfect", passivation=None)
     base = teleop.make_setup(ctrl, alpha=5.0 * INCH)
     setup = paths.put(base, "gains.rho", 18.0)
 

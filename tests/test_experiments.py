@@ -42,8 +42,9 @@ def test_haptic_torque_is_the_torque_that_drove_the_joystick():
     """(3.1) along a logged run of the 1 kHz sampled kinematic law: over each sample the
     change of q' equals the joystick's acceleration under the recomputed Fq, held from the
     sample instant (trapezoid over the sample, to 1 %, O(dt^2), after the first 50 ms of
-    start-up transient), and not without it."""
-    ctrl = teleop.Controller(kind="kinematic")
+    start-up transient), and not without it. The plain hold: a passivation's midpoint
+    extrapolation and correction are not in the recomputed torque (its docstring)."""
+    ctrl = teleop.Controller(kind="kinematic", passivation=None)
     s = teleop.make_setup(ctrl)
     tr = compiler.jit(lambda s: teleop.simulate(ctrl, s, 0.4))(s)
     Fq = np.asarray(teleop.haptic_torque(tr, ctrl, s))
