@@ -17,9 +17,8 @@ first order in the sample period (docs/passivity.md, "The 1 kHz sampled laws").
   sample to first order and the created energy is second order in the period.
 * ``"observer"``: the time-domain passivity observer and controller (Hannaford & Ryu,
   IEEE T-RA 18(1), 2002) on the plain hold. The observer books, at each sample, the energy
-  ``T_k = T_{k-1} + ½dt(s_{k-1} + s_k) - (H_k - H_{k-1})`` the design storage H has not
-  received from its supply rate s (the trapezoid of the sampled port power, as a rig
-  computes it). When ``T_k`` is short of ``reserve`` the passivity controller damps the
+  ``T_k = T_{k-1} + int s - (H_k - H_{k-1})`` the design storage H has not received from
+  its supply rate s (integrated from the sampled port power, ``observe``). When ``T_k`` is short of ``reserve`` the passivity controller damps the
   valve law's own storage coordinate ``zeta`` (z of the locked systems, the spool xv of
   the kinematic controller), ``Fx -= beta zeta``, with the ``beta`` that dissipates the
   shortfall over the next sample, and the joystick, ``Fq -= beta Mq q'``:
@@ -33,7 +32,7 @@ first order in the sample period (docs/passivity.md, "The 1 kHz sampled laws").
   (the damping BE, Omega1bar and KT terms) and spends it on the hold's residual, and the
   passivity controller acts before the tank runs dry, not after. The default.
 
-The tank measures its books' noise (the RMS of their change per sample) and keeps a
+The tank measures its books' noise (from their second difference, ``noise``) and keeps a
 reserve of at least ``NOISE_K`` times it; on books too noisy to act on (``NOISY``: a
 rig's differentiated encoders) it stands down to the plain hold, since a correction
 driven by noise, damping noisy velocities, heats the loop (docs/passivity.md, "Passive as
@@ -121,12 +120,12 @@ class State(NamedTuple):
     started: jax.Array
 
 
-def initial(u_like, T0=0.0) -> State:
-    """The state before the first sample; ``u_like``: the law's outputs (shapes); ``T0``:
-    the tank's initial energy (J)."""
+def initial(u_like) -> State:
+    """The state before the first sample, the tank empty; ``u_like``: the law's outputs
+    (shapes)."""
     z = jnp.zeros((), dtype=float)
     u0 = jax.tree_util.tree_map(jnp.zeros_like, u_like)
-    return State(u0, u0, z + T0, z, z, z, z, z, z, jnp.zeros((), bool))
+    return State(u0, u0, z, z, z, z, z, z, z, jnp.zeros((), bool))
 
 
 def hold(u, state: State, midpoint: bool):
@@ -140,8 +139,8 @@ def hold(u, state: State, midpoint: bool):
 
 def observe(state: State, H, s, ds, dt):
     """The observer's energy at this sample (J): the last value plus the supply received
-    over the last sample minus the design storage's change; the initial energy at the
-    first sample. The supply is integrated by the Hermite rule on the sampled rate and its
+    over the last sample minus the design storage's change; unchanged at the first
+    sample. The supply is integrated by the Hermite rule on the sampled rate and its
     one-sided slopes, ``dt/2 (s_{k-1} + s_k) + dt^2/12 (s'_{k-1}+ - s'_k-)`` (``ds``: the
     slope just before this sample, the previous output still held): the slope jumps at
     every sample as the held outputs change, and the trapezoid alone books that kink's
