@@ -18,7 +18,8 @@ first order in the sample period (docs/passivity.md, "The 1 kHz sampled laws").
 * ``"observer"``: the time-domain passivity observer and controller (Hannaford & Ryu,
   IEEE T-RA 18(1), 2002) on the plain hold. The observer books, at each sample, the energy
   ``T_k = T_{k-1} + int s - (H_k - H_{k-1})`` the design storage H has not received from
-  its supply rate s (integrated from the sampled port power, ``observe``). When ``T_k`` is short of ``reserve`` the passivity controller damps the
+  its supply rate s (integrated from the sampled port power, ``observe``). When ``T_k``
+  is short of ``reserve`` the passivity controller damps the
   valve law's own storage coordinate ``zeta`` (z of the locked systems, the spool xv of
   the kinematic controller), ``Fx -= beta zeta``, with the ``beta`` that dissipates the
   shortfall over the next sample, and the joystick, ``Fq -= beta Mq q'``:
