@@ -750,6 +750,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *,
                              flat=layout == "array", unread=UNREAD,
                              scan=soa.scan if layout == "soa" else jax.lax.scan,
                              control_log=(lambda c: {
+                                 "Fq": c[1].held[0],
                                  "tank": c[1].T,
                                  "reserve": passivation_.reserve(controller.passivation,
                                                                  c[1].noise),
@@ -834,7 +835,8 @@ def metrics(traj: integrate.Trajectory, setup: Setup) -> dict:
         A dict: coordination error E = alpha q - x (in), max |E| and RMS, per link (2,);
         the locked-system force ``rho Tq - alpha Fe`` min/max/range (N m: alpha is in
         m/rad, so it is a torque on the joystick's axes), per link; the peak chamber
-        pressure (psi), per link; min over t of the supply integral (J); the initial
+        pressure and the lowest (gauge psi), per link; min over t of the supply integral
+        (J); the initial
         storage (J); ``finite`` (bool) and ``diverged_at_s``, the time of the first sample
         with a non-finite state (NaN for a finite run).
     """
@@ -851,6 +853,7 @@ def metrics(traj: integrate.Trajectory, setup: Setup) -> dict:
         "locked_force_max_Nm": jnp.max(lf, axis=0),
         "locked_force_range_Nm": jnp.max(lf, axis=0) - jnp.min(lf, axis=0),
         "peak_pressure_psi": jnp.max(P, axis=0),
+        "min_pressure_psi": jnp.min(jnp.minimum(traj.y.slave.P1, traj.y.slave.P2), axis=0) / PSI,
         "supply_integral_min": jnp.min(sig["supply_integral"]),
         "initial_storage": sig["W"][0],
         "finite": traj.finite,
@@ -883,8 +886,8 @@ def null_if_diverged(row):
 
 _METRICS = ("max_abs_coordination_error_in", "rms_coordination_error_in",
             "locked_force_min_Nm", "locked_force_max_Nm", "locked_force_range_Nm",
-            "peak_pressure_psi", "supply_integral_min", "initial_storage", "finite",
-            "diverged_at_s")
+            "peak_pressure_psi", "min_pressure_psi", "supply_integral_min", "initial_storage",
+            "finite", "diverged_at_s")
 
 
 def summary(traj, setup=None, *, metrics_=None):

@@ -31,6 +31,11 @@ GROUPS = {
     "friction": ("backhoe.coulomb", "backhoe.viscous"),
 }
 GROUPS["all"] = sum(GROUPS.values(), ())
+# not in "all": the thesis's fluid has none, and a fit of it starts from a positive fraction
+GROUPS["fluid"] = ("actuator.air",)
+#: paths whose nominal must be positive to be fitted (their "auto" transform is "positive")
+POSITIVE = {"actuator.air": "an entrained-air fraction is fitted from a positive start "
+                            "(hydrojax.plant.params.with_fluid(params, 'air'), --fluid air)"}
 TRANSFORMS = ("auto", "positive", "box", "signed", "free")
 
 
@@ -143,6 +148,9 @@ def space(nominal, groups, transforms=None, bounds=None, scales=None):
         tf = transforms.get(p, "auto")
         if tf not in TRANSFORMS:
             raise ValueError(f"transform for {p!r}: expected one of {TRANSFORMS}, got {tf!r}")
+        if tf == "auto" and p in POSITIVE and not np.all(v > 0):
+            raise ValueError(f"{p}: the nominal value must be > 0, got {v.tolist()}: "
+                             f"{POSITIVE[p]}")
         if tf == "auto":
             tf = "positive" if np.all(v > 0) else "signed"
         tf = "signed" if tf == "free" else tf

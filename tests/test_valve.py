@@ -178,7 +178,7 @@ def test_actuator_is_lossless(any_params, rng):
     xd = jnp.asarray(rng.uniform(-0.5, 0.5, (N, 2)))
 
     def excess(P1, P2, Q1, Q2, xd):
-        rates = actuator.pressure_rates(Q1, Q2, xd, a)
+        rates = actuator.pressure_rates(P1, P2, Q1, Q2, xd, a)
         dW = jax.jvp(lambda u, w: actuator.storage(u, w, a), (P1, P2), rates)[1]
         s = actuator.supply(P1, Q1, P2, Q2, actuator.load_force(P1, P2, a), xd)
         return (dW - s) / (jnp.abs(s) + jnp.abs(dW) + 1e-9)

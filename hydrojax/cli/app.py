@@ -20,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``hydrojax`` parser: each command module's ``add_parser``, with the flags every
     command shares (``--json``, ``--quiet``) and those of the machine it runs on
     (``--plant``, ``--reading``)."""
-    from hydrojax.plant.params import DEFAULT_READING, READINGS
+    from hydrojax.plant.params import DEFAULT_READING, FLUIDS, READINGS
 
     ap = checks.Parser(prog="hydrojax", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -34,6 +34,11 @@ def build_parser() -> argparse.ArgumentParser:
     on.add_argument("--reading", default=None, choices=list(READINGS),
                     help=f"without --plant: the reading of Table 3.2 (default: "
                          f"{DEFAULT_READING}; docs/modelling.md)")
+    on.add_argument("--fluid", default=None, choices=list(FLUIDS),
+                    help="the hydraulic fluid: constant (the thesis's constant bulk "
+                         "modulus, 3.18) or air (0.5 %% entrained air: the chambers cannot "
+                         "pull a vacuum; docs/modelling.md, 'The fluid'); default: the "
+                         "plant file's, else constant")
     for command in COMMANDS:
         command.add_parser(sub, [common, on])
     cli_plant.add_parser(sub, common).set_defaults(func=_plant)

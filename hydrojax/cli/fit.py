@@ -16,7 +16,8 @@ def add_parser(sub, parents):
     f.add_argument("--log", required=True, type=checks.in_file(".csv", ".npz"),
                    help="a .csv or .npz log (docs/identification.md)")
     f.add_argument("--params", required=True,
-                   help="comma list of valve, actuator, inertia, friction, all")
+                   help="comma list of valve, actuator, fluid (the entrained-air fraction, "
+                        "from a plant with air: --fluid air), inertia, friction, all")
     f.add_argument("--method", default="lm", choices=["lm", "gauss-newton", "adam", "lbfgs"])
     f.add_argument("--steps", type=checks.count(1, checks.LIMITS["steps"]), default=50,
                    help="iterations at most")
@@ -61,9 +62,9 @@ def run(args):
     plant = cli_plant.from_args(args)
     log = logs.read(args.log)
     groups = [g.strip() for g in args.params.split(",") if g.strip()]
-    kinds = {"valve-prbs": (valve, ("valve", "actuator")),
+    kinds = {"valve-prbs": (valve, ("valve", "actuator", "fluid")),
              "poses": (inertia, ("inertia", "friction")),
-             "digging": (trajectory, ("valve", "actuator", "inertia", "friction"))}
+             "digging": (trajectory, ("valve", "actuator", "fluid", "inertia", "friction"))}
     scenario = log.meta.get("scenario") or ("valve-prbs" if "U1" in log.signals else
                                             "poses" if "FL1_N" in log.signals else
                                             "digging" if "Fx1_Vps" in log.signals else None)
@@ -71,8 +72,8 @@ def run(args):
         raise ValueError(f"--log: scenario {scenario!r}: fits exist for the valve PRBS test, "
                          "the poses test and digging logs (multiple shooting)")
     module, allowed = kinds[scenario]
-    if groups == ["all"]:
-        groups = list(allowed)
+    if groups == ["all"]:  # the fluid's air is fitted only when asked for (from a positive start)
+        groups = [g for g in allowed if g != "fluid"]
     bad = [g for g in groups if g not in allowed]
     if bad:
         raise ValueError(f"--params: {bad[0]!r}: a {scenario} log identifies {allowed}")

@@ -23,20 +23,35 @@ class Plant:
 
 def from_args(args):
     """The ``Plant`` of ``--plant FILE`` or ``--reading NAME`` (default: the calibrated
-    reading of the thesis's backhoe). ``ValueError`` for a bad file or both flags."""
+    reading of the thesis's backhoe), with ``--fluid`` replacing its fluid when given.
+    ``ValueError`` for a bad file or both flags."""
     from hydrojax import plant
-    from hydrojax.plant.params import DEFAULT_READING, default_params
+    from hydrojax.plant.params import DEFAULT_READING, default_params, with_fluid
 
     path, reading = getattr(args, "plant", None), getattr(args, "reading", None)
     if path and reading:
         raise ValueError("--reading: a plant file names its own base reading; give --plant "
                          "or --reading, not both")
+    fluid = getattr(args, "fluid", None)
     if path:
         pf = plant.read(path)
-        return Plant(pf.params, pf.rig, {**pf.identity(), "reading": pf.base})
-    reading = reading or DEFAULT_READING
-    return Plant(default_params(reading), None,
-                 {"plant": None, "plant_sha256": None, "reading": reading})
+        params, rig, identity = pf.params, pf.rig, {**pf.identity(), "reading": pf.base}
+    else:
+        reading = reading or DEFAULT_READING
+        params, rig = default_params(reading), None
+        identity = {"plant": None, "plant_sha256": None, "reading": reading}
+    if fluid is not None:
+        params = with_fluid(params, fluid)
+    return Plant(params, rig, {**identity, **fluid_of(params)})
+
+
+def fluid_of(params):
+    """``{"fluid": "constant" | "air", "air": [...]}``: the plant's fluid, for the JSON."""
+    import numpy as np
+
+    air = np.broadcast_to(np.asarray(params.actuator.air, dtype=float),
+                          np.shape(params.actuator.A1))
+    return {"fluid": "air" if np.any(air > 0) else "constant", "air": air.tolist()}
 
 
 def rig_of(name, plant_):

@@ -46,6 +46,33 @@ def check(args):
     checks.check_memory("--duration", checks.run_bytes(args.duration))
 
 
+def below_vacuum(summary, params):
+    """Whether a chamber's gauge pressure went below the vacuum's, ``-p_atm`` (None for a
+    diverged run)."""
+    import numpy as np
+
+    low = summary.get("min_pressure_psi")
+    if low is None:
+        return None
+    from hydrojax.io.units import PSI
+
+    return bool(min(low) * PSI < -float(np.max(params.actuator.p_atm)))
+
+
+def haptic_torque(ctrl, traj, setup):
+    """Fq (N m), (n + 1, 2): the torque applied to the joystick over the sample from each
+    t (the passivity observer's log of what was held; the last sample's repeated at the
+    end), or, without an observer, the law's value at each sample (``haptic_torque``)."""
+    import numpy as np
+
+    from hydrojax import teleop
+
+    if traj.log is not None and "Fq" in traj.log:
+        Fq = np.asarray(traj.log["Fq"])
+        return np.concatenate([Fq, Fq[-1:]])
+    return np.asarray(teleop.haptic_torque(traj, ctrl, setup))
+
+
 def run(args):
     """Simulate; exit status 0, or 1 when the run diverged."""
     import numpy as np
@@ -62,17 +89,24 @@ def run(args):
                                     rig=args.rig, log=lambda m: output.log(args, "  " + m),
                                     solver=runs.solver_of(args),
                                     passivation=runs.passivation_of(args))
-    rho, traj, sig, met, _ = results[0]
+    rho, traj, sig, met, setup = results[0]
     step = ({"substeps": args.substeps} if args.method == "rk4" else {"rtol": args.rtol})
     summary = {"controller": args.controller, "model": args.model, "rho": rho,
                "law": ctrl.law, "passivation": ctrl.passivation,
                "implementation": ctrl.implementation, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
                "method": args.method, **step, **plant.identity, "rig": args.rig,
                **runs.run_summary(traj, met), "wall_s": time.perf_counter() - t0}
+    summary["below_vacuum"] = below_vacuum(summary, plant.params)
+    if summary["below_vacuum"]:
+        output.log(args, "  note: a chamber went below vacuum (min "
+                   f"{min(summary['min_pressure_psi']):.1f} psi gauge): the constant-beta "
+                   "fluid cannot cavitate; --fluid air bounds the pressures "
+                   "(docs/modelling.md, 'The fluid')")
     if args.out:
         from hydrojax.io import atomic
 
         atomic.savez(args.out, t=np.asarray(traj.t), q=np.asarray(traj.y.q),
+                     Fq=haptic_torque(ctrl, traj, setup),
                      x=np.asarray(traj.y.slave.x), P1=np.asarray(traj.y.slave.P1),
                      P2=np.asarray(traj.y.slave.P2), xv=np.asarray(traj.y.slave.xv),
                      Tq=np.asarray(sig["Tq"]), Fe=np.asarray(sig["Fe"]),

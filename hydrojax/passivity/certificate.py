@@ -9,7 +9,8 @@ inequality at that (state, input), returned as the witness. Targets (``TARGETS``
 * ``joystick`` — (3.1)–(3.2), supply ``q̇ᵀ(Fq + Tq)``;
 * ``valve`` — passified (3.17), storage ``½(KQ/Γ)xv²``, supply (3.13);
 * ``valve-unpassified`` — (3.16) with ``Fx = Ω12 U``: not passive;
-* ``actuator`` — (3.18)/(3.20), supply (3.19);
+* ``actuator`` — (3.18)/(3.20) with the plant's fluid (entrained air: pressures sampled
+  down to the cavitation pressure), supply (3.19);
 * ``backhoe`` — (3.23), kinetic + gravitational storage, supply (3.24);
 * ``slave`` — valve + actuator + backhoe, supply ``(KQ/Γ)Fxᵀxv − ẋᵀFe``;
 * ``closed-loop`` — the kinematic controller's closed loop (ch. 4) with external Tq, Fe:
@@ -42,11 +43,25 @@ def _u(key, shape, lo, hi):
     return jax.random.uniform(key, shape, minval=lo, maxval=hi)
 
 
+def _pressure(key, p):
+    """Gauge chamber pressures (2,) (Pa) from cavitation to the supply: uniform over that
+    range, and for a fluid with entrained air, half of them within ``1e-8..0.1`` of the
+    pressure above cavitation at gauge 0 (log-uniform), where its storage is steepest."""
+    a = p.actuator
+    Ps = float(np.max(p.valve.Ps))
+    floor = float(a.p_cav - a.p_atm)
+    k1, k2, k3 = jax.random.split(key, 3)
+    P = _u(k1, (2,), floor, Ps)
+    if np.any(np.asarray(a.air) > 0):
+        near = floor - floor * 10.0 ** _u(k2, (2,), -8.0, -1.0)
+        P = jnp.where(jax.random.bernoulli(k3, 0.5, (2,)), near, P)
+    return P
+
+
 def _slave_state(k, p):
     ks = jax.random.split(k, 5)
-    Ps = float(np.max(p.valve.Ps))
     return slave.SlaveState(_u(ks[0], (2,), 0.0, 8 * INCH), _u(ks[1], (2,), -0.2, 0.2),
-                            _u(ks[2], (2,), 0.0, Ps), _u(ks[3], (2,), 0.0, Ps),
+                            _pressure(ks[2], p), _pressure(ks[3], p),
                             _u(ks[4], (2,), -1.0, 1.0))
 
 
@@ -86,14 +101,13 @@ def _excess_fn(target, p):
     elif target == "actuator":
         def sample(k):
             ks = jax.random.split(k, 5)
-            Ps = float(np.max(v.Ps))
-            return (_u(ks[0], (2,), 0.0, Ps), _u(ks[1], (2,), 0.0, Ps),
+            return (_pressure(ks[0], p), _pressure(ks[1], p),
                     _u(ks[2], (2,), -1e-4, 1e-4), _u(ks[3], (2,), -1e-4, 1e-4),
                     _u(ks[4], (2,), -0.2, 0.2))
 
         def excess(z):
             P1, P2, Q1, Q2, xd = z
-            dP1, dP2 = actuator.pressure_rates(Q1, Q2, xd, a)
+            dP1, dP2 = actuator.pressure_rates(P1, P2, Q1, Q2, xd, a)
             dW = jax.jvp(lambda P1, P2: actuator.storage(P1, P2, a), (P1, P2), (dP1, dP2))[1]
             s = actuator.supply(P1, Q1, P2, Q2, actuator.load_force(P1, P2, a), xd)
             return dW - s, jnp.sum(jnp.abs(P1 * Q1) + jnp.abs(P2 * Q2))

@@ -240,7 +240,8 @@ class ActuatorBlock(_SlaveBlock):
     Y1_USES_U1 = False
 
     def rate(self, P, u1, u2):
-        return actuator.pressure_rates(-u1[0], -u1[1], u2, self.params.actuator)
+        return actuator.pressure_rates(P[0], P[1], -u1[0], -u1[1], u2,
+                                       self.params.actuator)
 
     def y1(self, P, u1, u2):
         return P

@@ -105,6 +105,13 @@ SCHEMA = {
         "V1": Entry("volume", (2,), f"cap chamber + hose volume (3.18); {LINKS}", "in^3"),
         "V2": Entry("volume", (2,), f"rod chamber + hose volume (3.18); {LINKS}", "in^3"),
         "beta": Entry("pressure", (2,), f"bulk modulus (3.18), Table 3.1; {LINKS}", "psi"),
+        "air": Entry("dimensionless", (2,), "entrained-air volume fraction at atmospheric "
+                     "pressure: 0 = the constant-beta fluid of (3.18), 0.005 = the fluid "
+                     f"that cannot pull a vacuum (docs/modelling.md, 'The fluid'); {LINKS}"),
+        "polytropic": Entry("dimensionless", (), "polytropic index of the entrained air"),
+        "p_cav": Entry("pressure", (), "cavitation pressure, absolute: the chambers stay "
+                       "above it when air > 0"),
+        "p_atm": Entry("pressure", (), "atmospheric pressure, absolute (gauge zero)"),
     }),
     "backhoe": (BackhoeParams, "Backhoe rigid-body model (3.23), Table 3.2", {
         "phi": Entry("mass_length", (3,), "first mass moments phi1, phi2, phi3 of Table "

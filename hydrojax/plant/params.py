@@ -255,6 +255,16 @@ class ActuatorParams:
     hose plus a mid-stroke chamber; it puts the hydraulic-mechanical modes at a few
     hundred Hz (stick ~260 Hz, bucket ~590 Hz) and is fittable. ``beta`` bulk modulus (Pa),
     Table 3.1: 165000 psi.
+
+    The fluid (``hydrojax.plant.models.actuator``, docs/modelling.md "The fluid"): ``air``
+    is the volume fraction of entrained air at atmospheric pressure, per link (or one
+    value); 0 is the thesis's constant-``beta`` liquid, ``ENTRAINED_AIR`` (0.5 %) the
+    default of Simscape's and MapleSim's hydraulic fluids. The gas is polytropic with
+    index ``polytropic`` (1.4: MapleSim's default, adiabatic bubbles at the 20-60 Hz
+    hydraulic modes) and its pressure is the chamber's above the cavitation pressure
+    ``p_cav`` (Pa absolute; 1 kPa, above mineral oil's vapour pressure at working
+    temperature), so the chamber pressure stays above ``p_cav``. ``p_atm`` (Pa) is the
+    atmospheric pressure the gauge pressures are measured from.
     """
 
     A1: Any
@@ -262,9 +272,47 @@ class ActuatorParams:
     V1: Any
     V2: Any
     beta: Any
+    air: Any = 0.0
+    polytropic: Any = 1.4
+    p_cav: Any = 1.0e3
+    p_atm: Any = 101325.0
 
     def _validate(self):
-        _check_per_link(self, ["A1", "A2", "V1", "V2", "beta"])
+        n = _check_per_link(self, ["A1", "A2", "V1", "V2", "beta"])
+        air = check_field(self, "air", low=0.0, strict=False)
+        if air.ndim and air.shape[-1:] not in ((n,), (1,)):
+            raise ValueError(f"ActuatorParams.air: expected one value or one per link ({n}), "
+                             f"got shape {air.shape}")
+        if np.any(air >= 1.0):
+            raise ValueError(f"ActuatorParams.air: expected a volume fraction in [0, 1), got "
+                             f"{air.tolist()}")
+        check_field(self, "polytropic", low=0.0, shape=())
+        check_field(self, "p_cav", low=0.0, strict=False, shape=())
+        p_atm = check_field(self, "p_atm", low=0.0, shape=())
+        if np.any(p_atm <= _arr(self, "p_cav")):
+            raise ValueError(f"ActuatorParams.p_atm: expected above p_cav "
+                             f"({_arr(self, 'p_cav').tolist()} Pa), got {p_atm.tolist()}")
+
+
+#: Entrained-air volume fraction at atmospheric pressure of ``fluid("air")``: the default
+#: of Simscape's isothermal-liquid and MapleSim's hydraulic fluid properties (0.5 %).
+ENTRAINED_AIR = 0.005
+
+#: The named fluids of ``with_fluid``: the thesis's constant-beta liquid, and the liquid with
+#: ``ENTRAINED_AIR`` of air, which cannot pull a vacuum.
+FLUIDS = ("constant", "air")
+
+
+def with_fluid(params, fluid):
+    """``params`` with the named fluid (``FLUIDS``): ``"constant"`` sets
+    ``actuator.air`` to 0 (3.18) as printed, ``"air"`` to ``ENTRAINED_AIR``."""
+    if fluid not in FLUIDS:
+        raise ValueError(f"fluid: expected one of {FLUIDS}, got {fluid!r}")
+    a = params.actuator
+    air = np.zeros_like(np.asarray(a.A1, dtype=float))
+    if fluid == "air":
+        air = air + ENTRAINED_AIR
+    return dataclasses.replace(params, actuator=dataclasses.replace(a, air=air))
 
 
 # --- backhoe (3.23), Table 3.2 --------------------------------------------------------
@@ -415,6 +463,7 @@ def default_actuator(links=_SLAVE) -> ActuatorParams:
         V1=in3_to_m3(np.full(n, 30.0)),
         V2=in3_to_m3(np.full(n, 30.0)),
         beta=psi_to_pa(np.full(n, 165000.0)),
+        air=np.zeros(n),
     )
 
 
