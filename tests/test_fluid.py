@@ -205,3 +205,19 @@ def test_the_entrained_air_fraction_is_identified_from_a_valve_prbs_log():
     assert all(np.isfinite(r.std_err[f"actuator.air[{i}]"]) for i in range(2))
     with pytest.raises(ValueError, match="positive start"):
         parameters.space(default_params(), ("fluid",))
+
+
+@pytest.mark.slow  # a sampled kinematic run compiled
+def test_cli_simulate_names_the_fluid_and_writes_the_haptic_torque(tmp_path, capsys):
+    from hydrojax import cli
+
+    out = tmp_path / "run.npz"
+    rc = cli.main(["simulate", "--controller", "kinematic", "--duration", "0.3", "--fluid",
+                   "air", "--out", str(out), "--json", "--quiet"])
+    import json
+
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0 and d["fluid"] == "air" and d["air"] == [ENTRAINED_AIR] * 2
+    assert len(d["min_pressure_psi"]) == 2 and d["below_vacuum"] is False
+    z = np.load(out)
+    assert z["Fq"].shape == z["Tq"].shape == (301, 2) and np.all(np.isfinite(z["Fq"]))
