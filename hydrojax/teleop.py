@@ -105,7 +105,27 @@ class Scenario:
 
 
 def digging() -> Scenario:
+    """Chapter 7's digging task as the experiments run it: ``environment.Operator()`` (a
+    stiff operator, 20 N m/rad, whose integral action reaches the box with every
+    controller) and ``environment.Soil()``."""
     return Scenario(operator=environment.Operator(), soil=environment.Soil())
+
+
+def human_arm() -> Scenario:
+    """The digging task with the operator a human arm holding the joystick
+    (``environment.human_arm_operator``: 5 N m/rad, 0.2 N m s/rad) and the same soil."""
+    return Scenario(operator=environment.human_arm_operator(), soil=environment.Soil())
+
+
+#: The named tasks (``scenario``, ``hydrojax simulate --scenario``).
+SCENARIOS = {"digging": digging, "human-arm": human_arm}
+
+
+def scenario(name: str) -> Scenario:
+    """The named task of ``SCENARIOS``; ``ValueError`` for another name."""
+    if name not in SCENARIOS:
+        raise ValueError(f"scenario: expected one of {tuple(SCENARIOS)}, got {name!r}")
+    return SCENARIOS[name]()
 
 
 def ports_scenario(Tq=(0.0, 0.0), Fe=(0.0, 0.0)) -> Scenario:

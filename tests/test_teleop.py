@@ -540,3 +540,40 @@ def test_the_ledger_books_the_environments_dissipation(setup2, rng):
     power, dU, D = books(X)
     np.testing.assert_allclose(power, dU + D, rtol=1e-9, atol=1e-9)
     assert float(jnp.min(D)) >= 0 and int(jnp.sum(D > 1e-3)) >= 5  # in contact, really
+
+
+def test_named_scenarios():
+    from hydrojax.plant import environment
+
+    assert set(teleop.SCENARIOS) == {"digging", "human-arm"}
+    arm = teleop.scenario("human-arm").operator
+    np.testing.assert_array_equal(arm.K_h, (5.0, 5.0))
+    np.testing.assert_array_equal(teleop.scenario("digging").operator.K_h,
+                                  environment.Operator().K_h)
+    with pytest.raises(ValueError, match="scenario: expected one of"):
+        teleop.scenario("sandbox")
+
+
+@pytest.mark.slow  # a 12 s kinematic run compiled
+def test_the_kinematic_haptic_torque_is_the_passified_valve_damping_reflected():
+    """docs/teleoperation.md, finding 5: with the soil off and a human arm's impedance, the
+    kinematic law's Fq is a damper on q' of about alpha^2 A1 Ps / (10 rho KQ) (the spool's
+    Omega1 loss at the Gamma decision) plus the arm's viscous friction reflected."""
+    from hydrojax.io.units import INCH
+    from hydrojax.plant import environment
+
+    ctrl = teleop.Controller(kind="kinematic", passivation=None)
+    sc = teleop.Scenario(environment.human_arm_operator(),
+                         environment.Soil(k=0.0, c=0.0, k_box=0.0, c_box=0.0))
+    s = teleop.make_setup(ctrl, alpha=5 * INCH, rho=12.0, scenario=sc)
+    tr = jax.jit(lambda s: teleop.simulate(ctrl, s, 12.0))(s)
+    Fq = np.asarray(teleop.haptic_torque(tr, ctrl, s))[1000:]
+    qd = np.asarray(tr.y.qd)[1000:]
+    p = s.params
+    B = ((5 * INCH) ** 2 * np.asarray(p.actuator.A1) * np.asarray(p.valve.Ps)
+         / (10 * np.asarray(p.valve.KQ)) / 12.0)
+    for i in range(2):
+        X = np.column_stack([qd[:, i], np.ones(len(qd))])
+        coef = np.linalg.lstsq(X, Fq[:, i], rcond=None)[0]
+        fit = 1 - np.sum((Fq[:, i] - X @ coef) ** 2) / np.sum((Fq[:, i] - Fq[:, i].mean()) ** 2)
+        assert fit > 0.85 and 1.0 < -coef[0] / B[i] < 1.5, (coef, B)

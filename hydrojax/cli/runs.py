@@ -41,11 +41,11 @@ def passivation_of(args):
 
 
 def run_teleop(kind, model, rhos, alpha_in, duration, plant, derivative="exact", sampled=True,
-               rig="ideal", log=None, solver=RK4(), passivation="default"):
+               rig="ideal", log=None, solver=RK4(), passivation="default", scenario="digging"):
     """Simulate the digging task at each rho: one jitted program of rho, stored between
     runs (``cli.programs``), its runs side by side on the cores (docs/performance.md, "The
     command line's runs"). ``plant``: a ``cli.plant.Plant``. Returns the controller and, per rho,
-    (rho, trajectory, signals, metrics, setup)."""
+    (rho, trajectory, signals, metrics, setup). ``scenario``: a name of ``teleop.SCENARIOS``."""
     import jax
     import jax.numpy as jnp
 
@@ -60,13 +60,14 @@ def run_teleop(kind, model, rhos, alpha_in, duration, plant, derivative="exact",
                   passivation=ctrl.passivation,
                   plant=paths.fingerprint((plant.params, rig_)), rig=rig,
                   alpha_in=float(alpha_in), duration=float(duration),
-                  solver=repr(solver))
+                  solver=repr(solver), scenario=scenario)
 
     def build():
 
         from hydrojax.io.units import INCH
 
-        base = teleop.make_setup(ctrl, params=plant.params, alpha=alpha_in * INCH, rig=rig_)
+        base = teleop.make_setup(ctrl, params=plant.params, alpha=alpha_in * INCH, rig=rig_,
+                                 scenario=teleop.scenario(scenario))
 
         def one(rho):
             s = paths.put(base, "gains.rho", rho)

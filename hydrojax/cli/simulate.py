@@ -17,7 +17,9 @@ def add_parser(sub, parents):
     s.add_argument("--rho", type=checks.positive, default=12.0, help="power scaling (W/W)")
     s.add_argument("--alpha", type=checks.positive, default=5.0,
                    help="kinematic scaling (in/rad)")
-    s.add_argument("--scenario", default="digging", choices=["digging"])
+    s.add_argument("--scenario", default="digging", choices=["digging", "human-arm"],
+                   help="the task: digging (chapter 7's, a stiff operator) or human-arm (the "
+                        "operator a human arm's impedance; docs/teleoperation.md, finding 5)")
     s.add_argument("--duration", type=checks.seconds, default=12.0, help="simulated seconds")
     s.add_argument("--out", default=None, type=checks.out_file(".npz"),
                    help="write the trajectory to this .npz")
@@ -88,10 +90,12 @@ def run(args):
                                     args.duration, plant, sampled=not args.continuous,
                                     rig=args.rig, log=lambda m: output.log(args, "  " + m),
                                     solver=runs.solver_of(args),
-                                    passivation=runs.passivation_of(args))
+                                    passivation=runs.passivation_of(args),
+                                    scenario=args.scenario)
     rho, traj, sig, met, setup = results[0]
     step = ({"substeps": args.substeps} if args.method == "rk4" else {"rtol": args.rtol})
-    summary = {"controller": args.controller, "model": args.model, "rho": rho,
+    summary = {"controller": args.controller, "model": args.model, "scenario": args.scenario,
+               "rho": rho,
                "law": ctrl.law, "passivation": ctrl.passivation,
                "implementation": ctrl.implementation, "sample_hz": 1.0 / teleop.integrate.SAMPLE_DT,
                "method": args.method, **step, **plant.identity, "rig": args.rig,

@@ -91,6 +91,16 @@ class Operator:
         check_field(self, "T", low=0.0, shape=())
 
 
+def human_arm_operator() -> Operator:
+    """The operator as a human arm holding the joystick's handle: endpoint stiffness about
+    220 N/m and damping about 9 N s/m, in the range measured for a hand holding a posture
+    (Tsuji, Morasso, Goto and Ito, Biol. Cybern. 72, 1995: stiffness 100-700 N/m, viscosity
+    5-30 N s/m), on a 0.15 m handle (assumed: the thesis gives no joystick geometry):
+    ``K_h`` = 5 N m/rad, ``B_h`` = 0.2 N m s/rad; ``K_i = 2 K_h`` as ``Operator``'s, the
+    same digging reference."""
+    return Operator(K_h=(5.0, 5.0), B_h=(0.2, 0.2), K_i=(10.0, 10.0))
+
+
 @pytree_dataclass
 class Forcing:
     """Band-limited extra operator torque and environment force, added to the operator's
