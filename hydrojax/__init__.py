@@ -29,6 +29,7 @@ from hydrojax.plant.params import (
     default_params,
     default_spool,
     sharp,
+    with_fluid,
 )
 
 __version__ = "0.1.0"
@@ -53,5 +54,5 @@ __all__ = [
     "JoystickParams", "Params", "SimulationError", "SlaveState", "Smoothing", "SpoolParams",
     "Trajectory", "ValveParams", "check_finite", "configure", "controllers", "default_params",
     "default_spool", "io", "numerics", "passivity", "plant", "sharp", "simulate", "studies",
-    "teleop",
+    "teleop", "with_fluid",
 ]
