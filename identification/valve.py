@@ -25,40 +25,61 @@ from identification import core, parameters
 GROUPS = ("valve",)
 
 
-def _initial_state(log):
-    x = log.stack("x")[0]
-    P1, P2 = log.stack("P", chamber=1)[0], log.stack("P", chamber=2)[0]
-    return slave.SlaveState(jnp.asarray(x), jnp.zeros(2), jnp.asarray(P1), jnp.asarray(P2),
+START = ("x", "P1", "P2")  # the first sample's states whose errors never decay
+
+
+def _initial_state(log, start=None):
+    """The logged first sample; ``start`` (6,), if given, offsets its strokes and chamber
+    pressures (``START``, per link) by that many of their channels' spreads."""
+    first = {"x": log.stack("x"), "P1": log.stack("P", chamber=1),
+             "P2": log.stack("P", chamber=2)}
+    v = {k: jnp.asarray(a[0]) for k, a in first.items()}
+    if start is not None:
+        for i, k in enumerate(START):
+            spread = np.maximum(np.std(first[k], axis=0), 1e-12)
+            v[k] = v[k] + spread * start[2 * i:2 * i + 2]
+    return slave.SlaveState(v["x"], jnp.zeros(2), v["P1"], v["P2"],
                             jnp.asarray(log.stack("xv")[0]))
 
 
-def simulate(params, log, adjoint=Checkpointed()):
+def simulate(params, log, adjoint=Checkpointed(), start=None):
     """The slave driven by the log's U (held per sample), pressure feedback off
-    (``adjoint``: as ``integrate.simulate``)."""
+    (``adjoint``: as ``integrate.simulate``), from the log's first sample with the chamber
+    strokes and pressures offset by ``start`` (``_initial_state``)."""
     p = params  # fit() sets valve.feedback = 0 in the nominal: the test's open valve
     U = jnp.asarray(log.stack("U"))[:-1]
 
     def field(t, s, u, p):
         return slave.vector_field(s, p.valve.Omega12 * u, jnp.zeros(2), p)
 
-    return integrate.simulate(field, _initial_state(log), p, U, dt=log.dt, adjoint=adjoint)
+    return integrate.simulate(field, _initial_state(log, start), p, U, dt=log.dt,
+                              adjoint=adjoint)
 
 
-def residual_fn(log, adjoint=Checkpointed()):
+def residual_fn(log, adjoint=Checkpointed(), fit_start=False):
+    """The output-error residual, ``residual(params)``, or with ``fit_start``
+    ``residual(params, start)`` (the start pressures' offsets fitted too)."""
     meas = {"xv": log.stack("xv"), "x": log.stack("x"), "P1": log.stack("P", chamber=1),
             "P2": log.stack("P", chamber=2)}
     scale = {k: np.maximum(np.std(v, axis=0), 1e-12) for k, v in meas.items()}
 
-    def residual(params):
-        y = simulate(params, log, adjoint).y
+    def residual(params, start=None):
+        y = simulate(params, log, adjoint, start).y
         model = {"xv": y.xv, "x": y.x, "P1": y.P1, "P2": y.P2}
         return jnp.concatenate([jnp.ravel((model[k] - meas[k]) / scale[k]) for k in meas])
 
-    return residual
+    return residual if fit_start else (lambda params: residual(params))
 
 
-def fit(log, nominal, start=None, groups=GROUPS, method="lm", **kw):
-    """Output-error fit of the valve group (module docstring); ``core.FitResult``."""
+def fit(log, nominal, start=None, groups=GROUPS, method="lm", fit_start=None, **kw):
+    """Output-error fit of the valve group (module docstring); ``core.FitResult``.
+
+    ``fit_start``: fit the strokes and chamber pressures of the first sample too (six extra
+    unknowns, ``START``, in ``FitResult.extra``, in units of each channel's spread). The
+    strokes integrate the velocity and (3.3)-(3.4) conserve the chambers' fluid content, so
+    errors in the logged start never decay, and a parameter that acts through the
+    pressures' level (the entrained ``air``) absorbs them. Default: when ``actuator.air``
+    is fitted."""
     if abs(np.log(log.dt / integrate.SAMPLE_DT)) > 0.01:
         raise ValueError(f"valve.fit: log: expected the {1 / integrate.SAMPLE_DT:g} Hz "
                          f"sample rate of the valve test, got {1 / log.dt:g} Hz")
@@ -69,6 +90,14 @@ def fit(log, nominal, start=None, groups=GROUPS, method="lm", **kw):
         start, valve=dataclasses.replace(start.valve, feedback=0.0)))
     # the optax methods take reverse-mode gradients, by the discrete adjoint
     # (docs/performance.md, "Reverse mode"); LM and GN need jacfwd
+    if fit_start is None:
+        fit_start = "actuator.air" in sp.paths
+    if fit_start:
+        if method in ("adam", "lbfgs"):
+            raise ValueError(f"valve.fit: fit_start: needs method 'lm' or 'gauss-newton', "
+                             f"got {method!r}")
+        return core.fit(residual_fn(log, fit_start=True), sp, z0=z0, method=method,
+                        n_extra=2 * len(START), **kw)
     if method not in ("adam", "lbfgs"):
         return core.fit(residual_fn(log), sp, z0=z0, method=method, **kw)
     # the Jacobian at the optimum (standard errors) is forward mode: the checkpointed scan

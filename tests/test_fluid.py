@@ -221,3 +221,24 @@ def test_cli_simulate_names_the_fluid_and_writes_the_haptic_torque(tmp_path, cap
     assert len(d["min_pressure_psi"]) == 2 and d["below_vacuum"] is False
     z = np.load(out)
     assert z["Fq"].shape == z["Tq"].shape == (301, 2) and np.all(np.isfinite(z["Fq"]))
+
+
+@pytest.mark.slow  # three PRBS fits
+def test_the_air_fraction_standard_error_holds_on_noisy_logs():
+    """On 1 s PRBS logs with realistic transducer noise (three seeds), the fitted fraction
+    lies within 3 robust standard errors of the truth: the fit's start states are fitted
+    with it (``valve.fit(fit_start=...)``), without which one seed was 34 sigma off."""
+    from hydrojax.studies import synthetic_logs
+    from identification import valve
+
+    truth = with_fluid(default_params(), "air")
+    start = dataclasses.replace(truth, actuator=dataclasses.replace(
+        truth.actuator, air=np.full(2, 0.002)))
+    for seed in (1, 2, 3):
+        log = synthetic_logs.make("valve-prbs", params=truth, duration=1.0, noise=1.0,
+                                  seed=seed)
+        r = valve.fit(log, start, groups=("fluid",))
+        assert r.extra is not None and np.shape(r.extra) == (6,)
+        for i in range(2):
+            k = f"actuator.air[{i}]"
+            assert abs(r.values[k] - ENTRAINED_AIR) < 3 * r.std_err_robust[k], (seed, k, r)
