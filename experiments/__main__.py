@@ -11,7 +11,7 @@ from experiments._common import log
 
 SCRIPTS = ("fig3_5_valve_bode", "fig3_7_pose_forces", "fig7_3_kinematic", "fig7_5_locked4",
            "fig7_7_locked2", "rho_sweep", "real_data", "readings", "rig_errors",
-           "sampled_passivity", "passive_sampled")
+           "flexible_boom", "sampled_passivity", "passive_sampled")
 
 
 def main(argv=None):

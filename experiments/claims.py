@@ -115,14 +115,21 @@ def claims(out_dir=OUT):
              "2nd": err("locked2", "rig")}
         order = " > ".join(sorted(e, key=e.get, reverse=True))
         close = abs(e["4th"] - e["2nd"]) / max(e["4th"], e["2nd"])
+        fb = _load("flexible_boom", out_dir)
+        boom_note = "a flexible boom (experiments/flexible_boom.py)"
+        if fb:
+            r = fb["sensors"]["ideal"]["ratio_4th_over_2nd"]
+            f = fb["frequencies_hz"]
+            boom_note = (f"a flexible boom of {f[0]:g}–{f[-1]:g} Hz (4th/2nd error ratio "
+                         f"{min(r):.2f}–{max(r):.2f}, ideal sensors)")
         rows.append(("coordination ranks kinematic > 4th > 2nd", "ch. 7", "kinematic > 4th > 2nd",
                      order, "agrees" if order == "kinematic > 4th > 2nd" else "differs",
                      "" if order == "kinematic > 4th > 2nd" else
                      f"the 4th- and 2nd-order errors are within {close:.0%} of each other, "
                      "with ideal sensors and with the rig's, at every reading of Table 3.2: "
-                     "the thesis's decade between them is not reproduced (candidate causes "
-                     "the model lacks: structural vibration, the rig's derivative estimates; "
-                     "docs/teleoperation.md, finding 3)"))
+                     "the thesis's decade between them is not reproduced, neither with the "
+                     f"rig's derivative estimates nor on {boom_note}; "
+                     "docs/teleoperation.md, finding 3"))
     if l4 and l2:
         T = min(l4["duration_s"], l2["duration_s"])
         ratios = []

@@ -57,7 +57,7 @@ from hydrojax.numerics import (
 from hydrojax.numerics import adjoint as adjoint_
 from hydrojax.plant import environment
 from hydrojax.plant import rig as rig_
-from hydrojax.plant.models import actuator, backhoe, joystick, slave, valve
+from hydrojax.plant.models import actuator, backhoe, boom, joystick, slave, valve
 from hydrojax.plant.params import Params, default_params, pytree_dataclass
 
 LEDGER = (
@@ -85,6 +85,7 @@ class TeleopState(NamedTuple):
     fly: jax.Array
     ledger: jax.Array
     op: jax.Array  # the operator's integrated tracking error (environment.Operator.K_i)
+    boom: Any = None  # (eta, eta', eta_n) of a flexible boom (Params.boom; models/boom.py)
 
 
 # the ledger only integrates powers: neither the field nor the controllers read it, so the
@@ -92,6 +93,11 @@ class TeleopState(NamedTuple):
 # sample loop carries it apart from the packed state (rk4.Packing)
 UNREAD = TeleopState(False, False, slave.SlaveState(False, False, False, False, False), False,
                      True, False)
+
+
+def unread(X0):
+    """``UNREAD`` shaped like the state ``X0`` (with a flexible boom's state, read)."""
+    return UNREAD if X0.boom is None else UNREAD._replace(boom=False)
 
 
 @pytree_dataclass
@@ -246,22 +252,42 @@ class Setup:
 # --- plant ------------------------------------------------------------------------------
 
 
+def _flexible(X, p):
+    return X.boom is not None and p.boom is not None
+
+
+def environment_force_full(X, p, scen):
+    """With a flexible boom: the environment force on the deflected arm along its three
+    coordinates (N; ``boom.full_strokes``)."""
+    xf, xdf = boom.full_strokes(X.slave.x, X.slave.xd, X.boom, p.backhoe)
+    return environment.force(xf, xdf, scen.soil, p.backhoe)
+
+
 def exogenous(X, t, p, scen):
-    """Operator torque Tq and environment force Fe (true models, plus the forcing)."""
+    """Operator torque Tq and environment force Fe along the stick and bucket (true models,
+    plus the forcing); on a flexible boom, at the deflected arm's tip."""
     Tq = (environment.operator_torque(X.q, X.qd, t, scen.operator, X.op)
           + scen.forcing.torque(t))
-    Fe = (environment.force(X.slave.x, X.slave.xd, scen.soil, p.backhoe)
-          + scen.forcing.force(t))
-    return Tq, Fe
+    if _flexible(X, p):
+        Fe = environment_force_full(X, p, scen)[1:]
+    else:
+        Fe = environment.force(X.slave.x, X.slave.xd, scen.soil, p.backhoe)
+    return Tq, Fe + scen.forcing.force(t)
 
 
 def plant_rate(X, t, Fq, Fx, Tq, Fe, p, scen):
-    """d/dt of the joystick, slave and operator parts of X (fly and ledger rates left 0)."""
+    """d/dt of the joystick, slave, operator and flexible-boom parts of X (fly and ledger
+    rates left 0)."""
     qdd = joystick.acceleration(X.q, X.qd, Fq, Tq, p.joystick)
-    srate = slave.vector_field(X.slave, Fx, Fe, p)
+    brate = None
+    if _flexible(X, p):
+        Fe3 = jnp.concatenate([environment_force_full(X, p, scen)[:1], Fe])
+        srate, brate = boom.rates(X.slave, X.boom, Fx, Fe3, p)
+    else:
+        srate = slave.vector_field(X.slave, Fx, Fe, p)
     z = jnp.zeros_like(X.fly)
     return TeleopState(X.qd, qdd, srate, z, jnp.zeros_like(X.ledger),
-                       environment.operator_rate(X.q, t, scen.operator))
+                       environment.operator_rate(X.q, t, scen.operator), brate)
 
 
 # --- controllers --------------------------------------------------------------------------
@@ -366,15 +392,26 @@ def _powers(X, t, Fq, Fx, Tq, Fe, setup):
     FL = slave.load_force(s, p)
     Q1, Q2 = slave.flows(s, p)
     sm = p.smoothing
+    soil = setup.scenario.soil
+    if _flexible(X, p):  # the arm's three coordinates, the boom's included
+        Fe3 = jnp.concatenate([environment_force_full(X, p, setup.scenario)[:1], Fe])
+        xf, xdf = boom.full_strokes(s.x, s.xd, X.boom, p.backhoe)
+        env = linalg.dot(xdf, Fe3)
+        arm_supply = boom.supply(s, X.boom, FL, Fe3, p.backhoe)
+        friction = boom.dissipation(s, X.boom, p)
+        env_loss = environment.dissipation(xf, xdf, soil, p.backhoe)
+    else:
+        arm_supply = backhoe.supply(s.xd, FL, Fe)
+        friction = backhoe.dissipation(s.xd, p.backhoe, sm)
+        env_loss = environment.dissipation(s.x, s.xd, soil, p.backhoe)
     return jnp.stack([
         op, env, ctrl, locked, op - linalg.dot(s.xd, Fe_tot),
         g.rho * joystick.supply(X.qd, Fq, Tq),
         valve.supply(s.xv, Fx, s.P1, Q1, s.P2, Q2, p.valve),
         actuator.supply(s.P1, Q1, s.P2, Q2, FL, s.xd),
-        backhoe.supply(s.xd, FL, Fe),
+        arm_supply,
         valve.dissipation(s.xv, FL, p.valve, p.actuator, sm),
-        backhoe.dissipation(s.xd, p.backhoe, sm),
-        environment.dissipation(s.x, s.xd, setup.scenario.soil, p.backhoe),
+        friction, env_loss,
         jnp.maximum(op, 0.0), jnp.maximum(-env, 0.0),
     ])
 
@@ -519,7 +556,13 @@ def initial_state(setup: Setup, E0=(0.0, 0.0), t0: float = 0.0) -> TeleopState:
     z = jnp.zeros(2)
     s0 = slave.SlaveState(x0, z, P1, P2, z)
     fly = kinematic.initial_flywheel_rate(g) if isinstance(g, kinematic.KinematicGains) else z
-    return TeleopState(q0, z, s0, fly, jnp.zeros(len(LEDGER)), z)
+    b0 = None
+    if p.boom is not None:  # at rest at eta = 0: the spring's neutral angle holds the load
+        b = jnp.zeros(3)
+        xf, xdf = boom.full_strokes(x0, z, b, p.backhoe)
+        Fb = environment.force(xf, xdf, scen.soil, p.backhoe)[0]
+        b0 = b.at[2].set(boom.neutral_angle(x0, Fb, p))
+    return TeleopState(q0, z, s0, fly, jnp.zeros(len(LEDGER)), z, b0)
 
 
 def default_gains(kind: str):
@@ -758,7 +801,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *,
     elif isinstance(adjoint, solvers.DiscreteAdjoint):
         ys = adjoint_.trajectory(plant, X0, setup, None,
                                  adjoint_.Config(n, float(dt), solver.substeps, float(t0),
-                                                 UNREAD, stage_loop=True, flat=True),
+                                                 unread(X0), stage_loop=True, flat=True),
                                  sampled_control(controller, dt))
     else:
         ck_sub, ck_sample = integrate.checkpoint_flags(adjoint)
@@ -767,7 +810,7 @@ def simulate(controller: Controller, setup: Setup, duration: float, *,
         observed = law is not None and passivation_.uses_observer(controller.passivation)
         ys = rk4.sample_loop(plant, X0, setup, None, n, dt, solver.substeps, t0, ck_sub,
                              ck_sample, control=law, c0=c0, stage_loop=layout == "array",
-                             flat=layout == "array", unread=UNREAD,
+                             flat=layout == "array", unread=unread(X0),
                              scan=soa.scan if layout == "soa" else jax.lax.scan,
                              control_log=(lambda c: {
                                  "Fq": c[1].held[0],
@@ -800,8 +843,17 @@ def storage(X: TeleopState, setup: Setup) -> jax.Array:
     kinetic energy, valves, fluid, backhoe kinetic + gravitational, environment springs
     and the kinematic controller's flywheel."""
     p, g = setup.params, setup.gains
-    W = (g.rho * joystick.storage(X.q, X.qd, p.joystick) + slave.storage(X.slave, p)
-         + environment.potential(X.slave.x, setup.scenario.soil, p.backhoe))
+    if _flexible(X, p):
+        s = X.slave
+        xf, _ = boom.full_strokes(s.x, s.xd, X.boom, p.backhoe)
+        W = (g.rho * joystick.storage(X.q, X.qd, p.joystick) + valve.storage(s.xv, p.valve)
+             + actuator.storage(s.P1, s.P2, p.actuator) + boom.kinetic_energy(s, X.boom,
+                                                                              p.backhoe)
+             + boom.potential_energy(s, X.boom, p)
+             + environment.potential(xf, setup.scenario.soil, p.backhoe))
+    else:
+        W = (g.rho * joystick.storage(X.q, X.qd, p.joystick) + slave.storage(X.slave, p)
+             + environment.potential(X.slave.x, setup.scenario.soil, p.backhoe))
     if isinstance(g, kinematic.KinematicGains):
         W = W + kinematic.flywheel_storage(X.fly, g)
     return W

@@ -51,9 +51,26 @@ def test_load_of_save_is_bit_exact(tmp_path, rng, reading):
     assert pf.from_base == ()  # a saved file is complete
 
 
+def test_the_boom_table_is_optional_complete_and_round_trips(tmp_path):
+    from hydrojax.plant.models import boom
+
+    p = default_params()
+    flex = dataclasses.replace(p, boom=boom.mode_at(p, 12.0))
+    pf = plant.read(plant.save(flex, tmp_path / "b.toml"))
+    assert _leaves_equal(pf.params, flex)
+    assert plant.read(plant.save(p, tmp_path / "r.toml")).params.boom is None
+    bad = tmp_path / "half.toml"
+    bad.write_text('schema = 1\n[boom]\nstiffness = {value = 1e5, unit = "N*m/rad"}\n')
+    with pytest.raises(plant.PlantFileError, match="boom.damping: missing"):
+        plant.read(bad)
+    q, _ = plant.with_entries(p, None, [("boom.stiffness", 2e5)])  # from the oil column
+    assert float(q.boom.stiffness) == 2e5 and float(q.boom.damping) > 0
+
+
 def test_saved_file_names_units_and_thesis_references(tmp_path, params):
     text = open(plant.save(params, tmp_path / "p.toml")).read()
-    assert text.count("unit =") == sum(len(e) for g, (_, _, e) in SCHEMA.items() if g != "rig")
+    assert text.count("unit =") == sum(len(e) for g, (_, _, e) in SCHEMA.items()
+                                       if g not in ("rig", "boom"))  # the optional tables
     assert "Table 3.1" in text and "(3.23)" in text and "schema = 1" in text
     assert "psi" in text  # the supply pressure shown in its customary unit as a comment
 

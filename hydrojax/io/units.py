@@ -42,6 +42,7 @@ PLANT_UNITS = {
     "inertia": {"kg*m^2": 1.0, "lbf*in*s^2": LBF_IN},
     "mass_length": {"kg*m": 1.0, "lbf*s^2": LBF},
     "viscous_torque": {"N*m*s/rad": 1.0, "lbf*in*s/rad": LBF_IN},
+    "torsional_stiffness": {"N*m/rad": 1.0, "lbf*in/rad": LBF_IN},
     "flow_gain": {"m/s/V": 1.0, "mm/s/V": 1e-3, "in/s/V": INCH},
     "force_feedback": {"V/(s*N)": 1.0, "V/(s*lbf)": 1.0 / LBF},
     "moment_arm": {"m/rad": 1.0, "in/rad": INCH},

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from hydrojax import teleop
 from hydrojax.controllers import bondgraph, kinematic
 from hydrojax.plant import environment
-from hydrojax.plant.models import actuator, backhoe, joystick, valve
+from hydrojax.plant.models import actuator, backhoe, boom, joystick, valve
 
 
 class Record(NamedTuple):
@@ -58,10 +58,16 @@ def element_storages(X, setup):
         "joystick": g.rho * joystick.storage(X.q, X.qd, p.joystick),
         "valve": valve.storage(s.xv, p.valve),
         "fluid": actuator.storage(s.P1, s.P2, p.actuator),
-        "backhoe_kinetic": backhoe.kinetic_energy(s.x, s.xd, p.backhoe),
-        "backhoe_potential": backhoe.potential_energy(s.x, p.backhoe),
-        "environment": environment.potential(s.x, setup.scenario.soil, p.backhoe),
     }
+    if X.boom is not None and p.boom is not None:  # the deflected three-link arm
+        xf, _ = boom.full_strokes(s.x, s.xd, X.boom, p.backhoe)
+        out.update(backhoe_kinetic=boom.kinetic_energy(s, X.boom, p.backhoe),
+                   backhoe_potential=boom.potential_energy(s, X.boom, p),
+                   environment=environment.potential(xf, setup.scenario.soil, p.backhoe))
+    else:
+        out.update(backhoe_kinetic=backhoe.kinetic_energy(s.x, s.xd, p.backhoe),
+                   backhoe_potential=backhoe.potential_energy(s.x, p.backhoe),
+                   environment=environment.potential(s.x, setup.scenario.soil, p.backhoe))
     if isinstance(g, kinematic.KinematicGains):
         out["flywheel"] = kinematic.flywheel_storage(X.fly, g)
     return out

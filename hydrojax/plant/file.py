@@ -50,6 +50,7 @@ from hydrojax.plant.params import (
     READINGS,
     ActuatorParams,
     BackhoeParams,
+    BoomMode,
     JoystickParams,
     Params,
     Smoothing,
@@ -134,6 +135,12 @@ SCHEMA = {
         "force": Entry("force", (), "the square root of (3.6) at the operating region's edge"),
         "velocity": Entry("rate", (), "the Coulomb friction sign"),
     }),
+    "boom": (BoomMode, "The locked boom's flexible mode (hydrojax.plant.models.boom): "
+             "leave the table out for the rigid boom of chapter 7", {
+        "stiffness": Entry("torsional_stiffness", (), "torsional stiffness at the boom joint "
+                           "(the locked cylinder's oil column and the structure)"),
+        "damping": Entry("viscous_torque", (), "the mode's damping at the boom joint"),
+    }),
     "rig": (rig_.Rig, "The rig's sensors and valve deadband (section 7.1, hydrojax.plant.rig)", {
         "encoder": Entry("angle", (), "joystick encoder quantum"),
         "stroke": Entry("length", (), "cylinder position sensor quantum", "in"),
@@ -149,7 +156,7 @@ SCHEMA = {
         "seed": Entry("dimensionless", (), "the sensor noise's seed"),
     }),
 }
-PARAM_GROUPS = ("joystick", "valve", "actuator", "backhoe", "smoothing")
+PARAM_GROUPS = ("joystick", "valve", "actuator", "backhoe", "smoothing")  # "boom": optional
 TOP_KEYS = ("schema", "base", "description", *SCHEMA, "fit")
 
 
@@ -295,6 +302,15 @@ def parse(text: str, path: str = "<string>") -> PlantFile:
         v = groups["valve"]
         groups["valve"] = dataclasses.replace(v, Gamma=passifying_gain(
             v.Omega1, groups["actuator"].A1, v.Ps))
+    if "boom" in values:  # a mode has no base reading: both entries are the file's
+        missing = [k for k in SCHEMA["boom"][2] if k not in values["boom"]]
+        if missing:
+            raise _err(path, f"boom.{missing[0]}: missing; a [boom] table gives "
+                             f"{list(SCHEMA['boom'][2])}")
+        try:
+            groups["boom"] = BoomMode(**values["boom"])
+        except ValueError as e:
+            raise _err(path, str(e).replace("BoomMode.", "boom.", 1)) from None
     try:
         params = Params(**groups)
     except ValueError as e:
@@ -363,6 +379,8 @@ def dumps(params: Params, rig=None, *, base: str = DEFAULT_READING, description:
     if description:
         doc.add("description", description)
     groups = [(g, getattr(params, g)) for g in PARAM_GROUPS]
+    if params.boom is not None:
+        groups.append(("boom", params.boom))
     if rig is not None:
         groups.append(("rig", rig))
     for group, obj in groups:
@@ -426,6 +444,10 @@ def with_entries(params: Params, rig, assignments) -> tuple:
     for key, value in assignments:
         group, name, _ = entry_of(key)
         base, i = paths.split(key)
+        if group == "boom" and params.boom is None:  # from the locked cylinder's estimate
+            from hydrojax.plant.models import boom
+
+            params = dataclasses.replace(params, boom=boom.oil_column(params))
         tree = {"params": params, "rig": rig if rig is not None else rig_.thesis_rig()}
         target = f"rig.{key[4:]}" if group == "rig" else f"params.{key}"
         old = np.asarray(paths.get(tree, target.split("[")[0]), dtype=float)
@@ -451,7 +473,8 @@ def with_entries(params: Params, rig, assignments) -> tuple:
 def entries(params: Params, rig=None) -> dict:
     """``{dotted key: (SI value as a float array, Entry)}`` of every entry."""
     out = {}
-    for group in PARAM_GROUPS + (("rig",) if rig is not None else ()):
+    for group in (PARAM_GROUPS + (("boom",) if params.boom is not None else ())
+                  + (("rig",) if rig is not None else ())):
         obj = rig if group == "rig" else getattr(params, group)
         for k, entry in SCHEMA[group][2].items():
             out[f"{group}.{k}"] = (np.asarray(getattr(obj, k), dtype=float), entry)

@@ -361,6 +361,21 @@ class BackhoeParams:
         check_field(self, "g", low=0.0, strict=False, shape=())
 
 
+@pytree_dataclass
+class BoomMode:
+    """One flexible mode of the locked boom (``hydrojax.plant.models.boom``): a torsional
+    ``stiffness`` (N m/rad) and ``damping`` (N m s/rad) at the boom joint, between the boom
+    and its locked cylinder's mount. ``boom.oil_column`` estimates them from the locked
+    cylinder's trapped oil; ``boom.mode_at`` places the mode at a frequency."""
+
+    stiffness: Any
+    damping: Any
+
+    def _validate(self):
+        check_field(self, "stiffness", low=0.0, shape=())
+        check_field(self, "damping", low=0.0, strict=False, shape=())
+
+
 # --- smoothing widths ------------------------------------------------------------------
 
 
@@ -387,13 +402,17 @@ class Smoothing:
 @pytree_dataclass
 class Params:
     """Everything the teleoperator's plant needs: one pytree that flows through
-    models -> teleop -> integrate -> passivity / sweep / identification."""
+    models -> teleop -> integrate -> passivity / sweep / identification. ``boom``, a
+    ``BoomMode``, makes the locked boom flexible (None, the default: rigid, as chapter 7
+    takes it)."""
 
     joystick: JoystickParams
     valve: ValveParams
     actuator: ActuatorParams
     backhoe: BackhoeParams
     smoothing: Smoothing
+    boom: Any = None  # BoomMode: the locked boom's flexible mode; None: rigid (ch. 7)
+    _optional = ("boom",)
 
     def _validate(self):
         n = _arr(self.valve, "KQ").shape[-1:]

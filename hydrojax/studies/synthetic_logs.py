@@ -48,6 +48,8 @@ def truth(params):
     out = {}
     for group in dataclasses.fields(params):
         sub = getattr(params, group.name)
+        if sub is None:  # an optional part the plant has not (Params.boom)
+            continue
         for f in dataclasses.fields(sub):
             v = np.asarray(getattr(sub, f.name), dtype=float)
             out[f"{group.name}.{f.name}"] = v.tolist()

@@ -34,12 +34,14 @@ def flows(s, params):
     return valve.flows(s.xv, load_force(s, params), params.valve, params.actuator, params.smoothing)
 
 
-def vector_field(s, Fx, Fe, params):
-    """d/dt SlaveState from (3.3)-(3.4), (3.17), (3.18), (3.23)."""
+def vector_field(s, Fx, Fe, params, xdd=None):
+    """d/dt SlaveState from (3.3)-(3.4), (3.17), (3.18), (3.23); ``xdd``: the stroke
+    accelerations when another arm model gives them (``boom.rates``)."""
     FL = load_force(s, params)
     Q1, Q2 = flows(s, params)
     dP1, dP2 = actuator.pressure_rates(s.P1, s.P2, Q1, Q2, s.xd, params.actuator)
-    xdd = backhoe.acceleration(s.x, s.xd, FL, Fe, params.backhoe, params.smoothing)
+    if xdd is None:
+        xdd = backhoe.acceleration(s.x, s.xd, FL, Fe, params.backhoe, params.smoothing)
     dxv = valve.spool_rate(s.xv, Fx, FL, params.valve)
     return SlaveState(s.xd, xdd, dP1, dP2, dxv)
 
