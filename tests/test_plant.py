@@ -67,6 +67,16 @@ def test_the_boom_table_is_optional_complete_and_round_trips(tmp_path):
     assert float(q.boom.stiffness) == 2e5 and float(q.boom.damping) > 0
 
 
+def test_plant_check_reports_the_boom_mode(tmp_path, capsys):
+    from hydrojax.plant.models import boom
+
+    p = default_params()
+    path = plant.save(dataclasses.replace(p, boom=boom.mode_at(p, 12.0)), tmp_path / "b.toml")
+    assert main(["plant", "check", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["boom_mode"]["frequency_hz"] == pytest.approx(12.0)
+
+
 def test_saved_file_names_units_and_thesis_references(tmp_path, params):
     text = open(plant.save(params, tmp_path / "p.toml")).read()
     assert text.count("unit =") == sum(len(e) for g, (_, _, e) in SCHEMA.items()

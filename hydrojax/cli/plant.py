@@ -101,6 +101,13 @@ def _check_json(pf):
            "rig": pf.rig is not None, **report(pf.params),
            "coordination_gains_rho_12": {"KE_N_per_m": np.asarray(KE).tolist(),
                                          "BE_Ns_per_m": np.asarray(BE).tolist()}}
+    if pf.params.boom is not None:
+        from hydrojax.plant.models import boom
+
+        m = pf.params.boom
+        out["boom_mode"] = {"stiffness_Nm_per_rad": float(m.stiffness),
+                            "damping_Nms_per_rad": float(m.damping),
+                            "frequency_hz": boom.frequency(pf.params, m)}
     if pf.fit:
         out["fit"] = pf.fit
     return out
