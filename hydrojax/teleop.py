@@ -24,9 +24,12 @@ loop's controller state and the tank is logged in ``Trajectory.log["tank"]``.
 ``derivative="fd"`` replaces the exact Lie derivatives by first-order-filtered backward
 differences (time constant ``fd_tau``), as a real-time implementation would.
 
-State ``TeleopState(q, qd, slave, fly, ledger, op)``: ``fly`` is the kinematic controller's
-flywheel rate (unused otherwise); ``op`` the operator's integrated tracking error
-(``environment.Operator``); ``ledger`` integrates, in the same scan as the dynamics,
+State ``TeleopState(q, qd, slave, fly, ledger, op, boom)``: ``fly`` is the kinematic
+controller's flywheel rate (unused otherwise); ``op`` the operator's integrated tracking
+error (``environment.Operator``); ``boom`` the flexible boom's ``(eta, eta', eta_n)`` when
+``Params.boom`` is set (``hydrojax.plant.models.boom``; None for the rigid boom), and the
+arm's, environment's and ledger's terms then include the boom's coordinate;
+``ledger`` integrates, in the same scan as the dynamics,
 the powers named in ``LEDGER``: every supply rate of the thesis (ports (3.25)/(5.26),
 locked (5.10), controller (3.27), joystick, valve (3.13), actuator (3.19), backhoe (3.24)),
 the dissipation of each lossy element, and the energy in through each port
