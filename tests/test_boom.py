@@ -52,7 +52,7 @@ def test_the_slave_on_a_flexible_boom_is_passive_pointwise():
         return dW - supply, dW - supply + loss, jnp.abs(supply) + loss
 
     z = jax.vmap(sample)(jax.random.split(jax.random.PRNGKey(0), 4096))
-    ex, closure, scale = jax.vmap(excess)(z)
+    ex, closure, scale = jax.jit(jax.vmap(excess))(z)
     assert float(jnp.max(ex)) <= 1e-9 * float(jnp.max(scale))
     # the dissipation is exactly what the valve and the arm lose
     assert float(jnp.max(jnp.abs(closure))) <= 1e-9 * float(jnp.max(scale))

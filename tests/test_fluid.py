@@ -46,10 +46,10 @@ def test_storage_derivative_is_pressure_times_capacitance_and_is_nonnegative():
     def W(p):  # the cap chambers of both links at p, the rod chambers at gauge 0
         return actuator.storage(p, jnp.zeros(2), a)
 
-    g = jax.vmap(jax.grad(W))(P2)
+    g = jax.jit(jax.vmap(jax.grad(W)))(P2)
     want = P2 * np.asarray(a.V1) * actuator.capacitance_per_volume(P2, a)
     np.testing.assert_allclose(g, want, rtol=1e-9, atol=1e-18)
-    assert float(jnp.min(jax.vmap(W)(P2))) >= 0.0
+    assert float(jnp.min(jax.jit(jax.vmap(W))(P2))) >= 0.0
 
 
 def test_storage_grows_without_bound_at_cavitation():
@@ -72,7 +72,7 @@ def test_air_zero_is_the_thesis_fluid():
     dP1, dP2 = actuator.pressure_rates(P1, P2, Q1, Q2, xd, a)
     np.testing.assert_allclose(dP1, a.beta / a.V1 * (Q1 - a.A1 * xd), rtol=1e-13)
     np.testing.assert_allclose(dP2, a.beta / a.V2 * (Q2 + a.A2 * xd), rtol=1e-13)
-    W = jax.vmap(lambda u, w: actuator.storage(u, w, a))(P1, P2)
+    W = jax.jit(jax.vmap(lambda u, w: actuator.storage(u, w, a)))(P1, P2)
     want = 0.5 * jnp.sum(a.V1 / a.beta * P1**2 + a.V2 / a.beta * P2**2, axis=1)
     np.testing.assert_allclose(W, want, rtol=1e-13)
     FL = jnp.asarray([250.0, 80.0])
@@ -187,6 +187,7 @@ def test_the_adjoint_works_through_the_entrained_air():
     np.testing.assert_allclose(g, fd, rtol=1e-3, atol=1e-6 * float(np.max(np.abs(fd))))
 
 
+@pytest.mark.slow  # an output-error fit
 def test_the_entrained_air_fraction_is_identified_from_a_valve_prbs_log():
     """From a clean PRBS log of a plant with 0.5 % air, the output-error fit of the fluid
     group recovers the fraction from 0.2 %; from a constant-beta start it says how to

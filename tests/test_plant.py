@@ -67,6 +67,7 @@ def test_the_boom_table_is_optional_complete_and_round_trips(tmp_path):
     assert float(q.boom.stiffness) == 2e5 and float(q.boom.damping) > 0
 
 
+@pytest.mark.slow  # plant check's physics report
 def test_plant_check_reports_the_boom_mode(tmp_path, capsys):
     from hydrojax.plant.models import boom
 
