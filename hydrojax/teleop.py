@@ -841,25 +841,37 @@ def coordination_error(traj: integrate.Trajectory, setup: Setup) -> jax.Array:
 # --- outputs ---------------------------------------------------------------------------------
 
 
-def storage(X: TeleopState, setup: Setup) -> jax.Array:
-    """Physical energy of the teleoperator at one state (J, a scalar): rho-scaled joystick
-    kinetic energy, valves, fluid, backhoe kinetic + gravitational, environment springs
-    and the kinematic controller's flywheel."""
+def element_storages(X: TeleopState, setup: Setup) -> dict:
+    """Stored energy per physical element at one state (J, scalars): ``joystick``
+    (rho-scaled), ``valve``, ``fluid``, ``backhoe_kinetic``, ``backhoe_potential`` (gravity,
+    and a flexible boom's spring), ``environment`` (the soil's and box's springs) and, for
+    the kinematic controller, ``flywheel``."""
     p, g = setup.params, setup.gains
-    if _flexible(X, p):
-        s = X.slave
+    s = X.slave
+    soil = setup.scenario.soil
+    out = {
+        "joystick": g.rho * joystick.storage(X.q, X.qd, p.joystick),
+        "valve": valve.storage(s.xv, p.valve),
+        "fluid": actuator.storage(s.P1, s.P2, p.actuator),
+    }
+    if _flexible(X, p):  # the deflected three-link arm
         xf, _ = boom.full_strokes(s.x, s.xd, X.boom, p.backhoe)
-        W = (g.rho * joystick.storage(X.q, X.qd, p.joystick) + valve.storage(s.xv, p.valve)
-             + actuator.storage(s.P1, s.P2, p.actuator) + boom.kinetic_energy(s, X.boom,
-                                                                              p.backhoe)
-             + boom.potential_energy(s, X.boom, p)
-             + environment.potential(xf, setup.scenario.soil, p.backhoe))
+        out.update(backhoe_kinetic=boom.kinetic_energy(s, X.boom, p.backhoe),
+                   backhoe_potential=boom.potential_energy(s, X.boom, p),
+                   environment=environment.potential(xf, soil, p.backhoe))
     else:
-        W = (g.rho * joystick.storage(X.q, X.qd, p.joystick) + slave.storage(X.slave, p)
-             + environment.potential(X.slave.x, setup.scenario.soil, p.backhoe))
+        out.update(backhoe_kinetic=backhoe.kinetic_energy(s.x, s.xd, p.backhoe),
+                   backhoe_potential=backhoe.potential_energy(s.x, p.backhoe),
+                   environment=environment.potential(s.x, soil, p.backhoe))
     if isinstance(g, kinematic.KinematicGains):
-        W = W + kinematic.flywheel_storage(X.fly, g)
-    return W
+        out["flywheel"] = kinematic.flywheel_storage(X.fly, g)
+    return out
+
+
+def storage(X: TeleopState, setup: Setup) -> jax.Array:
+    """Physical energy of the teleoperator at one state (J, a scalar): the sum of
+    ``element_storages``."""
+    return sum(element_storages(X, setup).values())
 
 
 @jax.jit  # called on logged runs outside any jit: eagerly, each op would compile on its own

@@ -33,9 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from hydrojax import teleop
-from hydrojax.controllers import bondgraph, kinematic
-from hydrojax.plant import environment
-from hydrojax.plant.models import actuator, backhoe, boom, joystick, valve
+from hydrojax.controllers import bondgraph
 
 
 class Record(NamedTuple):
@@ -51,26 +49,8 @@ def _col(traj, name):
 
 
 def element_storages(X, setup):
-    """Stored energy per physical element (J) at one state."""
-    p, g = setup.params, setup.gains
-    s = X.slave
-    out = {
-        "joystick": g.rho * joystick.storage(X.q, X.qd, p.joystick),
-        "valve": valve.storage(s.xv, p.valve),
-        "fluid": actuator.storage(s.P1, s.P2, p.actuator),
-    }
-    if X.boom is not None and p.boom is not None:  # the deflected three-link arm
-        xf, _ = boom.full_strokes(s.x, s.xd, X.boom, p.backhoe)
-        out.update(backhoe_kinetic=boom.kinetic_energy(s, X.boom, p.backhoe),
-                   backhoe_potential=boom.potential_energy(s, X.boom, p),
-                   environment=environment.potential(xf, setup.scenario.soil, p.backhoe))
-    else:
-        out.update(backhoe_kinetic=backhoe.kinetic_energy(s.x, s.xd, p.backhoe),
-                   backhoe_potential=backhoe.potential_energy(s.x, p.backhoe),
-                   environment=environment.potential(s.x, setup.scenario.soil, p.backhoe))
-    if isinstance(g, kinematic.KinematicGains):
-        out["flywheel"] = kinematic.flywheel_storage(X.fly, g)
-    return out
+    """Stored energy per physical element (J) at one state (``teleop.element_storages``)."""
+    return teleop.element_storages(X, setup)
 
 
 def locked_storages(X, t, controller, setup):

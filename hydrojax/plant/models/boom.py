@@ -24,6 +24,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from hydrojax.io.units import INCH
 from hydrojax.numerics import linalg
 from hydrojax.plant.models import backhoe, slave
 from hydrojax.plant.params import (
@@ -35,7 +36,7 @@ from hydrojax.plant.params import (
 
 #: The strokes (m) at which the mode's inertia is evaluated: the middle of the digging
 #: cycle, as ``bondgraph.coordination_gains``'s pose.
-POSE = (5.0 * 0.0254, 3.0 * 0.0254)
+POSE = (5.0 * INCH, 3.0 * INCH)
 #: The mode's damping ratio when none is given: welded steel structures and the boom's
 #: trapped-oil column lose 2-10 % of critical per cycle; 5 %.
 ZETA = 0.05
