@@ -1,53 +1,87 @@
 """Measured data: the hydraulic robot-arm actuator set (``identification/data/``, a copy of
 ``../shared/data/hydraulic_actuator.mat``; Sjöberg, Ljung et al.): valve opening ``u`` →
 oil pressure ``p``, 1024 scaled samples, unknown units and sample period (time is counted
-in samples here).
+in samples here). Estimation on samples 0–511, free-run validation on 512–1023
+(``examples/hydraulic_actuator.py``; docs/identification.md, "Measured hydraulic data").
 
-Grey-box model, the thesis's chain in linear form: a first-order valve (3.16)
-``xv' = −Ω (xv − u)``; the flow through it into a compressible chamber (3.18) with leakage
-and the piston moving a spring-mounted arm (3.23):
+Grey box: the thesis's chain, with every coefficient a lumped physical constant (per
+sample, in the data's scaled units):
 
-    p' = k_q xv − k_l p − k_a v,   v' = k_p p − b v − ω² y,   y' = v
+    xv' = −Ω (xv − u)                                   valve (3.16)
+    p'  = k_q xv (1 + a tanh(xv/ε)) − k_l p − k_a v     flow into the chamber (3.18)
+    v'  = k_p p − b v − f_c tanh(v/ε_v) − g             arm (3.23), y' = v
 
-(p the measured pressure, v and y the arm's velocity and position; every coefficient is a
-lumped positive physical constant: β/V·KQ, β/V·KT, β/V·A, A/m, damping/m, stiffness/m),
-plus an output offset. It is fitted by output error (``core.fit``, LM through the
-``lax.scan`` simulation) on the first half and validated, free-running, on the second,
-beside a linear ARX model ``p_k = Σ a_i p_{k−i} + Σ b_j u_{k−j}`` fitted by numpy least
-squares and simulated the same way.
+``k_q (1 ± a)`` are the flow gains of the two directions: a single-rod cylinder fills its
+cap and rod chambers at flows in the ratio of their areas, and the orifice law (3.3)–(3.4)
+has its own pressure drop each way. ``k_l`` is the leakage (β/V·KT), ``k_a`` and ``k_p``
+the piston's coupling (β/V·A, A/m), ``b`` and ``f_c`` the arm's viscous and Coulomb
+friction over its mass, ``g`` its weight's pressure-equivalent load, plus an offset of
+the pressure reading. The orifice's dependence on the load pressure (√(Ps − p)) is left
+out: fitted, its supply pressure runs off to infinity (these data do not see it).
+
+The fit is staged, as output error on an oscillating arm needs a start near the right
+resonance: the linear chain (a = g = f_c = 0) first, from a start at the ARX model's
+resonance, then the whole model from its optimum.
+
+Baselines, fitted on the same split: ``arx`` (least squares) and ``narx`` (one tanh
+hidden layer on the ARX regressors, one-step prediction error), both simulated free.
 """
 
 import os
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from hydrojax.numerics import integrate
 from hydrojax.numerics.solvers import RK4
 from hydrojax.plant.params import pytree_dataclass
-from identification import core, parameters
+from identification import core, hybrid, parameters
 
 DATA = os.path.join(os.path.dirname(__file__), "data", "hydraulic_actuator.mat")
-
+SPLIT = 512  # estimation 0..511, validation 512..1023
+SUBSTEPS = 2  # RK4 steps per sample (the fastest pole, Ω ≈ 0.6/sample, is far inside RK4's region)
+EPS_XV = 0.05  # the flow gains' switch width (scaled valve units; |u| reaches 1.45)
+EPS_V = 0.3  # the Coulomb friction's (scaled arm velocity; |v| reaches ~10)
 
 @pytree_dataclass
 class GreyBox:
-    """Lumped coefficients (per sample): ``Omega`` valve pole, ``kq`` flow gain, ``kl``
-    leakage, ``ka`` piston-velocity coupling, ``kp`` pressure force on the arm, ``b`` arm
-    damping, ``w2`` arm stiffness; ``offset`` of the pressure reading."""
+    """The grey box's constants (module docstring): ``Omega`` valve pole, ``kq`` flow
+    gain, ``asym`` its direction asymmetry, ``kl`` leakage, ``ka`` piston-velocity
+    coupling, ``kp`` pressure force on the arm, ``b`` viscous and ``fc`` Coulomb friction,
+    ``load`` the arm's weight, ``offset`` of the pressure reading (per sample, scaled)."""
 
     Omega: float = 1.0
     kq: float = -0.2
+    asym: float = 0.0
     kl: float = 0.02
     ka: float = 0.22
     kp: float = 0.22
     b: float = 0.1
-    w2: float = 0.01
+    fc: float = 0.0
+    load: float = 0.0
     offset: float = 0.0
 
 
+LINEAR = ("Omega", "kq", "kl", "ka", "b", "offset")
+#: ``kp`` is held at its nominal in both stages: the arm's velocity is not measured, so its
+#: scale is free and only the product ``ka kp`` is determined (the loop gain of the
+#: piston's coupling).
+#: the second stage's constants: the arm's weight ``load`` is not among them, as at rest
+#: it trades exactly against the reading's offset (the identifiability report's null
+#: direction when both are fitted); the leakage and Coulomb friction stay at the first
+#: stage's floor (fitted, they go to 0, or LM wanders to a worse optimum)
+FITTED = ("Omega", "kq", "asym", "ka", "b", "offset")
+SIGNED = {"kq": "signed", "offset": "signed", "asym": "signed", "load": "signed"}
+SCALES = {"offset": 0.1, "asym": 0.3, "load": 0.1}
+
+
 def load(path=DATA):
-    """(u, p) of the .mat file as float arrays."""
+    """(u, p) of the .mat file as float arrays.
+
+    Raises:
+        FileNotFoundError: no such file.
+    """
     import scipy.io
 
     if not os.path.exists(path):
@@ -56,33 +90,57 @@ def load(path=DATA):
     return np.asarray(d["u"], dtype=float).ravel(), np.asarray(d["p"], dtype=float).ravel()
 
 
-def simulate(m, u, p0):
-    """Free-run pressure of the grey-box model driven by u (held per sample)."""
-    def field(t, y, uk, m):
-        xv, p, v, pos = y
-        return jnp.stack([-m.Omega * (xv - uk), m.kq * xv - m.kl * p - m.ka * v,
-                          m.kp * p - m.b * v - m.w2 * pos, v])
+def field(t, y, uk, m):
+    """The grey box's vector field (module docstring); state ``(xv, p − offset, v, y)``."""
+    xv, P, v, _ = y
+    q = m.kq * xv * (1.0 + m.asym * jnp.tanh(xv / EPS_XV))
+    return jnp.stack([-m.Omega * (xv - uk), q - m.kl * P - m.ka * v,
+                      m.kp * P - m.b * v - m.fc * jnp.tanh(v / EPS_V) - m.load, v])
 
-    y0 = jnp.array([0.0, p0 - m.offset, 0.0, 0.0])
-    tr = integrate.simulate(field, y0, m, jnp.asarray(u)[:-1], dt=1.0, solver=RK4(4))
+
+def start_state(m, p0):
+    """The state at rest with the pressure reading p0."""
+    return jnp.array([0.0, p0 - m.offset, 0.0, 0.0])
+
+
+def output(y, m):
+    """The pressure reading of state y."""
+    return y[1:2] + m.offset
+
+
+def simulate(m, u, p0):
+    """Free-run pressure of the grey box driven by u (held per sample), from rest at p0."""
+    tr = integrate.simulate(field, start_state(m, p0), m, jnp.asarray(u)[:-1], dt=1.0,
+                            solver=RK4(SUBSTEPS))
     return tr.y[:, 1] + m.offset
 
 
+def _space(nominal, names):
+    return parameters.space(nominal, names,
+                            transforms={k: v for k, v in SIGNED.items() if k in names},
+                            scales={k: v for k, v in SCALES.items() if k in names})
+
+
 def fit_grey_box(u, p, steps=200):
-    """LM output-error fit of ``GreyBox`` (positive coefficients, signed offset)."""
-    names = ("Omega", "kl", "ka", "kp", "b", "w2")
-    nominal = GreyBox()
-    # the start: a hydraulic resonance near the ARX model's (0.23 rad/sample, zeta 0.2);
-    # the flow gain's sign follows the data's unknown scaling, so kq is not sign-bound
-    sp = parameters.space(nominal, names + ("kq", "offset"),
-                          transforms={"offset": "signed", "kq": "signed"},
-                          scales={"offset": 0.1})
+    """LM output-error fit of ``GreyBox``, staged (module docstring): returns the last
+    stage's ``core.FitResult`` (its space: every constant but the Coulomb friction and
+    leakage, which the first stage's optimum leaves at their floor)."""
     scale = float(np.std(p))
 
     def residual(m):
         return (simulate(m, u, p[0]) - p) / scale
 
-    return core.fit(residual, sp, steps=steps, tol=1e-10)
+    # the start: a hydraulic resonance near the ARX model's (0.23 rad/sample, zeta 0.2);
+    # the flow gain's sign follows the data's unknown scaling, so kq is not sign-bound
+    first = core.fit(residual, _space(GreyBox(), LINEAR), steps=steps, tol=1e-10)
+    m = first.params
+    names = FITTED
+    nominal = GreyBox(**{**_fields(m), "asym": 0.01, "kl": float(m.kl), "fc": 0.0})
+    return core.fit(residual, _space(nominal, names), steps=steps, tol=1e-10)
+
+
+def _fields(m):
+    return {k: float(getattr(m, k)) for k in GreyBox.__dataclass_fields__}
 
 
 def fit_arx(u, p, na=3, nb=2, nk=1):
@@ -109,21 +167,137 @@ def rms(a, b):
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
-def worked_example(path=DATA, steps=200):
-    """Estimation on samples 0..511, validation on 512..1023: free-run RMS of both models
-    (the validation runs start from the measured state at sample 512)."""
+def _regressors(y, u, na=3, nb=2, nk=1):
+    """(rows, start): the ARX regressors ``[y_{k−1..k−na}, u_{k−nk..k−nk−nb+1}]``."""
+    start = max(na, nk + nb - 1)
+    rows = np.asarray([np.concatenate([y[k - na:k][::-1], u[k - nk - nb + 1:k - nk + 1][::-1]])
+                       for k in range(start, len(y))])
+    return rows, start
+
+
+NARX_HIDDEN = 10
+
+
+def fit_narx(u, p, hidden=NARX_HIDDEN, reg=1e-3, steps=300, seeds=(0, 1, 2), orders=(3, 2, 1)):
+    """A one-hidden-layer tanh NARX on the ARX(3, 2, 1) regressors, plus a linear part,
+    fitted by one-step prediction error (LM) from each seed; the seed whose free run fits
+    the estimation data best is kept (the validation half is not looked at)."""
+    X, start = _regressors(p, u, *orders)
+    mu, sd = X.mean(0), X.std(0)
+    theta_lin = np.linalg.lstsq(np.c_[X, np.ones(len(X))], p[start:], rcond=None)[0]
+    best = None
+    for seed in seeds:
+        net = hybrid.network(X.shape[1], 1, hidden, 1, seed, affine=True)
+        lin = {"a": jnp.asarray(theta_lin[:-1]), "c": jnp.asarray(theta_lin[-1])}
+        sp = parameters.space(lin, ("a", "c"), transforms={"a": "signed", "c": "signed"},
+                              scales={"a": 0.1, "c": 0.1})
+
+        def predict(m, w, x, net=net):
+            return x @ m["a"] + m["c"] + net.apply(w, (x - mu) / sd)[0]
+
+        def residual(m, w, data):
+            x, y, lam = data
+            return jnp.concatenate([jax.vmap(lambda r: predict(m, w, r))(x) - y, lam * w])
+
+        res = core.fit(residual, sp, data=(jnp.asarray(X), jnp.asarray(p[start:]),
+                                           jnp.sqrt(reg)),
+                       n_extra=net.size, extra0=net.w0, steps=steps, tol=1e-10)
+        model = (res, predict, orders)
+        sim = simulate_narx(model, u, p[:start])
+        score = rms(sim, p) if np.all(np.isfinite(sim)) else np.inf
+        if best is None or score < best[0]:
+            best = (score, model)
+    return best[1]
+
+
+def simulate_narx(model, u, p_init):
+    """Free-run NARX simulation from the first measured samples (``lax.scan``)."""
+    res, predict, (na, nb, nk) = model
+    start = max(na, nk + nb - 1)
+    u = jnp.asarray(u)
+
+    def step(hist, k):
+        x = jnp.concatenate([hist[::-1][:na], jax.lax.dynamic_slice(
+            u, (k - nk - nb + 1,), (nb,))[::-1]])
+        y = predict(res.params, res.extra, x)
+        return jnp.concatenate([hist[1:], y[None]]), y
+
+    hist0 = jnp.asarray(p_init[start - na:start], dtype=float)
+    _, ys = jax.lax.scan(step, hist0, jnp.arange(start, len(u)))
+    return np.concatenate([np.asarray(p_init[:start], dtype=float), np.asarray(ys)])
+
+
+#: the hybrid's network (module docstring of identification.hybrid): its inputs are the
+#: valve, pressure and arm velocity at their scales, its two outputs enter p' and v'
+FEATURE_SCALES = (1.0, 2.0, 10.0)
+# affine=True: on these data the network's linear part helps (validation 0.64 against
+# 0.77 without it, docs/identification.md)
+HYBRID = {"hidden": 6, "depth": 1, "reg": 1.0, "affine": True}
+CORRECTION_SCALE = 0.3  # the network's outputs in units of p' and v' per sample
+
+
+def features(t, y, uk, m):
+    """The hybrid network's inputs: (xv, p − offset, v) over their scales."""
+    return y[:3] / jnp.asarray(FEATURE_SCALES)
+
+
+INTO = CORRECTION_SCALE * np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+
+
+def fit_hybrid(u, p, grey, steps=80):
+    """The grey box plus a learned correction (``identification.hybrid``), fitted together
+    by output error from the grey box's optimum ``grey`` (a ``GreyBox``)."""
+    sp = _space(grey, FITTED)
+    return hybrid.fit(field, sp, jnp.asarray(u), jnp.asarray(p[:, None]),
+                      output, x0=start_state(grey, p[0]), t0=0.0, dt=1.0,
+                      features=features, into=INTO, substeps=SUBSTEPS,
+                      noise=float(np.std(p)), steps=steps, tol=1e-9, **HYBRID)
+
+
+def _stats(res):
+    return {"params": res.values, "std_err": res.std_err, "std_err_robust": res.std_err_robust,
+            "whiteness_p": res.whiteness["p_value"], "status": res.status,
+            "message": res.message, "iterations": res.iterations,
+            "identifiability": {k: res.identifiability[k] for k in (
+                "rank", "parameters", "condition", "unidentifiable")}}
+
+
+def worked_example(path=DATA, steps=200, hybrid_steps=80, narx=True):
+    """Estimation on samples 0..511, validation on 512..1023: the free-run RMS of each
+    model (each run over the whole record from its start, so the states carry over; the
+    second half is scored). Returns a JSON-ready dict (``series``: the runs, arrays)."""
     u, p = load(path)
-    n = len(u) // 2
+    n = SPLIT
     gb = fit_grey_box(u[:n], p[:n], steps=steps)
-    m = gb.params
-    # validation: run over the whole record so the states carry over, score the 2nd half
-    p_gb = np.asarray(simulate(m, u, p[0]))
+    p_gb = np.asarray(simulate(gb.params, u, p[0]))
+    hy = fit_hybrid(u[:n], p[:n], gb.params, steps=hybrid_steps)
+    x0 = start_state(hy.params, p[0])
+    p_hy = np.asarray(hybrid.simulate(hy, field, jnp.asarray(u), x0, dt=1.0, output=output,
+                                      substeps=SUBSTEPS))[:, 0]
+    # the hybrid's physics alone: its fitted constants with the network switched off
+    p_hy_phys = np.asarray(simulate(hy.params, u, p[0]))
     arx = fit_arx(u[:n], p[:n])
     p_arx = simulate_arx(arx, u, p)
-    return {"grey_box": {"params": gb.values, "std_err": gb.std_err,
-                         "rms_estimation": rms(p_gb[:n], p[:n]),
-                         "rms_validation": rms(p_gb[n:], p[n:])},
-            "arx": {"orders": list(arx[2]), "rms_estimation": rms(p_arx[:n], p[:n]),
-                    "rms_validation": rms(p_arx[n:], p[n:])},
-            "rms_of_signal_validation": float(np.std(p[n:])),
-            "series": {"p": p, "grey_box": p_gb, "arx": p_arx}}
+    out = {"data": os.path.basename(path), "split": [0, n, len(p)],
+           "rms_of_signal_validation": float(np.std(p[n:])),
+           "validation_rms": {"grey_box": rms(p_gb[n:], p[n:]),
+                              "hybrid": rms(p_hy[n:], p[n:]),
+                              "hybrid_physics_alone": rms(p_hy_phys[n:], p[n:]),
+                              "arx": rms(p_arx[n:], p[n:])},
+           "estimation_rms": {"grey_box": rms(p_gb[:n], p[:n]), "hybrid": rms(p_hy[:n], p[:n]),
+                              "arx": rms(p_arx[:n], p[:n])},
+           "grey_box": _stats(gb),
+           "hybrid": {**_stats(hy), **{k: hy.hybrid[k] for k in (
+               "hidden", "depth", "reg", "affine", "weights", "correction_rms",
+               "physics_rms")}},
+           "arx": {"orders": list(arx[2])},
+           "series": {"p": p, "u": u, "grey_box": p_gb, "hybrid": p_hy, "arx": p_arx}}
+    if narx:
+        nx = fit_narx(u[:n], p[:n])
+        p_nx = simulate_narx(nx, u, p)
+        out["validation_rms"]["narx"] = rms(p_nx[n:], p[n:])
+        out["estimation_rms"]["narx"] = rms(p_nx[:n], p[:n])
+        out["narx"] = {"hidden": NARX_HIDDEN, "status": nx[0].status,
+                       "orders": list(nx[2])}
+        out["series"]["narx"] = p_nx
+    return out

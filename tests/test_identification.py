@@ -177,15 +177,27 @@ def test_cli_fit_reports_truth_errors_and_figures(tmp_path, capsys):
     assert cli.main(["fit", "--log", str(log), "--params", "valve", "--quiet"]) == 2
 
 
-def test_real_hydraulic_actuator_grey_box_beats_arx_on_validation():
-    """Measured data (Sjoberg/Ljung actuator set): grey-box valve-chamber-arm model by
-    output error on the first half; free-run on the second half beside ARX(3, 2, 1)."""
-    from identification import real_data
+@pytest.mark.slow  # ~3 min: four models fitted
+def test_real_hydraulic_actuator_grey_box_beats_arx_on_validation(capsys):
+    """Measured data (Sjoberg/Ljung actuator set): the thesis's chain by output error on the
+    first half; free-run on the second half beside ARX(3, 2, 1) and a NARX, through the
+    example's command."""
+    import json
+    import os
+    import runpy
 
-    out = real_data.worked_example(steps=200)
-    gb, arx = out["grey_box"], out["arx"]
-    assert gb["rms_validation"] < arx["rms_validation"] < out["rms_of_signal_validation"]
-    assert gb["rms_validation"] < 0.65 * out["rms_of_signal_validation"]
+    mod = runpy.run_path(os.path.join(os.path.dirname(__file__), "..", "examples",
+                                      "hydraulic_actuator.py"))
+    mod["main"](["--json"])
+    out = json.loads(capsys.readouterr().out)
+    v = out["validation_rms"]
+    assert set(v) >= {"grey_box", "hybrid", "arx", "narx", "hybrid_physics_alone"}
+    assert v["grey_box"] < v["arx"] < out["rms_of_signal_validation"]
+    assert v["grey_box"] < 0.45 * out["rms_of_signal_validation"]
+    assert v["hybrid"] < v["grey_box"]
+    for k in ("status", "params", "std_err", "std_err_robust", "whiteness_p"):
+        assert set(out[k]) >= {"grey_box", "hybrid"}, k
+    assert out["grey_box"]["identifiability"]["rank"] == len(out["params"]["grey_box"])
 
 
 @pytest.fixture(scope="module")
