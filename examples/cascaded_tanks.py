@@ -146,29 +146,74 @@ def stage_inputs(p, u, substeps=SUBSTEPS):
     return jnp.interp(stages, t, jnp.asarray(u))
 
 
-def levels(p, u, x0, substeps=SUBSTEPS):
+def levels(p, u, x0, substeps=SUBSTEPS, correction=None):
     """Levels (n, 2) at the sample instants, from x0 = (x1, x2), classical RK4 with
-    ``substeps`` steps per sample in ``lax.scan``."""
+    ``substeps`` steps per sample in ``lax.scan``. ``correction(x) -> (2,)`` (V/s), if
+    given, is added to the field (the hybrid model's learned term)."""
     h = TS / substeps
+    if correction is not None:
+        def field_(x, u, p):
+            return field(x, u, p) + correction(x)
+    else:
+        field_ = field
 
     def sample(x, us):
         out = x
         for i in range(substeps):
             ua, um, ue = us[2 * i], us[2 * i + 1], us[2 * i + 2]
-            a = field(x, ua, p)
-            b = field(x + 0.5 * h * a, um, p)
-            c = field(x + 0.5 * h * b, um, p)
-            d = field(x + h * c, ue, p)
+            a = field_(x, ua, p)
+            b = field_(x + 0.5 * h * a, um, p)
+            c = field_(x + 0.5 * h * b, um, p)
+            d = field_(x + h * c, ue, p)
             x = overflow(x + h / 6 * (a + 2 * b + 2 * c + d), p)
         return x, out
 
     return jax.lax.scan(sample, jnp.asarray(x0, dtype=float), stage_inputs(p, u, substeps))[1]
 
 
-def simulate(p, u, x0=None):
+def simulate(p, u, x0=None, correction=None):
     """Free-run sensor output (n,) from x0 (default: the parameters' x1_0, x2_0)."""
     x0 = jnp.stack([p.x1_0, p.x2_0]) if x0 is None else x0
-    return sensor(levels(p, u, x0)[:, 1])
+    return sensor(levels(p, u, x0, correction=correction)[:, 1])
+
+
+# --- physics plus a learned residual (identification.hybrid) ---------------------------
+
+HYBRID = {"hidden": 6, "reg": 1e-2}  # a 6-unit network in both tanks' equations
+CORRECTION_SCALE = 0.01  # V/s per unit of the network's output (the drains are ~0.05 V/s)
+
+
+def hybrid_correction(net):
+    """The learned term of d(x1, x2)/dt: the network of the levels over 10 V."""
+    return lambda x: CORRECTION_SCALE * net(x / 10.0)
+
+
+def hybrid_predict(p, net, d):
+    return simulate(p, d["u"], correction=hybrid_correction(net))[:, None]
+
+
+def fit_hybrid(u, y, start, steps=60):
+    """The grey box plus a network correction, fitted together on Est from the grey box's
+    optimum ``start``."""
+    from identification import hybrid
+
+    return hybrid.fit_model(hybrid_predict, SPACE, jnp.asarray(y)[:, None],
+                            {"u": jnp.asarray(u)}, n_in=2, n_out=2, start=start,
+                            steps=steps, tol=1e-10, **HYBRID)
+
+
+def hybrid_validation(res, u, y, steps=50):
+    """The hybrid's free run on another record: x2(0) = y(0), x1(0) by least squares with
+    the model frozen (as ``fit_initial_level``); returns (series, x1_0)."""
+    net = res.hybrid["net"]
+    corr = hybrid_correction(lambda f: net.apply(res.extra, f))
+    p = res.params
+    start = p._replace(x1_0=steady_state_level(p, y[0]), x2_0=float(y[0]))
+    sp = parameters.space(start, ["x1_0"])
+    u, y = jnp.asarray(u), jnp.asarray(y)
+    fit = core.fit(lambda q: simulate(q, u, correction=corr) - y, sp, base=start,
+                   method="lm", steps=steps, tol=1e-10)
+    return np.asarray(simulate(fit.params, u, correction=corr)), float(fit.params.x1_0)
 
 
 # --- fitting ---------------------------------------------------------------------------
@@ -229,9 +274,10 @@ def steady_state_level(p, y0):
     return float(min((p.k2 / p.k1) ** 2 * y0, p.x1max))
 
 
-def worked_example(path=DATA, steps=100):
+def worked_example(path=DATA, steps=100, with_hybrid=False):
     """The fit on Est and the free-run validation on Val; a JSON-ready dict and the
-    series for a plot."""
+    series for a plot. ``with_hybrid``: also the grey box plus a learned residual
+    (``fit_hybrid``), under ``"hybrid"``."""
     d = load(path)
     t0 = time.perf_counter()
     est, starts = fit_estimation(d["uEst"], d["yEst"], steps=steps)
@@ -271,6 +317,24 @@ def worked_example(path=DATA, steps=100):
         "substeps": SUBSTEPS,
         "wall_s": time.perf_counter() - t0,
     }
+    if with_hybrid:
+        hy = fit_hybrid(d["uEst"], d["yEst"], est.params)
+        val_h, x1_0 = hybrid_validation(hy, d["uVal"], d["yVal"])
+        est_h = np.asarray(hybrid_predict(hy.params, lambda f: hy.hybrid["net"].apply(
+            hy.extra, f), {"u": jnp.asarray(d["uEst"])}))[:, 0]
+        # the hybrid's constants with the network off, on Val from the same x1(0)
+        phys = np.asarray(simulate(hy.params._replace(x1_0=x1_0, x2_0=float(d["yVal"][0])),
+                                   d["uVal"]))
+        series["val_hybrid"] = val_h
+        out["hybrid"] = {
+            "validation_rms_v": rms(val_h, d["yVal"]),
+            "estimation_rms_v": rms(est_h, d["yEst"]),
+            "validation_rms_physics_alone_v": rms(phys, d["yVal"]),
+            "params": hy.values, "status": hy.status, "iterations": hy.iterations,
+            "std_err": {k: finite(v) for k, v in hy.std_err.items()},
+            "std_err_robust": {k: finite(v) for k, v in hy.std_err_robust.items()},
+            "whiteness_p": hy.whiteness["p_value"],
+            **{k: hy.hybrid[k] for k in ("hidden", "reg", "weights")}}
     return out, d, series
 
 
@@ -320,8 +384,10 @@ def main(argv=None):
     ap.add_argument("--plot", metavar="FILE.png", help="save measured vs simulated")
     ap.add_argument("--steps", type=int, default=100, help="LM iterations at most")
     ap.add_argument("--data", default=DATA, help="the benchmark's csv")
+    ap.add_argument("--hybrid", action="store_true",
+                    help="also fit the grey box plus a learned residual (identification.hybrid)")
     args = ap.parse_args(argv)
-    out, d, series = worked_example(args.data, steps=args.steps)
+    out, d, series = worked_example(args.data, steps=args.steps, with_hybrid=args.hybrid)
     if args.plot:
         plot(args.plot, d, series)
     if args.json:

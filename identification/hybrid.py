@@ -225,6 +225,54 @@ def fit(field, space, inputs, outputs, output, *, x0, dt, features, into, hidden
     return res
 
 
+_MODELS = {}
+
+
+def fit_model(predict, space, outputs, data=None, *, n_in, n_out, hidden=8, depth=1,
+              reg=1e-2, seed=0, affine=False, noise=1.0, weights=None, **fit_kw):
+    """``fit`` for a model with its own simulator (a custom integrator, projections, delayed
+    inputs: ``examples/cascaded_tanks.py``). ``predict(params, net, data) -> (N, ny)``
+    simulates the model with ``net(features) -> (n_out,)``, the network, called wherever
+    the user's vector field adds its correction; ``data`` is any pytree of arrays (traced,
+    so one compiled problem serves every record of the same shapes). Other arguments and
+    the result as ``fit`` (``result.hybrid["net"]``: the ``Network``; ``apply(result.extra,
+    features)`` evaluates the learned term).
+
+    Raises:
+        ValueError: ``outputs`` not (N, ny), a negative ``reg``, a wrong ``weights`` size.
+    """
+    outputs = jnp.asarray(outputs, dtype=float)
+    if outputs.ndim != 2:
+        raise ValueError(f"hybrid.fit_model: outputs: expected (N, ny), got shape "
+                         f"{outputs.shape}")
+    if not (np.isfinite(reg) and reg >= 0):
+        raise ValueError(f"hybrid.fit_model: reg: expected a number >= 0, got {reg!r}")
+    key = (predict, n_in, n_out, hidden, depth, seed, affine)
+    if key not in _MODELS:
+        net = network(n_in, n_out, hidden, depth, seed, affine)
+
+        def residual(params, w, d):
+            user, y, sigma, lam = d
+            pred = predict(params, lambda f: net.apply(w, f), user)
+            return jnp.concatenate([jnp.ravel((pred - y) / sigma), lam * w])
+
+        if len(_MODELS) >= 16:  # bounded: the oldest model goes
+            _MODELS.pop(next(iter(_MODELS)))
+        _MODELS[key] = (net, residual)
+    net, residual = _MODELS[key]
+    w0 = net.w0 if weights is None else jnp.asarray(weights, dtype=float)
+    if w0.shape != net.w0.shape:
+        raise ValueError(f"hybrid.fit_model: weights: expected {net.size} numbers, got "
+                         f"shape {w0.shape}")
+    d = (data, outputs, jnp.asarray(noise, dtype=float), jnp.sqrt(float(reg)))
+    res = core.fit(residual, space, data=d, n_extra=net.size, extra0=w0, **fit_kw)
+    r = np.asarray(residual(res.params, res.extra, d))[:outputs.size]
+    res.whiteness = core.ljung_box(r)
+    res.hybrid = {"net": net, "reg": float(reg), "hidden": hidden, "depth": depth,
+                  "affine": affine, "weights": net.size}
+    return res
+
+
 def simulate(result, field, inputs, x0, *, dt, output, substeps=4, t0=0.0):
     """The fitted hybrid model's free run from ``x0`` over ``inputs``: (N, ny) outputs at
     the sample instants (``result`` from ``fit``)."""

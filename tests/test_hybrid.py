@@ -94,3 +94,25 @@ def test_bad_shapes_name_the_argument():
                    **{**kw, "reg": -1.0})
     with pytest.raises(ValueError, match="hidden"):
         hybrid.network(1, 1, hidden=0)
+
+
+@pytest.mark.slow  # ~2 min: the tanks' grey box from three starts, then the hybrid
+def test_the_cascaded_tanks_hybrid_beats_its_grey_box_on_validation():
+    """Measured data: ``hybrid.fit_model`` on a model with its own integrator (the tanks'
+    overflow projection), run as a user runs the example."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.join(os.path.dirname(__file__), "..")
+    r = subprocess.run([sys.executable, os.path.join(root, "examples", "cascaded_tanks.py"),
+                        "--json", "--hybrid"], capture_output=True, text=True, timeout=900,
+                       cwd=root)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    h = out["hybrid"]
+    assert h["validation_rms_v"] < 0.8 * out["validation_rms_v"]
+    assert h["estimation_rms_v"] < out["estimation_rms_v"]
+    assert set(h["params"]) == set(out["params"]) == set(h["std_err_robust"])
+    assert h["weights"] == 32 and 0.0 <= h["whiteness_p"] <= 1.0
