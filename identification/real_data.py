@@ -17,7 +17,8 @@ has its own pressure drop each way. ``k_l`` is the leakage (β/V·KT), ``k_a`` a
 the piston's coupling (β/V·A, A/m), ``b`` and ``f_c`` the arm's viscous and Coulomb
 friction over its mass, ``g`` its weight's pressure-equivalent load, plus an offset of
 the pressure reading. The orifice's dependence on the load pressure (√(Ps − p)) is left
-out: fitted, its supply pressure runs off to infinity (these data do not see it).
+out: fitted, its supply pressure runs off to infinity (these data do not see it). Which
+constants are fitted, and why the others are held: ``FITTED``.
 
 The fit is staged, as output error on an oscillating arm needs a start near the right
 resonance: the linear chain (a = g = f_c = 0) first, from a start at the ARX model's
@@ -69,8 +70,9 @@ LINEAR = ("Omega", "kq", "kl", "ka", "b", "offset")
 #: piston's coupling).
 #: the second stage's constants: the arm's weight ``load`` is not among them, as at rest
 #: it trades exactly against the reading's offset (the identifiability report's null
-#: direction when both are fitted); the leakage and Coulomb friction stay at the first
-#: stage's floor (fitted, they go to 0, or LM wanders to a worse optimum)
+#: direction when both are fitted); the leakage stays at the first stage's floor (0), and
+#: the Coulomb friction at 0: fitted, it improves the estimation half and worsens the
+#: validation half (docs/identification.md)
 FITTED = ("Omega", "kq", "asym", "ka", "b", "offset")
 SIGNED = {"kq": "signed", "offset": "signed", "asym": "signed", "load": "signed"}
 SCALES = {"offset": 0.1, "asym": 0.3, "load": 0.1}
