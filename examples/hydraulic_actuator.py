@@ -9,9 +9,10 @@ the measured input alone) on 512–1023.
 
 Models (``identification/real_data.py`` has the equations):
 
-* ``grey_box``: valve (3.16), flow into a compressible chamber with leakage (3.18) and
-  direction-dependent flow gains (single-rod cylinder), the arm with viscous friction
-  (3.23); named constants, six fitted by output error (LM through the RK4 simulation),
+* ``grey_box``: valve (3.16), the orifice law (3.3)–(3.4) with direction-dependent flow
+  gains (single-rod cylinder), flow into a compressible chamber with leakage (3.18), the
+  arm with viscous friction
+  (3.23); named constants, seven fitted by output error (LM through the RK4 simulation),
   in two stages (the linear chain first);
 * ``hybrid``: the grey box plus a 6-unit tanh network in the pressure and arm equations
   (``identification.hybrid``), weights and constants fitted together with a ridge prior;

@@ -8,20 +8,23 @@ Grey box: the thesis's chain, with every coefficient a lumped physical constant 
 sample, in the data's scaled units):
 
     xv' = −Ω (xv − u)                                   valve (3.16)
-    p'  = k_q xv (1 + a tanh(xv/ε)) − k_l p − k_a v     flow into the chamber (3.18)
+    q   = k_q xv (1 + a tanh(xv/ε)) √(1 − sgn(q) p/p_s)  orifice (3.3)–(3.4)
+    p'  = q − k_l p − k_a v                             chamber (3.18)
     v'  = k_p p − b v − f_c tanh(v/ε_v) − g             arm (3.23), y' = v
 
 ``k_q (1 ± a)`` are the flow gains of the two directions: a single-rod cylinder fills its
-cap and rod chambers at flows in the ratio of their areas, and the orifice law (3.3)–(3.4)
-has its own pressure drop each way. ``k_l`` is the leakage (β/V·KT), ``k_a`` and ``k_p``
+cap and rod chambers at flows in the ratio of their areas. The square root is the orifice
+law's pressure drop: the supply's ``p_s`` less the load pressure when the flow goes in, the
+load pressure above the tank's (−p_s, symmetric about the reading's zero) when it goes
+out; ``sgn`` is a tanh of width ``EPS_Q``, and the root is regularised where the drop
+vanishes (``smooth.sqrt_pos``). ``k_l`` is the leakage (β/V·KT), ``k_a`` and ``k_p``
 the piston's coupling (β/V·A, A/m), ``b`` and ``f_c`` the arm's viscous and Coulomb
 friction over its mass, ``g`` its weight's pressure-equivalent load, plus an offset of
-the pressure reading. The orifice's dependence on the load pressure (√(Ps − p)) is left
-out: fitted, its supply pressure runs off to infinity (these data do not see it). Which
-constants are fitted, and why the others are held: ``FITTED``.
+the pressure reading. Which constants are fitted, and why the others are held:
+``FITTED``.
 
 The fit is staged, as output error on an oscillating arm needs a start near the right
-resonance: the linear chain (a = g = f_c = 0) first, from a start at the ARX model's
+resonance: the linear chain (a = g = f_c = 0, p_s → ∞) first, from a start at the ARX model's
 resonance, then the whole model from its optimum.
 
 Baselines, fitted on the same split: ``arx`` (least squares) and ``narx`` (one tanh
@@ -34,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hydrojax.numerics import integrate
+from hydrojax.numerics import integrate, smooth
 from hydrojax.numerics.solvers import RK4
 from hydrojax.plant.params import pytree_dataclass
 from identification import core, hybrid, parameters
@@ -44,13 +47,17 @@ SPLIT = 512  # estimation 0..511, validation 512..1023
 SUBSTEPS = 2  # RK4 steps per sample (the fastest pole, Ω ≈ 0.6/sample, is far inside RK4's region)
 EPS_XV = 0.05  # the flow gains' switch width (scaled valve units; |u| reaches 1.45)
 EPS_V = 0.3  # the Coulomb friction's (scaled arm velocity; |v| reaches ~10)
+EPS_Q = 0.02  # the flow direction's switch width (scaled flow; |q| reaches ~3)
+DROP_KNEE = 0.05  # the orifice root's regularisation near a vanishing drop (of p_s)
 
 @pytree_dataclass
 class GreyBox:
     """The grey box's constants (module docstring): ``Omega`` valve pole, ``kq`` flow
     gain, ``asym`` its direction asymmetry, ``kl`` leakage, ``ka`` piston-velocity
     coupling, ``kp`` pressure force on the arm, ``b`` viscous and ``fc`` Coulomb friction,
-    ``load`` the arm's weight, ``offset`` of the pressure reading (per sample, scaled)."""
+    ``load`` the arm's weight, ``ps`` the supply pressure of the orifice law (the default
+    1e6: no load-pressure effect, the linear chain), ``offset`` of the pressure reading
+    (per sample, scaled)."""
 
     Omega: float = 1.0
     kq: float = -0.2
@@ -61,6 +68,7 @@ class GreyBox:
     b: float = 0.1
     fc: float = 0.0
     load: float = 0.0
+    ps: float = 1e6
     offset: float = 0.0
 
 
@@ -73,7 +81,7 @@ LINEAR = ("Omega", "kq", "kl", "ka", "b", "offset")
 #: direction when both are fitted); the leakage stays at the first stage's floor (0), and
 #: the Coulomb friction at 0: fitted, it improves the estimation half and worsens the
 #: validation half (docs/identification.md)
-FITTED = ("Omega", "kq", "asym", "ka", "b", "offset")
+FITTED = ("Omega", "kq", "asym", "ka", "b", "ps", "offset")
 SIGNED = {"kq": "signed", "offset": "signed", "asym": "signed", "load": "signed"}
 SCALES = {"offset": 0.1, "asym": 0.3, "load": 0.1}
 
@@ -96,6 +104,8 @@ def field(t, y, uk, m):
     """The grey box's vector field (module docstring); state ``(xv, p − offset, v, y)``."""
     xv, P, v, _ = y
     q = m.kq * xv * (1.0 + m.asym * jnp.tanh(xv / EPS_XV))
+    drop = 1.0 - jnp.tanh(q / EPS_Q) * P / m.ps
+    q = q * smooth.sqrt_pos(drop, DROP_KNEE)
     return jnp.stack([-m.Omega * (xv - uk), q - m.kl * P - m.ka * v,
                       m.kp * P - m.b * v - m.fc * jnp.tanh(v / EPS_V) - m.load, v])
 
@@ -137,7 +147,7 @@ def fit_grey_box(u, p, steps=200):
     first = core.fit(residual, _space(GreyBox(), LINEAR), steps=steps, tol=1e-10)
     m = first.params
     names = FITTED
-    nominal = GreyBox(**{**_fields(m), "asym": 0.01, "kl": float(m.kl), "fc": 0.0})
+    nominal = GreyBox(**{**_fields(m), "asym": 0.01, "ps": 10.0, "fc": 0.0})
     return core.fit(residual, _space(nominal, names), steps=steps, tol=1e-10)
 
 
