@@ -2,7 +2,8 @@
 ``../shared/data/hydraulic_actuator.mat``; Sjöberg, Ljung et al.): valve opening ``u`` →
 oil pressure ``p``, 1024 scaled samples, unknown units and sample period (time is counted
 in samples here). Estimation on samples 0–511, free-run validation on 512–1023
-(``examples/hydraulic_actuator.py``; docs/identification.md, "Measured hydraulic data").
+(``examples/hydraulic_actuator.py``; docs/identification.md, "Measured data: the hydraulic
+actuator set").
 
 Grey box: the thesis's chain, with every coefficient a lumped physical constant (per
 sample, in the data's scaled units):
