@@ -22,10 +22,16 @@ noise).
 Multiple shooting (``identification.shooting.fit``): 0.5 s segments, each started from the
 measured position and a central-difference velocity plus a fitted correction, continuity
 enforced to 1e-8 of the state scale by penalty continuation. The script also fits with a
-fixed continuity weight of 1 and prints how far those estimates are from the enforced
-ones: the trade-off docs/identification.md quotes.
+fixed continuity weight (``--penalty``, default 1) and prints how far those estimates are
+from the enforced ones: the trade-off docs/identification.md quotes. With continuity
+enforced the segments join into one trajectory whose only free start is the first
+segment's, and the imperfect model pulls that start far from the measured state (reported
+as ``start_moved``, in state scales, with a warning).
 
-Run: ``python examples/positioning_stage.py [--json]``.
+``--halves`` also fits the log's two 10 s halves apart (continuity enforced) and prints how
+many standard errors (robust and white) their estimates differ by.
+
+Run: ``python examples/positioning_stage.py [--json] [--penalty W] [--halves]``.
 """
 
 import argparse
@@ -125,9 +131,25 @@ def validate(p, F, y, horizon=0.5):
     return tuple(float(np.sqrt(np.mean(np.concatenate(err[n]) ** 2))) for n in ("model", "rig"))
 
 
+def halves(F, y):
+    """The two halves of a log fitted apart: per parameter, their difference in units of
+    the combined robust and white standard errors."""
+    n = len(y) // 2
+    a, b = fit(F[:n], y[:n]), fit(F[n:2 * n], y[n:2 * n])
+    z = lambda se: {k: (a.values[k] - b.values[k]) / np.hypot(getattr(a, se)[k],  # noqa: E731
+                                                              getattr(b, se)[k])
+                    for k in a.values}
+    return {"first": a.values, "second": b.values, "diff_in_robust_se": z("std_err_robust"),
+            "diff_in_white_se": z("std_err")}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--penalty", type=float, default=1.0, metavar="W",
+                    help="the fixed continuity weight of the comparison fit (default 1)")
+    ap.add_argument("--halves", action="store_true",
+                    help="also fit the two 10 s halves of the log apart and compare them")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     F, y, _ = make_log()
@@ -135,24 +157,32 @@ def main(argv=None):
     t0 = time.perf_counter()
     res = fit(F[:n_est], y[:n_est])
     wall = time.perf_counter() - t0
-    fixed = fit(F[:n_est], y[:n_est], continuity=1.0)
+    fixed = fit(F[:n_est], y[:n_est], continuity=args.penalty)
     rms_val, rms_floor = validate(res.params, F[n_est:], y[n_est:])
     truth = TRUTH._asdict()
+    rel_error = lambda values: {k: abs(v - truth[k]) / abs(truth[k])  # noqa: E731
+                                for k, v in values.items()}
     out = {"model": "1-DOF stage: M x'' = F - c x' - Fc tanh(x'/v_s) - F0",
            "route": "multiple shooting, continuity enforced",
            "params": res.values, "truth": truth,
-           "rel_error": {k: abs(v - truth[k]) / abs(truth[k]) for k, v in res.values.items()},
+           "rel_error": rel_error(res.values),
            "std_err": res.std_err, "std_err_robust": res.std_err_robust,
            "whiteness_p": res.whiteness["p_value"], "status": res.status,
            "message": res.message, "shooting": {k: v for k, v in res.shooting.items()
                                                 if k != "starts"},
            "validation_rms_um": rms_val * 1e6, "validation_rms_true_rig_um": rms_floor * 1e6,
            "sensor_noise_um": NOISE * 1e6,
-           "penalty_w1": {"params": fixed.values, "max_defect": fixed.shooting["max_defect"],
-                          "rel_change_vs_enforced": {
-                              k: abs(fixed.values[k] - v) / abs(v)
-                              for k, v in res.values.items()}},
-           "wall_s": wall}
+           "penalty": {"weight": args.penalty, "params": fixed.values,
+                       "rel_error": rel_error(fixed.values),
+                       "max_defect": fixed.shooting["max_defect"],
+                       "start_moved": fixed.shooting["start_moved"],
+                       "validation_rms_um": validate(fixed.params, F[n_est:],
+                                                     y[n_est:])[0] * 1e6,
+                       "rel_change_vs_enforced": {
+                           k: abs(fixed.values[k] - v) / abs(v)
+                           for k, v in res.values.items()}},
+           "wall_s": wall, "iterations": res.iterations,
+           **({"halves": halves(F, y)} if args.halves else {})}
     if args.json:
         print(json.dumps(out))
         return 0
@@ -160,10 +190,20 @@ def main(argv=None):
           f"{res.shooting['segments']} segments, weights {res.shooting['weights']}")
     for k, v in res.values.items():
         print(f"  {k:3s} {v:10.5g}  ± {res.std_err_robust[k]:.2g} (robust)  truth "
-              f"{truth[k]:g}  penalty w=1: {fixed.values[k]:.5g}")
+              f"{truth[k]:g}  penalty w={args.penalty:g}: {fixed.values[k]:.5g}")
+    print("start moved from x0 by up to (state scales, per state): "
+          f"{[round(m, 1) for m in res.shooting['start_moved']]} (segments "
+          f"{res.shooting['start_moved_segment']}); penalty: "
+          f"{[round(m, 1) for m in fixed.shooting['start_moved']]}")
     print(f"validation (last 6 s, 0.5 s ahead): RMS {out['validation_rms_um']:.2f} µm; the "
           f"true rig's {out['validation_rms_true_rig_um']:.2f} µm (sensor noise "
           f"{out['sensor_noise_um']:.1f} µm); fit {wall:.1f} s")
+    if args.halves:
+        for k in res.values:
+            h = out["halves"]
+            print(f"  halves: {k:3s} {h['first'][k]:.5g} vs {h['second'][k]:.5g}: "
+                  f"{h['diff_in_robust_se'][k]:+.1f} robust, {h['diff_in_white_se'][k]:+.1f} "
+                  "white standard errors apart")
     return 0
 
 

@@ -35,8 +35,10 @@ At the optimum:
 
 import dataclasses
 import hashlib
+import inspect
 import numbers
 import os
+import re
 import time
 import weakref
 from types import SimpleNamespace
@@ -129,18 +131,42 @@ def _programs(residual, space, base, n_extra, raw, jacobian, with_data):
     key = (id(space), id(base), n_extra, raw, jacobian, with_data)
     try:
         per = _COMPILED.setdefault(residual, {})
+        # the programs refer to the residual weakly, or the entry would keep its own key
+        # (and the data its closure holds) alive for ever
+        ref = weakref.ref(residual)
     except TypeError:  # not weak-referenceable: build afresh each time
-        per = {}
+        per, ref = {}, (lambda: residual)
     if key in per and per[key][0][0] is space and per[key][0][1] is base:
         return per[key][1]
+    lead = ("z",) if raw else ("params", "extra") if n_extra else ("params",)
+    tail = ("data",) if with_data else ()
+    why = {"residual": "raw=True: the whole vector z" if raw else
+           f"n_extra={n_extra}: the extra unknowns second" if n_extra else "",
+           "jacobian": "the whole vector z"}
+    for name, fn, args in (("residual", residual, lead + tail),
+                           ("jacobian", jacobian, ("z",) + tail)):
+        try:
+            sig = None if fn is None else inspect.signature(fn)
+        except (TypeError, ValueError):  # a builtin or C callable: called unchecked
+            sig = None
+        if sig is None:
+            continue
+        try:
+            sig.bind(*args)
+        except TypeError:
+            said = "; ".join(filter(None, [why[name], "data= given: the data last" if
+                                           with_data else "no data="]))
+            raise ValueError(f"fit: {name}: expected {name}({', '.join(args)}) ({said}), "
+                             f"got a function of {sig}") from None
     n = space.size
 
     def r_of(z, data):
         args = () if data is None else (data,)
+        fn = ref()
         if raw:
-            return jnp.ravel(residual(z, *args))
+            return jnp.ravel(fn(z, *args))
         p = space.to_params(z[:n], base)
-        return jnp.ravel(residual(p, z[n:], *args) if n_extra else residual(p, *args))
+        return jnp.ravel(fn(p, z[n:], *args) if n_extra else fn(p, *args))
 
     if jacobian is None:
         jac_of = jax.jacfwd(r_of)
@@ -185,7 +211,9 @@ def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="l
         z0, start: the start, as the unconstrained vector (``space.to_z``) or as a
             parameter pytree; not both (default: the nominal).
         data: a pytree of arrays given to the residual as its last argument, so the
-            compiled programs are reused across data sets.
+            compiled programs are reused across data sets. They are traced: what must
+            be a Python value (a sample period ``dt``, a length) belongs in the
+            residual's closure, not here.
         method: ``"lm"``, ``"gauss-newton"`` (forward-mode Jacobian), ``"adam"`` or
             ``"lbfgs"`` (optax, reverse-mode gradient).
         steps: iterations at most (an integer >= 0; 0 returns the start).
@@ -209,8 +237,10 @@ def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="l
 
     Raises:
         ValueError: an unknown method, a bad ``steps``, ``z0`` or ``extra0``, a residual
-            not finite at the start, or a resume file that is unreadable or written by
-            another problem.
+            or jacobian that does not take the arguments it is given (``residual(params,
+            extra, data)`` with ``n_extra`` and ``data``, …), a ``data`` leaf the residual
+            needs as a Python value, a residual not finite at the start, or a resume
+            file that is unreadable or written by another problem.
         RuntimeError: float64 is off (``hydrojax.configure()``).
     """
     runtime.require_x64("identification.core.fit")
@@ -227,7 +257,19 @@ def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="l
         raise ValueError(f"fit: extra0: expected {n_extra} numbers, got shape {e.shape}")
     z = jnp.concatenate([z, e])
     progs = _programs(residual, space, base, n_extra, raw, jacobian, data is not None)
-    r0 = np.asarray(progs.r(z, data))
+    try:
+        r0 = np.asarray(progs.r(z, data))
+    except TypeError as e:  # JAX's concretisation errors are TypeErrors
+        leaf = re.search(r"depends on the value of the argument (data(?:\[[^\]]*\])*)",
+                         str(e))
+        if leaf is None:
+            raise
+        raise ValueError(
+            f"fit: data: {leaf.group(1)} is used where a Python value is needed (a sample "
+            "period such as dt, a length, a shape, an if), but data= is traced so that one "
+            "compiled program serves every data set: expected arrays the residual computes "
+            f"with; give {leaf.group(1)} to the residual another way (a closure or "
+            "functools.partial)") from e
     if not np.all(np.isfinite(r0)):
         raise ValueError(f"fit: the residual is not finite at the start "
                          f"({int(np.sum(~np.isfinite(r0)))} of {r0.size} entries NaN or inf)")
@@ -377,8 +419,10 @@ def _optax(progs, z, data, it, history, extra, method, steps, lr, tol, resume, e
 
 def ljung_box(r, lags=None):
     """Whiteness of a residual sequence: the Ljung–Box statistic
-    ``Q = m(m+2) Σ_{k≤h} ρ_k²/(m−k)`` over ``h = lags`` (default ``min(20, m // 5)``), its
-    p-value under white residuals (χ² with h degrees of freedom) and ρ_1."""
+    ``Q = m(m+2) Σ_{k≤h} ρ_k²/(m−k)`` over ``h = lags`` (default ``min(20, m // 5)``, at
+    least 1), its p-value under white residuals (χ² with h degrees of freedom) and ρ_1.
+    ``ρ_k = Σ_t d_t d_{t+k} / Σ_t d_t²`` with ``d = r − mean(r)``, the convention of
+    statsmodels' ``acorr_ljungbox``."""
     r = np.asarray(r, dtype=float).ravel()
     m = r.size
     h = int(lags or max(1, min(20, m // 5)))
@@ -393,8 +437,10 @@ def ljung_box(r, lags=None):
 
 
 def newey_west_bandwidth(r):
-    """Andrews' (1991) AR(1) plug-in bandwidth for the Bartlett kernel:
-    ``1.1447 (α m)^(1/3)``, ``α = 4ρ²/((1−ρ)²(1+ρ)²)``, at most m/4."""
+    """Andrews' (1991) AR(1) plug-in bandwidth for the Bartlett kernel, as a lag count:
+    ``ceil(1.1447 (α m)^(1/3))``, ``α = 4ρ²/((1−ρ)²(1+ρ)²)``, at most ``m // 4`` (0 for
+    m < 4). ``ρ`` is the no-intercept least-squares AR(1) coefficient of ``r``, clipped to
+    ±0.97."""
     r = np.asarray(r, dtype=float).ravel()
     m = r.size
     if m < 4:
@@ -404,13 +450,27 @@ def newey_west_bandwidth(r):
     return int(min(m // 4, np.ceil(1.1447 * (alpha * m) ** (1 / 3))))
 
 
+def bartlett_sum(u, L):
+    """Newey and West's (1987) Bartlett-weighted sum of the series ``u`` (rows in time
+    order, shape (m, n)) at lag truncation ``L``: ``Σ_{|l|≤L} (1 − |l|/(L+1)) C_l`` with the
+    unnormalised ``C_l = Σ_t u_t u_{t−l}ᵀ`` (``C_{−l} = C_lᵀ``), an (n, n) matrix. No
+    demeaning and no division by m (statsmodels' ``S_hac_simple(u, nlags=L)``)."""
+    S = u.T @ u
+    for lag in range(1, L + 1):
+        C = u[lag:].T @ u[:-lag]
+        S += (1.0 - lag / (L + 1.0)) * (C + C.T)
+    return S
+
+
 def long_run_covariance(v):
-    """``Σ_l E[v_t v_{t−l}ᵀ]`` of the score series ``v`` (rows in time order): Andrews and
-    Monahan's (1992) prewhitened Newey–West estimator. A VAR(1) ``v_t = A v_{t−1} + u_t``
-    takes out most of the correlation, the Bartlett-weighted sum of u's autocovariances
-    (bandwidth ``newey_west_bandwidth``) estimates the rest, and ``(I − A)⁻¹`` recolours
-    it. Without the prewhitening, Newey–West undercovers badly on strongly coloured
-    residuals (docs/identification.md)."""
+    """``Var(Σ_t v_t) ≈ m Σ_l E[v_t v_{t−l}ᵀ]`` of the score series ``v`` (shape (m, n),
+    rows in time order), an (n, n) matrix: Andrews and Monahan's (1992) prewhitened
+    Newey–West estimator. A VAR(1) ``v_t = A v_{t−1} + u_t`` (least squares, no intercept;
+    only when m > 2n + 2) takes out most of the correlation, ``bartlett_sum(u, L)`` with
+    ``L = newey_west_bandwidth`` of u's row means estimates the rest (scaled by
+    m/len(u) for the row the VAR loses), and ``(I − A)⁻¹`` recolours it. Without the
+    prewhitening, Newey–West undercovers badly on strongly coloured residuals
+    (docs/identification.md)."""
     m, n = v.shape
     A = np.zeros((n, n))
     if m > 2 * n + 2:
@@ -420,11 +480,7 @@ def long_run_covariance(v):
         A = A * (0.97 / rad) if rad > 0.97 else A
     u = v[1:] - v[:-1] @ A.T if np.any(A) else v
     L = newey_west_bandwidth(np.mean(u, axis=1) if n > 1 else u[:, 0])
-    S = u.T @ u
-    for lag in range(1, L + 1):
-        C = u[lag:].T @ u[:-lag]
-        S += (1.0 - lag / (L + 1.0)) * (C + C.T)
-    S *= m / u.shape[0]
+    S = bartlett_sum(u, L) * (m / u.shape[0])
     B = np.linalg.inv(np.eye(n) - A)
     return B @ S @ B.T
 

@@ -141,6 +141,46 @@ def test_a_problem_is_compiled_once_across_data_and_starts():
     assert len(traces) == n
 
 
+def test_a_dropped_residual_frees_its_compiled_programs():
+    import gc
+
+    def make():
+        def residual(p, data):
+            return line(p, data)
+        return residual
+
+    before = len(core._COMPILED)
+    r = make()
+    core.fit(r, SPACE, data=_data(), steps=2)
+    assert len(core._COMPILED) == before + 1
+    del r
+    gc.collect()
+    assert len(core._COMPILED) == before
+
+
+def test_a_data_leaf_needed_as_a_python_value_and_a_wrong_arity_are_named():
+    from hydrojax.numerics import integrate
+
+    def decay(p, data):  # dt is checked (dt > 0) in Python: it cannot be traced data
+        tr = integrate.simulate(lambda t, x, u, p: -jnp.exp(p["a"]) * x, jnp.ones(1), p,
+                                None, n_steps=5, dt=data["dt"], solver=RK4(1))
+        return tr.y[:, 0] - data["y"]
+
+    with pytest.raises(ValueError, match=r"fit: data: data\['dt'\] is used where a Python "
+                                         r"value is needed.*closure"):
+        core.fit(decay, SPACE, data={"dt": 0.1, "y": jnp.ones(6)})
+    with pytest.raises(ValueError, match=r"fit: residual: expected residual\(params, extra, "
+                                         r"data\) \(n_extra=2.*got a function of \(p, data\)"):
+        core.fit(line, SPACE, data=_data(), n_extra=2)
+    with pytest.raises(ValueError, match=r"residual: expected residual\(params\) \(no data="):
+        core.fit(line, SPACE)
+    with pytest.raises(ValueError, match=r"jacobian: expected jacobian\(z, data\)"):
+        core.fit(line, SPACE, data=_data(), jacobian=lambda z: None)
+    two = core.fit(lambda p, e, d: jnp.concatenate([line(p, d), e - jnp.array([1.0, 2.0])]),
+                   SPACE, data=_data(), n_extra=2)
+    np.testing.assert_allclose(two.extra, [1.0, 2.0], rtol=1e-9)
+
+
 def test_standard_errors_are_the_textbook_formula_and_scale_free():
     data = _data()
     res = core.fit(line, SPACE, data=data)
@@ -236,6 +276,90 @@ def test_multiple_shooting_enforces_continuity_and_recovers_a_users_model():
         shooting.fit(field, space, u, y, lambda x, p: x, **{**kw, "x0": y[:7]})
 
 
+def _tank_field(t, x, u, p):
+    return _first_order(t, x, u[0], p)
+
+
+def _identity(x, p):
+    return x
+
+
+def test_an_enforced_shooting_fit_resumes_from_its_stage_files(tmp_path):
+    """Each continuation stage is its own problem (the weight is its data): each keeps its
+    own resume file, and a rerun returns the same fit from them."""
+    from identification import shooting
+
+    kw = dict(segment=10, dt=0.1, substeps=2, noise=1e-3, state_scale=1e-2, steps=20,
+              x0=None, resume_file=str(tmp_path / "run.npz"))
+    u, y = _shooting_log(seed=0, n=40)
+    kw["x0"] = y
+    sp = parameters.space({"a": 0.5, "b": 1.0}, ["a", "b"])
+    first = shooting.fit(_tank_field, sp, u, y, _identity, **kw)
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert files == [f"run.stage{k}.npz" for k in range(len(first.shooting["weights"]))]
+    again = shooting.fit(_tank_field, sp, u, y, _identity, **kw)
+    assert again.values == pytest.approx(first.values, rel=1e-9)
+    assert again.shooting["enforced"]
+
+
+def test_a_second_shooting_fit_on_new_data_compiles_nothing_and_reports_totals():
+    """A second fit of new data of the same shapes, with an equal (new) space, neither
+    traces nor compiles (JAX's compilation events, counted), through every continuation
+    stage; iterations and wall time are the stages' totals; a start moved far from its x0
+    warns, naming the segment and state."""
+    from identification import shooting
+
+    kw = dict(segment=10, dt=0.1, substeps=2, noise=1e-3, state_scale=1e-2, steps=20)
+    make_space = lambda: parameters.space({"a": 0.5, "b": 1.0}, ["a", "b"])  # noqa: E731
+    u, y = _shooting_log(seed=0, n=40)
+    first = shooting.fit(_tank_field, make_space(), u, y, _identity, x0=y, **kw)
+    u2, y2 = _shooting_log(seed=1, n=40)
+    events = []
+
+    def listen(event, duration, **_):
+        if event.startswith("/jax/core/compile/"):
+            events.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        again = shooting.fit(_tank_field, make_space(), u2, y2, _identity, x0=y2, **kw)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert not events, events
+    for res in (first, again):
+        stages = res.shooting["stages"]
+        assert res.shooting["enforced"] and len(stages) == len(res.shooting["weights"]) > 1
+        assert res.iterations == sum(s["iterations"] for s in stages) > stages[-1]["iterations"]
+        assert res.wall_s == pytest.approx(sum(s["wall_s"] for s in stages))
+        assert res.values["a"] == pytest.approx(0.8, rel=0.03)
+        assert max(res.shooting["start_moved"]) < res.shooting["start_tol"] == 10.0
+    assert again.values != first.values  # new data, not a cached result
+    bad = np.array(y2)
+    bad[20, 0] += 0.3  # segment 2's start guess 30 state scales off its measurement
+    with pytest.warns(UserWarning, match=r"segment 2's fitted start \(sample 20\) moved "
+                                         r"[0-9.]+ state scales from x0 in state 0"):
+        moved = shooting.fit(_tank_field, make_space(), u2, y2, _identity, x0=bad, **kw)
+    assert moved.shooting["start_moved_segment"] == [2]
+    assert moved.shooting["start_moved"][0] == pytest.approx(30.0, rel=0.05)
+    assert moved.values["a"] == pytest.approx(again.values["a"], rel=1e-6)
+    with pytest.raises(ValueError, match="dt: expected a positive sample period"):
+        shooting.fit(_tank_field, make_space(), u2, y2, _identity, x0=y2, **{**kw, "dt": 0})
+
+
+def test_shooting_keeps_a_bounded_number_of_problems(monkeypatch):
+    from identification import shooting
+
+    monkeypatch.setattr(shooting, "_PROBLEMS", type(shooting._PROBLEMS)())
+    sp = parameters.space({"a": 0.5, "b": 1.0}, ["a", "b"])
+    u = np.zeros((4, 10, 1))
+    for k in range(shooting._KEEP + 2):  # builds the functions only: nothing is traced
+        shooting._problem(_tank_field, _identity, sp, 4, 10, 1, u, 1, 0.1 * (k + 1), 2)
+    assert len(shooting._PROBLEMS) == shooting._KEEP
+    same = parameters.space({"a": 0.5, "b": 1.0}, ["a", "b"])
+    assert shooting._problem(_tank_field, _identity, same, 4, 10, 1, u, 1, 0.1 * (k + 1),
+                             2)[0] is sp  # an equal space shares the first one's programs
+
+
 @pytest.mark.slow  # a second compile of the segment program; the fit above uses it
 def test_multiple_shooting_jacobian_is_the_residuals_jacobian():
     from hydrojax.numerics import integrate
@@ -270,7 +394,10 @@ def test_positioning_stage_example_enforces_continuity_and_finds_the_stage(capsy
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "converged" and out["shooting"]["enforced"]
     assert max(out["rel_error"].values()) < 0.03  # the model lacks the rig's Stribeck peak
-    assert max(out["penalty_w1"]["rel_change_vs_enforced"].values()) > 0.05
+    assert max(out["penalty"]["rel_change_vs_enforced"].values()) > 0.05
+    assert max(out["penalty"]["rel_error"].values()) > 0.05 and out["penalty"]["weight"] == 1
+    # the continuous trajectory's one free start absorbs the model's error (and warns)
+    assert max(out["shooting"]["start_moved"]) > out["shooting"]["start_tol"]
     assert out["whiteness_p"] < 0.01 and out["validation_rms_um"] > out[
         "validation_rms_true_rig_um"]
 
