@@ -489,6 +489,17 @@ def _uncertainty(space, r, J, G, s2=None):
     m, n = J.shape
     names = space.names()
     npar = space.size
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r)) and np.all(np.isfinite(G))):
+        # a derivative that is infinite at the optimum (a square root at 0, a kink): no
+        # Fisher information to speak of, and the SVD would not converge
+        inf = dict.fromkeys(names, float("inf"))
+        ident = {"rank": 0, "parameters": npar, "unknowns": n, "residuals": m,
+                 "singular_values": [], "condition": float("inf"), "rank_tolerance": None,
+                 "unidentifiable": list(names),
+                 "note": "the Jacobian at the optimum is not finite "
+                         f"({int(np.sum(~np.isfinite(J)))} entries)"}
+        return inf, (None if s2 is not None else dict(inf)), ident, \
+            (ljung_box(r) if s2 is None and np.all(np.isfinite(r)) else None)
     U, sv, Vt = np.linalg.svd(J, full_matrices=False)
     tol = (sv[0] if sv.size else 0.0) * max(m, n) * EPS
     rank = int(np.sum(sv > tol))

@@ -417,3 +417,12 @@ def test_cascaded_tanks_example_beats_the_published_nlss_on_validation():
     assert out["validation_rms_v"] <= 0.34 and out["status"] == "converged"
     assert set(out["params"]) == set(out["std_err"]) == set(out["std_err_robust"])
     assert 0.0 <= out["whiteness_p"] <= 1.0
+
+
+def test_a_jacobian_infinite_at_the_optimum_gives_infinite_errors_not_a_linalg_error():
+    """sqrt|a - 1| at a = 1: the residual is finite, its derivative is not."""
+    sp = parameters.space({"a": 1.0}, ["a"])
+    res = core.fit(lambda p: jnp.sqrt(jnp.abs(p["a"] - 1.0)) * jnp.ones(5), sp, steps=0)
+    assert res.std_err["a"] == float("inf") and res.std_err_robust["a"] == float("inf")
+    assert "not finite" in res.identifiability["note"]
+    assert res.identifiability["unidentifiable"] == ["a"]
