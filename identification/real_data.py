@@ -243,8 +243,8 @@ def simulate_narx(model, u, p_init):
 #: the hybrid's network (module docstring of identification.hybrid): its inputs are the
 #: valve, pressure and arm velocity at their scales, its two outputs enter p' and v'
 FEATURE_SCALES = (1.0, 2.0, 10.0)
-# affine=True: on these data the network's linear part helps (validation 0.64 against
-# 0.77 without it, docs/identification.md)
+# chosen inside the estimation half (fit on 0-383, free run scored on 384-511) among
+# reg 0.1-3 with and without the network's affine part (docs/identification.md)
 HYBRID = {"hidden": 6, "depth": 1, "reg": 1.0, "affine": True}
 CORRECTION_SCALE = 0.3  # the network's outputs in units of p' and v' per sample
 
