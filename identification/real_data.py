@@ -80,8 +80,7 @@ LINEAR = ("Omega", "kq", "kl", "ka", "b", "offset")
 #: the second stage's constants: the arm's weight ``load`` is not among them, as at rest
 #: it trades exactly against the reading's offset (the identifiability report's null
 #: direction when both are fitted); the leakage stays at the first stage's floor (0), and
-#: the Coulomb friction at 0: fitted, it improves the estimation half and worsens the
-#: validation half (docs/identification.md)
+#: the Coulomb friction at 0: fitted beside these, it returns there (docs/identification.md)
 FITTED = ("Omega", "kq", "asym", "ka", "b", "ps", "offset")
 SIGNED = {"kq": "signed", "offset": "signed", "asym": "signed", "load": "signed"}
 SCALES = {"offset": 0.1, "asym": 0.3, "load": 0.1}
