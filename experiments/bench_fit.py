@@ -57,6 +57,7 @@ def fit_section(quick=False):
                      "wall_per_iteration_s": wall / max(r.iterations, 1),
                      "worst_identifiable_rel_error": _worst(r, log)})
     return {"rows": rows, "total_wall_s": sum(r["wall_s"] for r in rows),
+            "worst_fit_over_simulation": max(r["wall_over_forward"] for r in rows),
             "total_forward_s": sum(r["forward_s"] for r in rows),
             "worst_identifiable_rel_error": max(r["worst_identifiable_rel_error"]
                                                 for r in rows),

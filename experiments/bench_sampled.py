@@ -310,6 +310,7 @@ def forward_sampled_section(seconds=30.0, accuracy=ACCURACY, quick=False):
             "diffrax": f"lax.scan over samples of diffeqsolve, classical RK4, {S} fixed steps",
             "rounds_s": times,
             "ratio_vs_diffrax": hj_s / dfx_s,
+            "realtime_factor": seconds / hj_s,  # simulated seconds per wall second
             "ratio_vs_diffrax_per_round": [a / b for a, b in zip(times["hydrojax"],
                                                                  times["diffrax"])],
             "scipy": sp, "scipy_best_method": best, "scipy_best_s": best_s,

@@ -43,7 +43,12 @@ Sections (each a function returning a JSON-ready dict):
 ``fit``      wall time of the identification fits (``bench_fit.fit_section``).
 ``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop (the
              controller plus each RK4 sub-step: XLA counts a loop body once) times the
-             samples, over the measured batch time, against this machine's FP64 peak.
+             samples, over the measured batch time, against this machine's FP64 peak:
+             measured (``measured_fp64_peak_gflops``, a float64 matrix product; the
+             goal's) and the data sheet's estimate beside it.
+``accelerator``  only when named: the batched sweep at 256 ... 65,536 points and one
+             trajectory on JAX's first device, against the committed CPU numbers
+             (``experiments/bench_accelerator.py``; ``--quick``: small sizes, CPU).
 
 ``--quick``: CI-sized checks that every section runs, not the goals' numbers, with as
 few compilations as each section allows (compilation, not running, is what they cost):
@@ -75,7 +80,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 import hydrojax as hj
-from experiments import bench_fit, bench_sampled, bench_sweep
+from experiments import bench_accelerator, bench_fit, bench_sampled, bench_sweep
 from experiments._accuracy import diffrax_rk4, rel_error
 from experiments._common import OUT, alternating, best_of, log
 from hydrojax import teleop
@@ -89,6 +94,8 @@ STORED = Checkpointed(samples=False, substeps=False)  # no checkpointing
 
 SECTIONS = ("forward_sampled", "forward", "sweep_e2e", "grad_closed_loop", "batch", "devices",
             "fit", "cold_start", "grad", "flops")
+#: run only when named (``--only accelerator``): at its full sizes it is a GPU's job
+ON_REQUEST = ("accelerator",)
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 QUICK_RTOLS = (1e-7,)  # --quick: one try per scipy method, no pilot run
 AD_RTOLS = (1e-5, 1e-6, 1e-7, 1e-8, 1e-9)  # hydrojax's adaptive step, loose to tight
@@ -436,6 +443,33 @@ def fp64_peak_gflops(fma_units=2):
             "peak_gflops": cores * ghz * lanes * 2 * fma_units}
 
 
+def measured_fp64_peak_gflops(n=2048, repeats=5):
+    """The float64 rate this machine reaches on the kernel that comes closest to its peak:
+    an n x n matrix product (2 n^3 flops), the best of ``repeats`` runs through NumPy's
+    BLAS and through XLA (``jnp.dot``), on every core. A measured ceiling, not the data
+    sheet's: no AVX-512 assumed, turbo and the shared machine's load included."""
+    import numpy as np
+
+    a = np.random.default_rng(0).standard_normal((n, n))
+    b = np.random.default_rng(1).standard_normal((n, n))
+    dot = jax.jit(jnp.dot)
+    ja, jb = jnp.asarray(a), jnp.asarray(b)
+    dot(ja, jb).block_until_ready()
+    rates = {}
+    for name, fn in (("numpy", lambda: a @ b), ("xla", lambda: dot(ja, jb).block_until_ready())):
+        best = min(_timed(fn) for _ in range(repeats))
+        rates[name] = 2.0 * n**3 / best / 1e9
+    return {"measured_peak_gflops": max(rates.values()), "measured_peak_by": rates,
+            "measured_peak_how": f"float64 {n}x{n} matrix product, best of {repeats}, "
+                                 "NumPy's BLAS and XLA; the larger"}
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, layout="soa"):
     """XLA's cost analysis counts a loop's body once, whatever its trip count, so one
     sample's FLOPs are assembled: the sampled controller's evaluation (exact Lie
@@ -480,6 +514,7 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
     t = best_of(batched, vals.reshape(batch, 1))
     flops = per_sample * n
     peak = fp64_peak_gflops()
+    measured = measured_fp64_peak_gflops(1024 if quick else 2048)
     return {"batch": batch, "controller": kind, "layout": layout, "seconds": seconds,
             "substeps": S,
             "flops_controller_batch": c_ctrl, "flops_per_substep_batch": c_sub,
@@ -487,7 +522,8 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
             "substep_counted_from": ("the batch program (quick: an upper bound)" if quick
                                      else "a one-sub-step program"),
             "flops": flops, "s": t, "achieved_gflops": flops / t / 1e9, **peak,
-            "fraction_of_peak": flops / t / 1e9 / peak["peak_gflops"],
+            "fraction_of_peak": flops / t / 1e9 / peak["peak_gflops"], **measured,
+            "fraction_of_measured_peak": flops / t / 1e9 / measured["measured_peak_gflops"],
             "note": "per sample: controller + substeps x one RK4 sub-step, each from XLA's "
                     "cost analysis (which counts a loop body once); the initial-state "
                     "construction is included in the controller's count (small); XLA counts "
@@ -545,6 +581,7 @@ def _section(name, T, quick):
         "cold_start": lambda: cold_start_section(quick),
         "fit": lambda: bench_fit.fit_section(quick),
         "flops": lambda: flops_section(t1, kind=kind, quick=quick, layout=layout),
+        "accelerator": lambda: bench_accelerator.accelerator_section(quick),
     }[name]()
 
 
@@ -572,13 +609,16 @@ QUICK_NOTE = ("--quick: CI-sized checks that every section runs (short runs, one
 _LAST = {}  # this run's sections so far (sweep_e2e reads forward_sampled's)
 
 GOALS = [("forward_sampled", "speedup_vs_scipy", ">=", 30),
-         ("forward_sampled", "ratio_vs_diffrax", "<=", 0.5),
+         ("forward_sampled", "realtime_factor", ">=", 100),
+         ("forward_sampled", "ratio_vs_diffrax", "<=", 0.2),
          ("forward", "speedup_vs_scipy", ">=", 1),
-         ("sweep_e2e", "speedup_vs_scipy", ">=", 30),
+         ("sweep_e2e", "speedup_vs_scipy", ">=", 300),
          ("grad_closed_loop", "reverse_over_forward", "<=", 3),
          ("grad_closed_loop", "peak_mem_gib", "<=", 1),
          ("batch", "per_traj_speedup_at_256", ">=", 30), ("devices", "scaling_1_to_2", ">=", 1.7),
          ("fit", "worst_identifiable_rel_error", "<=", 0.01),
+         ("fit", "worst_fit_over_simulation", "<=", 10),
+         ("flops", "fraction_of_measured_peak", ">=", 0.25),
          ("cold_start", "rerun_over_first", "<=", 0.2)]
 
 
@@ -607,7 +647,9 @@ def table(out):
     if "flops" in out:
         f = out["flops"]
         lines.append(f"{'flops':<17}{'achieved_gflops':<28}{f['achieved_gflops']:>12.3g}  "
-                     f"of {f['peak_gflops']:.0f} peak ({100 * f['fraction_of_peak']:.2f} %)")
+                     f"of {f['measured_peak_gflops']:.0f} measured peak "
+                     f"({100 * f['fraction_of_measured_peak']:.2f} %; data-sheet estimate "
+                     f"{f['peak_gflops']:.0f})")
     return "\n".join(lines)
 
 
@@ -666,7 +708,8 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     ap.add_argument("--quick", action="store_true",
                     help="CI-sized runs, two sections at a time; not the goals' numbers")
-    ap.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    ap.add_argument("--only", nargs="+", choices=SECTIONS + ON_REQUEST,
+                    default=list(SECTIONS))
     ap.add_argument("--out", default=OUT, help="folder for benchmarks[_quick].json")
     ap.add_argument("--jobs", type=int, choices=(1, 2), default=None,
                     help="worker processes (default 2 with --quick, else 1: full runs are "

@@ -164,6 +164,25 @@ def test_quick_benchmarks_run_every_section(tmp_path):
     assert out["grad"]["gradient_finite"]
 
 
+@pytest.mark.slow
+def test_the_accelerator_command_runs_on_a_cpu(tmp_path):
+    """``--only accelerator --quick``: the GPU's command, at small sizes on this CPU; its
+    JSON has a row per size and says which device it ran on."""
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.run([sys.executable, "-m", "experiments.benchmarks", "--only",
+                        "accelerator", "--quick", "--out", str(tmp_path)], cwd=root,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    with open(tmp_path / "benchmarks_quick.json") as f:
+        acc = json.load(f)["accelerator"]
+    assert acc["platform"] == "cpu" and acc["single_s"] > 0
+    assert [r["batch"] for r in acc["rows"]] == [4, 16]
+    assert all(r["s_per_trajectory"] > 0 for r in acc["rows"])
+
+
 def test_rel_error_is_per_component_range():
     X = teleop.initial_state(teleop.make_setup())
     Y = jax.tree_util.tree_map(lambda a: np.stack([a, a + 1.0]), X)
