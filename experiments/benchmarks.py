@@ -622,10 +622,20 @@ GOALS = [("forward_sampled", "speedup_vs_scipy", ">=", 30),
          ("cold_start", "rerun_over_first", "<=", 0.2)]
 
 
+def _derived(sec, key, d):
+    """A goal's number that an older run's JSON holds in other words."""
+    if sec == "forward_sampled" and key == "realtime_factor" and d.get("hydrojax_s"):
+        return d["seconds"] / d["hydrojax_s"]
+    if sec == "fit" and key == "worst_fit_over_simulation" and d.get("rows"):
+        return max(r["wall_s"] / r["forward_s"] for r in d["rows"])
+    return None
+
+
 def goals(out):
     rows = []
     for sec, key, op, goal in GOALS:
-        v = out.get(sec, {}).get(key)
+        d = out.get(sec, {})
+        v = d.get(key, _derived(sec, key, d))
         v = None if v is None else float(v)
         met = None if v is None else bool(v >= goal if op == ">=" else v <= goal)
         rows.append({"section": sec, "quantity": key, "value": v, "goal": f"{op} {goal}",
