@@ -324,8 +324,13 @@ def _details(b):
                       if bt.get("rounds_at_largest") else "") + ".")
     fl = b.get("flops", {})
     if "achieved_gflops" in fl:
+        measured = (f"against a measured {fl['measured_peak_gflops']:.0f} GFLOP/s FP64 peak "
+                    f"({fl['measured_peak_how']}): "
+                    f"{100 * fl['fraction_of_measured_peak']:.2g} %; "
+                    if "measured_peak_gflops" in fl else "")
         out.append(f"flops: {fl['achieved_gflops']:.3g} GFLOP/s achieved at batch "
-                   f"{fl['batch']} against a {fl['peak_gflops']:.0f} GFLOP/s FP64 peak "
+                   f"{fl['batch']} {measured}against the data sheet's "
+                   f"{fl['peak_gflops']:.0f} GFLOP/s "
                    f"({fl['cores']} cores × {fl['ghz']:.2f} GHz × {fl['fp64_lanes']} lanes × 2 "
                    f"× {fl['fma_units_assumed']} FMA units, assumed): "
                    f"{100 * fl['fraction_of_peak']:.2g} %.")
