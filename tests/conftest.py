@@ -1,5 +1,7 @@
+import contextlib
 import os
 
+import jax
 import numpy as np
 import pytest
 
@@ -9,6 +11,28 @@ import hydrojax as hj
 # compiled once: XLA's persistent cache, kept out of git
 _CACHE = os.path.join(os.path.dirname(os.path.dirname(__file__)), ".jax_cache")
 hj.configure(compilation_cache=os.environ.get("HYDROJAX_JAX_CACHE", _CACHE))
+
+
+@contextlib.contextmanager
+def _compile_events():
+    events = []
+
+    def listen(event, duration, **_):
+        if event.startswith("/jax/core/compile/"):
+            events.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield events
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
+@pytest.fixture
+def compile_events():
+    """``with compile_events() as events:``: the list of JAX's compilation events (traces,
+    lowerings, compiles) while inside."""
+    return _compile_events
 
 
 @pytest.fixture(scope="session")

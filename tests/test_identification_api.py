@@ -302,7 +302,8 @@ def test_an_enforced_shooting_fit_resumes_from_its_stage_files(tmp_path):
     assert again.shooting["enforced"]
 
 
-def test_a_second_shooting_fit_on_new_data_compiles_nothing_and_reports_totals():
+def test_a_second_shooting_fit_on_new_data_compiles_nothing_and_reports_totals(
+        compile_events):
     """A second fit of new data of the same shapes, with an equal (new) space, neither
     traces nor compiles (JAX's compilation events, counted), through every continuation
     stage; iterations and wall time are the stages' totals; a start moved far from its x0
@@ -314,17 +315,8 @@ def test_a_second_shooting_fit_on_new_data_compiles_nothing_and_reports_totals()
     u, y = _shooting_log(seed=0, n=40)
     first = shooting.fit(_tank_field, make_space(), u, y, _identity, x0=y, **kw)
     u2, y2 = _shooting_log(seed=1, n=40)
-    events = []
-
-    def listen(event, duration, **_):
-        if event.startswith("/jax/core/compile/"):
-            events.append(event)
-
-    jax.monitoring.register_event_duration_secs_listener(listen)
-    try:
+    with compile_events() as events:
         again = shooting.fit(_tank_field, make_space(), u2, y2, _identity, x0=y2, **kw)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listen)
     assert not events, events
     for res in (first, again):
         stages = res.shooting["stages"]

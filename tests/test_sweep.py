@@ -131,21 +131,13 @@ def test_locked2_sweep_points_equal_single_simulations(small_design):
     _points_equal_single_simulations(LOCKED2, small_design, table)
 
 
-def test_a_repeated_sweep_compiles_nothing(small_table, small_design, monkeypatch):
+def test_a_repeated_sweep_compiles_nothing(small_table, small_design, monkeypatch,
+                                           compile_events):
     """The same sweep again, with an equal but new setup, neither traces nor compiles (JAX's
     own compilation events, counted); the kept programs are bounded."""
-    events = []
-
-    def listen(event, duration, **kw):
-        if event.startswith("/jax/core/compile/"):
-            events.append(event)
-
-    jax.monitoring.register_event_duration_secs_listener(listen)
-    try:
+    with compile_events() as events:
         again = sweep.run(CTRL, small_design, T, chunk=2, passivity=True, layout=LAYOUT,
                           setup=teleop.make_setup(CTRL))
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listen)
     assert not events, events
     assert again.rows == small_table.rows
     monkeypatch.setattr(sweep, "_EVALUATORS", {})  # leave the other tests' programs alone
