@@ -13,11 +13,17 @@ gives it O(1) inputs. The physical parameters (a ``parameters.Space``, as for
 ``hydrojax.numerics.integrate.simulate`` (RK4, inputs held over each sample), with LM or
 optax (``core.fit``'s methods) and a ridge prior ``reg |w|²`` appended to the residual.
 
-Why a ridge and a zero start: the network can imitate any term of the physics (a viscous
-``−b v`` is one tanh unit away), so the data alone do not say which of the two explains
-it. The prior makes the physics the cheaper explanation: an unpenalised physical
-parameter takes whatever part of the dynamics its term can carry, and the network is left
-with what no physical term can. ``reg`` sets that balance (measured in the docs).
+Why the network loses its affine part (``affine=False``, the default): a tanh network
+imitates any constant or linear term of the physics cheaply (a viscous ``−b v`` is one
+tanh unit in its linear range), so the data alone do not say which of the two explains it,
+and a ridge prior does not settle it. Measured on ``x' = −a x + b u − c x³`` with physics
+``−a x + b u``, the unconstrained network took 83 % of ``a``. With its affine part at
+the features' origin subtracted, it can only carry 2nd-order-and-up terms, and ``a``
+came out within 4 % (``tests/test_hybrid.py``). ``reg`` then only keeps the weights small
+where the data are thin.
+
+``fit_model`` is the same for a model with its own simulator (a custom integrator,
+projections, delayed inputs), which calls the network where its field adds the term.
 
 Why equinox: it is a dependency already (diffrax is built on it); its ``MLP`` is a pytree,
 so ``jax.flatten_util.ravel_pytree`` turns its weights into core.fit's extra unknowns,
