@@ -51,6 +51,7 @@ EPS_V = 0.3  # the Coulomb friction's (scaled arm velocity; |v| reaches ~10)
 EPS_Q = 0.02  # the flow direction's switch width (scaled flow; |q| reaches ~3)
 DROP_KNEE = 0.05  # the orifice root's regularisation near a vanishing drop (of p_s)
 
+
 @pytree_dataclass
 class GreyBox:
     """The grey box's constants (module docstring): ``Omega`` valve pole, ``kq`` flow
@@ -73,14 +74,11 @@ class GreyBox:
     offset: float = 0.0
 
 
-LINEAR = ("Omega", "kq", "kl", "ka", "b", "offset")
-#: ``kp`` is held at its nominal in both stages: the arm's velocity is not measured, so its
-#: scale is free and only the product ``ka kp`` is determined (the loop gain of the
-#: piston's coupling).
-#: the second stage's constants: the arm's weight ``load`` is not among them, as at rest
-#: it trades exactly against the reading's offset (the identifiability report's null
-#: direction when both are fitted); the leakage stays at the first stage's floor (0), and
-#: the Coulomb friction at 0: fitted beside these, it returns there (docs/identification.md)
+LINEAR = ("Omega", "kq", "kl", "ka", "b", "offset")  # the first stage: the linear chain
+#: The second stage's constants. Held, each for a reason (docs/identification.md): ``kp``
+#: at its nominal, as the arm's velocity is not measured and only ``ka kp`` is determined;
+#: ``load``, which at rest trades exactly against the reading's offset; the leakage at
+#: the first stage's floor (0); the Coulomb friction at 0 (fitted, it returns there).
 FITTED = ("Omega", "kq", "asym", "ka", "b", "ps", "offset")
 SIGNED = {"kq": "signed", "offset": "signed", "asym": "signed", "load": "signed"}
 SCALES = {"offset": 0.1, "asym": 0.3, "load": 0.1}
@@ -134,9 +132,9 @@ def _space(nominal, names):
 
 
 def fit_grey_box(u, p, steps=200):
-    """LM output-error fit of ``GreyBox``, staged (module docstring): returns the last
-    stage's ``core.FitResult`` (its space: every constant but the Coulomb friction and
-    leakage, which the first stage's optimum leaves at their floor)."""
+    """LM output-error fit of ``GreyBox``, staged (module docstring): the linear chain
+    (``LINEAR``), then ``FITTED`` from its optimum; returns the second stage's
+    ``core.FitResult``."""
     scale = float(np.std(p))
 
     def residual(m):
@@ -145,10 +143,10 @@ def fit_grey_box(u, p, steps=200):
     # the start: a hydraulic resonance near the ARX model's (0.23 rad/sample, zeta 0.2);
     # the flow gain's sign follows the data's unknown scaling, so kq is not sign-bound
     first = core.fit(residual, _space(GreyBox(), LINEAR), steps=steps, tol=1e-10)
-    m = first.params
-    names = FITTED
-    nominal = GreyBox(**{**_fields(m), "asym": 0.01, "ps": 10.0, "fc": 0.0})
-    return core.fit(residual, _space(nominal, names), steps=steps, tol=1e-10)
+    # the second stage from there, with a small asymmetry and a supply 2.5x the largest
+    # measured pressure (the same optimum from 5, 10 and 20: docs/identification.md)
+    nominal = GreyBox(**{**_fields(first.params), "asym": 0.01, "ps": 10.0, "fc": 0.0})
+    return core.fit(residual, _space(nominal, FITTED), steps=steps, tol=1e-10)
 
 
 def _fields(m):
@@ -158,10 +156,8 @@ def _fields(m):
 def fit_arx(u, p, na=3, nb=2, nk=1):
     """ARX(na, nb, nk) by least squares: ``p_k = Σ_{i=1..na} a_i p_{k−i} +
     Σ_{j=0..nb−1} b_j u_{k−nk−j}``."""
-    start = max(na, nk + nb - 1)
-    rows = [np.concatenate([p[k - na:k][::-1], u[k - nk - nb + 1:k - nk + 1][::-1]])
-            for k in range(start, len(p))]
-    theta, *_ = np.linalg.lstsq(np.asarray(rows), p[start:], rcond=None)
+    rows, start = _regressors(p, u, na, nb, nk)
+    theta, *_ = np.linalg.lstsq(rows, p[start:], rcond=None)
     return theta[:na], theta[na:], (na, nb, nk)
 
 
