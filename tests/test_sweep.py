@@ -247,6 +247,7 @@ def test_sweep_across_two_processes_equals_one_process():
     _same_rows(res[0]["rows"], json.loads(p.stdout.splitlines()[-1])["rows"])
 
 
+@pytest.mark.slow  # ~30 s: the command end to end, with figures (the API's sweep: fast suite)
 def test_cli_sweep_writes_rows_files_and_figures(tmp_path, capsys):
     from hydrojax import cli
 
