@@ -169,17 +169,23 @@ def _programs(residual, space, base, n_extra, raw, jacobian, with_data):
         return jnp.ravel(fn(p, z[n:], *args) if n_extra else fn(p, *args))
 
     if jacobian is None:
-        jac_of = jax.jacfwd(r_of)
+        # the residual rides along as jacfwd's aux: one primal pass, not two
+        def rj_of(z, data):
+            def both(z):
+                r = r_of(z, data)
+                return r, r
+            J, r = jax.jacfwd(both, has_aux=True)(z)
+            return r, J
     else:
-        def jac_of(z, data):
-            return jacobian(z) if data is None else jacobian(z, data)
+        def rj_of(z, data):
+            return r_of(z, data), jacobian(z) if data is None else jacobian(z, data)
 
     def loss_of(z, data):
         r = r_of(z, data)
         return 0.5 * r @ r
 
     progs = SimpleNamespace(r=compiler.jit(r_of), loss=compiler.jit(loss_of),
-                            rj=compiler.jit(lambda z, d: (r_of(z, d), jac_of(z, d))),
+                            rj=compiler.jit(rj_of),
                             loss_of=loss_of, G=compiler.jit(_leaves_jacobian(space)),
                             steps={})
     per[key] = ((space, base), progs)
@@ -199,7 +205,7 @@ def _leaves_jacobian(space):
 
 
 def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="lm",
-        steps=100, lr=1e-2, tol=1e-12, resume_file=None, save_every=1, progress=None,
+        steps=100, lr=1e-2, tol=1e-8, resume_file=None, save_every=1, progress=None,
         n_extra=0, extra0=None, raw=False, jacobian=None):
     """Minimise ``½|residual(params)|²`` over ``space`` (module docstring).
 
@@ -218,7 +224,10 @@ def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="l
             ``"lbfgs"`` (optax, reverse-mode gradient).
         steps: iterations at most (an integer >= 0; 0 returns the start).
         lr: Adam's learning rate.
-        tol: the relative loss decrease below which the fit has converged.
+        tol: the relative loss decrease below which the fit has converged: the decrease
+            of the last step, or (LM, Gauss–Newton) the one the next Gauss–Newton step
+            predicts, ``½ gᵀ(JᵀJ)⁺g``; 0: to the rounding floor. The default is scipy
+            ``least_squares``'s ``ftol``.
         resume_file: an ``.npz`` path: the fit's progress is saved there every
             ``save_every`` iterations, and a later call with the same problem resumes
             from it.
@@ -257,8 +266,14 @@ def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="l
         raise ValueError(f"fit: extra0: expected {n_extra} numbers, got shape {e.shape}")
     z = jnp.concatenate([z, e])
     progs = _programs(residual, space, base, n_extra, raw, jacobian, data is not None)
+    least_squares = method in ("lm", "gauss-newton")
+    rj = None
     try:
-        r0 = np.asarray(progs.r(z, data))
+        if least_squares:  # the Jacobian is needed at the start anyway
+            rj = progs.rj(z, data)
+            r0 = np.asarray(rj[0])
+        else:
+            r0 = np.asarray(progs.r(z, data))
     except TypeError as e:  # JAX's concretisation errors are TypeErrors
         leaf = re.search(r"depends on the value of the argument (data(?:\[[^\]]*\])*)",
                          str(e))
@@ -278,13 +293,19 @@ def fit(residual, space, *, base=None, z0=None, start=None, data=None, method="l
     it, history, extra = 0, [], None
     if resume_file and os.path.exists(resume_file):
         z, it, history, extra = _load(resume_file, fingerprint, n + n_extra)
+        rj = None
     resumed_from = it
     t0 = time.perf_counter()
-    run = _least_squares if method in ("lm", "gauss-newton") else _optax
-    z, it, history, status, message = run(progs, z, data, it, history, extra, method,
-                                          steps, lr, tol, resume_file, save_every,
-                                          progress, fingerprint)
-    r, J = (np.asarray(a) for a in progs.rj(z, data))
+    if least_squares:
+        z, it, history, status, message, rj = _least_squares(
+            progs, z, data, it, history, extra, method, steps, tol, resume_file, save_every,
+            progress, fingerprint, rj)
+    else:
+        z, it, history, status, message = _optax(progs, z, data, it, history, extra, method,
+                                                 steps, lr, tol, resume_file, save_every,
+                                                 progress, fingerprint)
+        rj = progs.rj(z, data)
+    r, J = (np.asarray(a) for a in rj)
     G = np.asarray(progs.G(z))
     std, robust, ident, white = _uncertainty(space, r, J, G)
     return FitResult(values=space.values(z[:n]), std_err=std, loss=float(0.5 * r @ r),
@@ -316,11 +337,12 @@ def _start(space, z0, start):
     return jnp.asarray(v)
 
 
-def _least_squares(progs, z, data, it, history, extra, method, steps, lr, tol, resume,
-                   every, progress, fingerprint):
+def _least_squares(progs, z, data, it, history, extra, method, steps, tol, resume,
+                   every, progress, fingerprint, rj=None):
+    """LM or Gauss–Newton from z; returns (z, it, history, status, message, (r, J) at z)."""
     lm = method == "lm"
     lam = float(extra[0]) if extra else 1e-3
-    r, J = progs.rj(z, data)
+    r, J = progs.rj(z, data) if rj is None else rj
     loss = float(0.5 * r @ r)
     if not history:
         history = [loss]
@@ -328,12 +350,22 @@ def _least_squares(progs, z, data, it, history, extra, method, steps, lr, tol, r
         ("max_steps", f"stopped at the step limit ({steps}) before the tolerance")
     while it < steps:
         g, H = J.T @ r, J.T @ J
-        accepted, first = False, None
-        for _ in range(30):
+        predicted = float(-0.5 * g @ jnp.linalg.lstsq(H, -g)[0])  # Gauss–Newton's
+        if predicted <= tol * max(loss, EPS):
+            status, message = "converged", (f"the next Gauss–Newton step's predicted relative "
+                                            f"decrease {predicted / max(loss, EPS):.3g} <= tol "
+                                            f"{tol:g}")
+            break
+        accepted, first, trial = False, None, None
+        for attempt in range(30):
             A = H + lam * jnp.diag(jnp.diag(H) + 1e-12) if lm else H
             dz = -jnp.linalg.lstsq(A, g)[0]
             first = float(jnp.abs(g @ dz)) if first is None else first
-            new = float(progs.loss(z + dz, data))
+            if attempt == 0:  # most first tries are taken, and need the Jacobian there next
+                trial = progs.rj(z + dz, data)
+                new = float(0.5 * trial[0] @ trial[0])
+            else:
+                trial, new = None, float(progs.loss(z + dz, data))
             if np.isfinite(new) and new <= loss:
                 accepted = True
                 break
@@ -354,17 +386,17 @@ def _least_squares(progs, z, data, it, history, extra, method, steps, lr, tol, r
         loss = new
         history.append(loss)
         lam = max(lam / 3.0, 1e-12)
-        r, J = progs.rj(z, data)
+        r, J = progs.rj(z, data) if trial is None else trial
         if progress:
             progress(it, loss)
         if resume and it % every == 0:
             _save(resume, z, it, history, [lam], fingerprint)
-        if rel < tol:
-            status, message = "converged", f"relative loss decrease {rel:.3g} < tol {tol:g}"
+        if rel <= tol:
+            status, message = "converged", f"relative loss decrease {rel:.3g} <= tol {tol:g}"
             break
     if resume:
         _save(resume, z, it, history, [lam], fingerprint)
-    return z, it, history, status, message
+    return z, it, history, status, message, (r, J)
 
 
 def _optax(progs, z, data, it, history, extra, method, steps, lr, tol, resume, every,

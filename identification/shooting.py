@@ -146,6 +146,8 @@ def _continuation(space, residual, jacobian, K, nx, data_of, *, continuity="enfo
     # each gets its own resume file, and a resumed continuation replays the finished ones
     # from theirs
     resume = fit_kw.pop("resume_file", None)
+    if continuity == "enforce":  # defects of defect_tol need each stage converged far
+        fit_kw.setdefault("tol", 1e-12)  # past a statistical tolerance
     # the fit's own jitted residual (weight 1 is data too), for the defects: no compile
     r_of = core._programs(residual, space, space.nominal if base is None else base,
                           K * nx, True, jacobian, True).r
@@ -247,7 +249,8 @@ def fit(field, space, inputs, outputs, output, *, segment, x0, dt, substeps=4, n
     ``continuity``, ``defect_tol``: module docstring; ``start_tol``: a fitted start
     further than this many ``state_scale`` from its ``x0`` in any state warns
     (``UserWarning`` naming the segment and state; None: never). Other keywords go to
-    ``core.fit`` (``method``, ``steps``, ``start``, ``progress``, …).
+    ``core.fit`` (``method``, ``steps``, ``start``, ``progress``, ``tol``: 1e-12 when
+    enforced, each stage converged far enough for its defects to reach ``defect_tol``, …).
 
     A second fit with the same field and output functions, an equal space and data of the
     same shapes (and the same segment, dt, substeps) reuses the compiled programs.

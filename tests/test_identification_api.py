@@ -177,13 +177,13 @@ def test_a_data_leaf_needed_as_a_python_value_and_a_wrong_arity_are_named():
     with pytest.raises(ValueError, match=r"jacobian: expected jacobian\(z, data\)"):
         core.fit(line, SPACE, data=_data(), jacobian=lambda z: None)
     two = core.fit(lambda p, e, d: jnp.concatenate([line(p, d), e - jnp.array([1.0, 2.0])]),
-                   SPACE, data=_data(), n_extra=2)
+                   SPACE, data=_data(), n_extra=2, tol=0.0)
     np.testing.assert_allclose(two.extra, [1.0, 2.0], rtol=1e-9)
 
 
 def test_standard_errors_are_the_textbook_formula_and_scale_free():
     data = _data()
-    res = core.fit(line, SPACE, data=data)
+    res = core.fit(line, SPACE, data=data, tol=0.0)  # to the rounding floor: rtol 1e-10
     X = np.stack([np.ones_like(T), T], axis=1)
     beta, *_ = np.linalg.lstsq(X, np.asarray(data["y"]), rcond=None)
     e = np.asarray(data["y"]) - X @ beta
@@ -192,7 +192,7 @@ def test_standard_errors_are_the_textbook_formula_and_scale_free():
     np.testing.assert_allclose([res.std_err["a"], res.std_err["b"]], np.sqrt(np.diag(cov)),
                                rtol=1e-8)
     # the same problem in other units of the residual: the same standard errors
-    scaled = core.fit(lambda p, d: 1e3 * line(p, d), SPACE, data=data)
+    scaled = core.fit(lambda p, d: 1e3 * line(p, d), SPACE, data=data, tol=0.0)
     for k in ("a", "b"):
         assert scaled.std_err[k] == pytest.approx(res.std_err[k], rel=1e-8)
         assert scaled.std_err_robust[k] == pytest.approx(res.std_err_robust[k], rel=1e-8)
