@@ -68,3 +68,25 @@ def alternating(progs, *args, rounds=3):
 def best_of(fn, *args, repeat=3):
     """The fastest of ``repeat`` runs after a warm-up (compile) call (s)."""
     return min(alternating({"fn": fn}, *args, rounds=repeat)["fn"])
+
+
+def run_process(argv, env=None):
+    """Run ``argv`` to its end: ``(returncode, stdout, stderr, peak_rss_gib)``, the last the
+    child's peak resident memory (``wait4``'s ``ru_maxrss``, Linux's KiB; it covers the
+    largest of the child and the processes it waited for). Where ``os.wait4`` is missing,
+    ``peak_rss_gib`` is None."""
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        p = subprocess.Popen(argv, env=env, stdout=out, stderr=err, text=True)
+        if hasattr(os, "wait4"):
+            _, status, usage = os.wait4(p.pid, 0)
+            p.returncode = os.waitstatus_to_exitcode(status)
+            peak = usage.ru_maxrss / 2**20
+        else:
+            p.wait()
+            peak = None
+        out.seek(0)
+        err.seek(0)
+        return p.returncode, out.read(), err.read(), peak

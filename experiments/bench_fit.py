@@ -1,21 +1,35 @@
 """Wall time of the identification fits (docs/identification.md), one process, from 30 %
 off with realistic sensor noise, beside the time to simulate the same logs; the worst
-identifiable parameter's error (goal: within 1 %). Prints a table (stderr) and one JSON
-object (stdout).
+identifiable parameter's error (goal: within 1 %); and the valve PRBS fit against what a
+user would otherwise write, scipy ``least_squares`` over the same model in ``solve_ivp``
+(``scipy_comparison``). Prints a table (stderr) and one JSON object (stdout).
 
 Run: ``python experiments/bench_fit.py [--quick]`` (``--quick``: shorter logs).
 """
 
+import dataclasses
 import json
 import sys
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 import hydrojax as hj
+from experiments._common import log as say
 from experiments._common import scaled
+from hydrojax.numerics import compiler
 from hydrojax.studies import synthetic_logs
-from identification import inertia, trajectory, valve
+from identification import inertia, parameters, trajectory, valve
+
+SCIPY_LOG_S = 4.0  # s of PRBS log for the scipy comparison: scipy's fit takes ~2 min per s
+SCIPY_METHODS = ("RK45", "DOP853", "LSODA")  # the fastest on this model; Radau and BDF,
+# with the jitted Jacobian, take 8-15x longer per simulation at the same accuracy
+SCIPY_RTOL = 1e-8  # the simulations agree with hydrojax's RK4 to its own error (~6e-7 of
+# each state's range); looser, the 2-point Jacobian differentiates the step control's noise
+SCIPY_DIFF_STEP = 1e-5  # relative finite-difference step, above that noise
 
 
 def _worst(res, log):
@@ -29,15 +43,137 @@ def _worst(res, log):
     return max(errs)
 
 
+def _start(p):
+    return scaled(p, valve={"KQ": 1.3, "Omega1": 0.7, "Omega12": 1.3})
+
+
+class ScipyValveFit:
+    """The valve PRBS output-error fit as a user would write it with scipy: ``solve_ivp``
+    over each interval where the logged command is constant (``t_eval`` at the samples),
+    on hydrojax's jitted right-hand side (``valve.field``, the parameters one flat vector
+    so that no parameter change recompiles), residuals weighted as ``valve.residual_fn``'s
+    (``valve.channels``), over ``valve.fit``'s unconstrained coordinates z, by
+    ``least_squares(method="lm")`` (MINPACK) with its 2-point Jacobian."""
+
+    def __init__(self, log, nominal):
+        self.nominal = dataclasses.replace(nominal, valve=dataclasses.replace(
+            nominal.valve, feedback=0.0))  # as valve.fit: the test's open valve
+        self.space = parameters.space(self.nominal, valve.GROUPS)
+        y0, self.unravel = ravel_pytree(valve._initial_state(log))
+        pv, unravel_p = ravel_pytree(self.nominal)
+        self.y0 = np.asarray(y0)
+
+        def rhs(t, y, u, pv):
+            return ravel_pytree(valve.field(t, self.unravel(y), u, unravel_p(pv)))[0]
+
+        self.rhs = compiler.jit(rhs)
+        self.flat = compiler.jit(lambda z: ravel_pytree(self.space.to_params(z))[0])
+        self.U = np.asarray(log.stack("U"))[:-1]
+        n = len(self.U)
+        cut = np.nonzero(np.any(np.diff(self.U, axis=0) != 0, axis=1))[0] + 1
+        self.edges = np.r_[0, cut, n]
+        self.dt = log.dt
+        self.meas, self.scale = valve.channels(log)
+        where = self.unravel(jnp.arange(self.y0.size, dtype=float))  # each state's column
+        self.columns = {k: np.asarray(getattr(where, k), dtype=int) for k in self.meas}
+        ref = valve.simulate(self.nominal, log).y  # the tolerances' per-state scale
+        self.range = np.asarray(ravel_pytree(jax.tree_util.tree_map(
+            lambda a: jnp.ptp(a, axis=0), ref))[0]) + 1e-12
+        self.simulations = 0
+        self.rhs(0.0, self.y0, self.U[0], np.asarray(pv)).block_until_ready()
+
+    def simulate(self, pv, method, rtol=SCIPY_RTOL):
+        """(n + 1, 10) states at the samples."""
+        from scipy.integrate import solve_ivp
+
+        y, out, dt = self.y0, [self.y0], self.dt
+        for a, b in zip(self.edges[:-1], self.edges[1:]):
+            u = self.U[a]
+            sol = solve_ivp(lambda t, y, u=u: np.asarray(self.rhs(t, y, u, pv)), (a * dt, b * dt),
+                            y, method=method, rtol=rtol, atol=rtol * 1e-2 * self.range,
+                            t_eval=dt * np.arange(a + 1, b + 1))
+            if sol.status != 0:
+                raise FloatingPointError(f"solve_ivp {method}: {sol.message}")
+            out.extend(sol.y.T)
+            y = sol.y[:, -1]
+        self.simulations += 1
+        return np.asarray(out)
+
+    def residual(self, z, method):
+        Y = self.simulate(np.asarray(self.flat(jnp.asarray(z))), method)
+        return np.concatenate([np.ravel((Y[:, self.columns[k]] - self.meas[k]) / self.scale[k])
+                               for k in self.meas])
+
+    def fastest_method(self, z):
+        """The fastest of ``SCIPY_METHODS`` for one simulation at z: (method, seconds each)."""
+        pv = np.asarray(self.flat(jnp.asarray(z)))
+        self.simulate(pv, SCIPY_METHODS[0])  # scipy's and the dispatch's first-call costs
+        times = {}
+        for m in SCIPY_METHODS:
+            t0 = time.perf_counter()
+            self.simulate(pv, m)
+            times[m] = time.perf_counter() - t0
+        return min(times, key=times.get), times
+
+    def fit(self, z0, method, ftol, max_nfev=None):
+        from scipy.optimize import least_squares
+
+        self.simulations = 0
+        return least_squares(self.residual, np.asarray(z0), args=(method,), method="lm",
+                             diff_step=SCIPY_DIFF_STEP, ftol=ftol, max_nfev=max_nfev)
+
+
+def scipy_comparison(duration=SCIPY_LOG_S, quick=False):
+    """``valve.fit`` against ``ScipyValveFit`` on one PRBS log, from the same 30 %-off
+    start at the same relative tolerance (``core.fit``'s ``tol``, scipy's ``ftol``), each
+    with its compilation; the two results compared in units of hydrojax's standard
+    errors. ``quick``: a 0.2 s log, scipy stopped after a few evaluations."""
+    duration = 0.2 if quick else duration
+    p = hj.default_params()
+    log = synthetic_logs.make("valve-prbs", duration=duration, noise=1.0, seed=1)
+    start, tol = _start(p), 1e-8
+    t0 = time.perf_counter()
+    ours = valve.fit(log, p, start=start, steps=30, tol=tol)
+    wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    user = ScipyValveFit(log, p)
+    z0 = user.space.to_z(dataclasses.replace(start, valve=dataclasses.replace(
+        start.valve, feedback=0.0)))
+    setup = time.perf_counter() - t0
+    method, per_method = user.fastest_method(z0)  # a user's choice: not in scipy's time
+    t0 = time.perf_counter()
+    res = user.fit(z0, method, tol, max_nfev=3 if quick else None)
+    scipy_wall = setup + time.perf_counter() - t0
+    theirs = user.space.values(jnp.asarray(res.x))
+    apart = {k: abs(theirs[k] - ours.values[k]) / ours.std_err[k] for k in theirs}
+    say(f"fit: scipy {method}: {scipy_wall:.1f} s ({user.simulations} simulations), "
+        f"hydrojax {wall:.1f} s ({ours.iterations} iterations)")
+    return {"log_s": duration, "speedup_vs_scipy": scipy_wall / wall,
+            "hydrojax_wall_s": wall, "hydrojax_iterations": ours.iterations,
+            "hydrojax_status": ours.status, "scipy_wall_s": scipy_wall,
+            "scipy_simulations": user.simulations, "scipy_status": int(res.status),
+            "scipy_message": res.message, "scipy_method": method,
+            "scipy_one_simulation_s": per_method, "rtol": SCIPY_RTOL,
+            "diff_step": SCIPY_DIFF_STEP, "tol": tol,
+            "max_difference_in_std_err": max(apart.values()),
+            "how": "valve PRBS log (noise=1), both from 30 % off in the same unconstrained "
+                   "coordinates; hydrojax: valve.fit (LM, forward-mode Jacobian, RK4 at "
+                   "10 sub-steps); scipy: least_squares(method='lm', 2-point Jacobian, "
+                   "diff_step) over solve_ivp per constant-command interval on the jitted "
+                   "right-hand side, the fastest of SCIPY_METHODS at rtol for one simulation "
+                   "(that pick not timed); each wall time includes its compilation"}
+
+
 def fit_section(quick=False):
-    """One row per fit: wall time, iterations, worst identifiable parameter's error."""
+    """One row per fit: wall time, iterations, worst identifiable parameter's error; the
+    scipy comparison (``scipy_comparison``)."""
     p = hj.default_params()
     cases = [
         ("inertia+friction (poses, LM)", "poses", 10.0 if quick else 60.0, inertia,
          ("inertia", "friction"),
          scaled(p, backhoe={"phi": 1.3, "psi": 0.7, "coulomb": 1.3, "viscous": 0.7})),
         ("valve (PRBS, output error, LM)", "valve-prbs", 2.0 if quick else 12.0, valve,
-         ("valve",), scaled(p, valve={"KQ": 1.3, "Omega1": 0.7, "Omega12": 1.3})),
+         ("valve",), _start(p)),
         ("valve (digging, multiple shooting, LM)", "digging", 1.0 if quick else 2.0,
          trajectory, ("valve.KQ", "valve.Omega1"), scaled(p, valve={"KQ": 1.3, "Omega1": 0.7})),
     ][:1 if quick else 3]  # quick: the poses fit only (the PRBS output-error fit compiles
@@ -56,7 +192,9 @@ def fit_section(quick=False):
                      "forward_s": forward, "wall_over_forward": wall / forward,
                      "wall_per_iteration_s": wall / max(r.iterations, 1),
                      "worst_identifiable_rel_error": _worst(r, log)})
+    versus = scipy_comparison(quick=quick)
     return {"rows": rows, "total_wall_s": sum(r["wall_s"] for r in rows),
+            "speedup_vs_scipy": versus["speedup_vs_scipy"], "scipy": versus,
             "worst_fit_over_simulation": max(r["wall_over_forward"] for r in rows),
             "total_forward_s": sum(r["forward_s"] for r in rows),
             "worst_identifiable_rel_error": max(r["worst_identifiable_rel_error"]

@@ -33,7 +33,6 @@ points of 30 s, plus each process's start and compile once (stated in the JSON).
 import json
 import multiprocessing
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -43,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from experiments._common import alternating, log
+from experiments._common import alternating, log, run_process
 from hydrojax import teleop
 from hydrojax.numerics import compiler, integrate, rk4
 from hydrojax.numerics.solvers import RK4
@@ -379,11 +378,12 @@ def sweep_e2e_section(seconds=30.0, points=(16, 16), method="RK45", rtol=1e-6, s
             log(f"sweep_e2e: hydrojax sweep, {nr * ng} points of {seconds:g} s, {S} "
                 "sub-steps ...")
             t0 = time.perf_counter()
-            res = subprocess.run(argv, env=env, capture_output=True, text=True)
+            code, out, err, peak = run_process(argv, env)
             wall = time.perf_counter() - t0
-            if res.returncode != 0:
-                raise RuntimeError(f"hydrojax sweep failed: {res.stderr.strip()[-400:]}")
-            return wall, json.loads(res.stdout), argv
+            if code != 0:
+                raise RuntimeError(f"hydrojax sweep failed: {err.strip()[-400:]}")
+            peaks.append(peak)
+            return wall, json.loads(out), argv
 
     def scipy_points_run():
         rhos = np.linspace(1.0, 24.0, scipy_points)
@@ -396,7 +396,7 @@ def sweep_e2e_section(seconds=30.0, points=(16, 16), method="RK45", rtol=1e-6, s
         return time.perf_counter() - t0, point_s
 
     # rounds alternate the two engines; the default sub-steps' sweep runs once
-    hj_rounds, sp_rounds = [], []
+    hj_rounds, sp_rounds, peaks = [], [], []
     for _ in range(rounds):
         hj_s, rows, argv = hydrojax_sweep(substeps)
         hj_rounds.append(hj_s)
@@ -425,6 +425,9 @@ def sweep_e2e_section(seconds=30.0, points=(16, 16), method="RK45", rtol=1e-6, s
             "hydrojax_chunk": rows["batch"], "hydrojax_layout": rows["layout"],
             "hydrojax_includes": "process start, import, trace, compile, run, I/O "
                                  "(empty cache)",
+            "peak_rss_gib": None if None in peaks else max(peaks),
+            "peak_rss_how": "the sweep process's peak resident memory (wait4's ru_maxrss), "
+                            "the largest over its runs",
             "scipy_method": method, "scipy_rtol": rtol, "scipy_points_timed": scipy_points,
             "scipy_seconds_timed": scipy_seconds, "scipy_wall_s": sp_wall,
             "scipy_point_s": point_s, "scipy_scaled_by": factor,

@@ -8,8 +8,8 @@ Sections (each a function returning a JSON-ready dict):
              diffrax's RK4 in the same sample loop, scipy ``solve_ivp`` restarted at
              every sample (``experiments/bench_sampled.py``).
 ``sweep_e2e``  ``hydrojax sweep`` of 256 points of that task in a fresh process, against
-             scipy's best method from forward_sampled on 16 points in 2 processes, scaled
-             (``experiments/bench_sampled.py``).
+             scipy's best method from forward_sampled on 16 points in 2 processes, scaled;
+             the sweep process's peak resident memory (``experiments/bench_sampled.py``).
 ``forward``  the full closed loop (kinematic controller of ch. 4, the continuous-time
              teleoperator: joystick, flywheel, valves, compressible actuators, backhoe,
              operator, soil and box; 30 s of digging logged at 1 kHz) with hydrojax's RK4
@@ -40,7 +40,8 @@ Sections (each a function returning a JSON-ready dict):
              the identical command again (the compiled program loaded): per round, in
              alternating processes (``experiments.perf.cli_rerun``; quick: a 0.1 s
              ``simulate``).
-``fit``      wall time of the identification fits (``bench_fit.fit_section``).
+``fit``      wall time of the identification fits, and the valve PRBS fit against scipy
+             ``least_squares`` over ``solve_ivp`` (``bench_fit.fit_section``).
 ``flops``    XLA's cost analysis of one 1 kHz sample of the batch-256 closed loop (the
              controller plus each RK4 sub-step: XLA counts a loop body once) times the
              samples, over the measured batch time, against this machine's FP64 peak:
@@ -613,11 +614,13 @@ GOALS = [("forward_sampled", "speedup_vs_scipy", ">=", 30),
          ("forward_sampled", "ratio_vs_diffrax", "<=", 0.2),
          ("forward", "speedup_vs_scipy", ">=", 1),
          ("sweep_e2e", "speedup_vs_scipy", ">=", 300),
+         ("sweep_e2e", "peak_rss_gib", "<=", 2),
          ("grad_closed_loop", "reverse_over_forward", "<=", 3),
          ("grad_closed_loop", "peak_mem_gib", "<=", 1),
          ("batch", "per_traj_speedup_at_256", ">=", 30), ("devices", "scaling_1_to_2", ">=", 1.7),
          ("fit", "worst_identifiable_rel_error", "<=", 0.01),
          ("fit", "worst_fit_over_simulation", "<=", 10),
+         ("fit", "speedup_vs_scipy", ">=", 20),
          ("flops", "fraction_of_measured_peak", ">=", 0.25),
          ("cold_start", "rerun_over_first", "<=", 0.2)]
 

@@ -42,26 +42,34 @@ def _initial_state(log, start=None):
                             jnp.asarray(log.stack("xv")[0]))
 
 
+def field(t, s, u, params):
+    """d/dt SlaveState of the valve test: the command ``u`` (V) drives the spool, (3.16)
+    with ``Fx = Ω12 u``, no environment force; the rest is ``slave.vector_field``."""
+    return slave.vector_field(s, params.valve.Omega12 * u, jnp.zeros(2), params)
+
+
 def simulate(params, log, adjoint=Checkpointed(), start=None):
     """The slave driven by the log's U (held per sample), pressure feedback off
     (``adjoint``: as ``integrate.simulate``), from the log's first sample with the chamber
     strokes and pressures offset by ``start`` (``_initial_state``)."""
-    p = params  # fit() sets valve.feedback = 0 in the nominal: the test's open valve
+    # fit() sets valve.feedback = 0 in the nominal: the test's open valve
     U = jnp.asarray(log.stack("U"))[:-1]
-
-    def field(t, s, u, p):
-        return slave.vector_field(s, p.valve.Omega12 * u, jnp.zeros(2), p)
-
-    return integrate.simulate(field, _initial_state(log, start), p, U, dt=log.dt,
+    return integrate.simulate(field, _initial_state(log, start), params, U, dt=log.dt,
                               adjoint=adjoint)
+
+
+def channels(log):
+    """The fitted channels, ``(measured, scale)``: dicts ``xv``, ``x``, ``P1``, ``P2`` of
+    (n + 1, 2) arrays and of each channel's spread (its residuals' unit)."""
+    meas = {"xv": log.stack("xv"), "x": log.stack("x"), "P1": log.stack("P", chamber=1),
+            "P2": log.stack("P", chamber=2)}
+    return meas, {k: np.maximum(np.std(v, axis=0), 1e-12) for k, v in meas.items()}
 
 
 def residual_fn(log, adjoint=Checkpointed(), fit_start=False):
     """The output-error residual, ``residual(params)``, or with ``fit_start``
     ``residual(params, start)`` (the start pressures' offsets fitted too)."""
-    meas = {"xv": log.stack("xv"), "x": log.stack("x"), "P1": log.stack("P", chamber=1),
-            "P2": log.stack("P", chamber=2)}
-    scale = {k: np.maximum(np.std(v, axis=0), 1e-12) for k, v in meas.items()}
+    meas, scale = channels(log)
 
     def residual(params, start=None):
         y = simulate(params, log, adjoint, start).y

@@ -286,3 +286,24 @@ def test_sampled_benchmark_engines_integrate_the_same_held_law():
     # and with each sample restarted from the trajectory's states: the local error
     err, _, _ = bench_sampled._local_error(loop, ref, [0], n, "RK45", 1e-10, 1e-10 * scale)
     assert err < 1e-6
+
+
+@pytest.mark.slow  # scipy's simulation of a 0.2 s log, hydrojax's residual compiled
+def test_the_scipy_fit_simulates_the_valve_fits_model():
+    """bench_fit's scipy side (solve_ivp per constant-command interval on the jitted
+    right-hand side) gives valve.fit's residuals, to the integrators' errors, at the
+    start and 30 % off; so its ``speedup_vs_scipy`` compares one model."""
+    import hydrojax as hj
+    from experiments import bench_fit
+    from hydrojax.studies import synthetic_logs
+    from identification import valve
+
+    p = hj.default_params()
+    log = synthetic_logs.make("valve-prbs", duration=0.2, noise=1.0, seed=1)
+    user = bench_fit.ScipyValveFit(log, p)
+    ours = valve.residual_fn(log)
+    for z in (np.zeros(user.space.size), np.full(user.space.size, 0.26)):
+        theirs = user.residual(z, "RK45")
+        mine = np.asarray(ours(user.space.to_params(jnp.asarray(z))))
+        assert theirs.shape == mine.shape
+        assert np.max(np.abs(theirs - mine)) < 1e-3 * np.max(np.abs(mine))
