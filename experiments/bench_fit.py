@@ -24,7 +24,7 @@ from hydrojax.numerics import compiler
 from hydrojax.studies import synthetic_logs
 from identification import inertia, parameters, trajectory, valve
 
-SCIPY_LOG_S = 4.0  # s of PRBS log for the scipy comparison: scipy's fit takes ~2 min per s
+SCIPY_LOG_S = 4.0  # s of PRBS log for the scipy comparison: scipy's fit takes ~1 min per s
 SCIPY_METHODS = ("RK45", "DOP853", "LSODA")  # the fastest on this model; Radau and BDF,
 # with the jitted Jacobian, take 8-15x longer per simulation at the same accuracy
 SCIPY_RTOL = 1e-8  # the simulations agree with hydrojax's RK4 to its own error (~6e-7 of

@@ -33,6 +33,10 @@ def _g(x):
     return "—" if x is None else f"{x:.2g}"
 
 
+def _g3(x):  # a goal's value: 0.203 is not 0.2 beside a goal of 0.2
+    return "—" if x is None else f"{x:.3g}"
+
+
 def _links(v, fmt=_g):
     return " / ".join(fmt(x) for x in v)
 
@@ -341,6 +345,15 @@ def _details(b):
             + (f", simulating its log {r['forward_s']:.3g} s" if "forward_s" in r else "")
             + f", worst error {100 * r['worst_identifiable_rel_error']:.2g} %)"
             for r in ft["rows"]) + f" (commit {ft.get('commit')}).")
+    vs = ft.get("scipy")
+    if vs:
+        out.append(f"fit against scipy: the valve PRBS fit of a {vs['log_s']:g} s log, "
+                   f"hydrojax {vs['hydrojax_wall_s']:.3g} s ({vs['hydrojax_iterations']} "
+                   f"iterations), scipy least_squares over solve_ivp ({vs['scipy_method']}, "
+                   f"rtol {_g(vs['rtol'])}) {vs['scipy_wall_s']:.3g} s "
+                   f"({vs['scipy_simulations']} simulations): "
+                   f"{vs['speedup_vs_scipy']:.3g}×; the estimates agree to "
+                   f"{vs['max_difference_in_std_err']:.2g} standard errors.")
     return out
 
 
@@ -359,7 +372,7 @@ def markdown(out_dir=OUT):
             met = "—" if r["met"] is None else "yes" if r["met"] else "**no**"
             sec = b.get(r["section"], {})
             run = (f"{sec.get('commit', '?')}, {sec.get('reading', '?')}" if sec else "—")
-            lines.append(f"| {r['section']} | `{r['quantity']}` | {_g(r['value'])} | "
+            lines.append(f"| {r['section']} | `{r['quantity']}` | {_g3(r['value'])} | "
                          f"{r['goal']} | {met} | {run} |")
         lines += [""] + [f"* {d}" for d in _details(b)]
     return "\n".join(lines)
