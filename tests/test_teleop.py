@@ -459,8 +459,11 @@ def test_environment_force_is_potential_gradient_at_rest(setup2, rng):
     np.testing.assert_allclose(Fe, g, atol=1e-9 * float(jnp.max(jnp.abs(g))))
 
 
-@pytest.mark.parametrize("kind,rigged", [("kinematic", True), ("locked4", False),
-                                         ("locked2", False)])
+@pytest.mark.parametrize("kind,rigged", [
+    ("kinematic", True),
+    # the locked laws' tangents compile for 13-16 s each: the slow tier
+    pytest.param("locked4", False, marks=pytest.mark.slow),
+    pytest.param("locked2", False, marks=pytest.mark.slow)])
 def test_the_ledger_is_read_by_neither_the_field_nor_the_controller(kind, rigged, rng):
     """``teleop.UNREAD``'s promise, which lets the discrete adjoint drop the ledger: the
     tangent of the field and of the sampled law w.r.t. the ledger alone is exactly zero."""
