@@ -223,6 +223,8 @@ def test_plant_init_with_a_bad_set_writes_nothing(tmp_path, capsys):
         assert not out.exists() and os.listdir(tmp_path) == []
 
 
+@pytest.mark.slow  # ~15 s, most of it the check's modes and holding state compiled; the
+# plant commands' refusals of bad files stay in the quick suite
 def test_plant_init_check_diff(tmp_path, capsys):
     out = tmp_path / "rig.toml"
     assert main(["plant", "init", "--out", str(out), "--set", "valve.Ps=13.79e6",
