@@ -316,6 +316,7 @@ def rig_and_log(tmp_path_factory):
     return d, rig_toml, log
 
 
+@pytest.mark.slow  # ~10 s: a fit through the command line, then the plant file it writes
 def test_fit_out_writes_the_nominal_with_the_identified_entries(rig_and_log, capsys):
     d, rig_toml, log = rig_and_log
     capsys.readouterr()
