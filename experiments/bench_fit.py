@@ -7,7 +7,6 @@ user would otherwise write, scipy ``least_squares`` over the same model in ``sol
 Run: ``python experiments/bench_fit.py [--quick]`` (``--quick``: shorter logs).
 """
 
-import dataclasses
 import json
 import sys
 import time
@@ -55,9 +54,8 @@ class ScipyValveFit:
     (``valve.channels``), over ``valve.fit``'s unconstrained coordinates z, by
     ``least_squares(method="lm")`` (MINPACK) with its 2-point Jacobian."""
 
-    def __init__(self, log, nominal):
-        self.nominal = dataclasses.replace(nominal, valve=dataclasses.replace(
-            nominal.valve, feedback=0.0))  # as valve.fit: the test's open valve
+    def __init__(self, log, nominal, state_range):
+        self.nominal = valve.open_valve(nominal)  # as valve.fit
         self.space = parameters.space(self.nominal, valve.GROUPS)
         y0, self.unravel = ravel_pytree(valve._initial_state(log))
         pv, unravel_p = ravel_pytree(self.nominal)
@@ -76,9 +74,7 @@ class ScipyValveFit:
         self.meas, self.scale = valve.channels(log)
         where = self.unravel(jnp.arange(self.y0.size, dtype=float))  # each state's column
         self.columns = {k: np.asarray(getattr(where, k), dtype=int) for k in self.meas}
-        ref = valve.simulate(self.nominal, log).y  # the tolerances' per-state scale
-        self.range = np.asarray(ravel_pytree(jax.tree_util.tree_map(
-            lambda a: jnp.ptp(a, axis=0), ref))[0]) + 1e-12
+        self.range = state_range  # the tolerances' per-state scale (states_range)
         self.simulations = 0
         self.rhs(0.0, self.y0, self.U[0], np.asarray(pv)).block_until_ready()
 
@@ -123,6 +119,14 @@ class ScipyValveFit:
                              diff_step=SCIPY_DIFF_STEP, ftol=ftol, max_nfev=max_nfev)
 
 
+def states_range(log, nominal):
+    """Each state's range along the log's simulation (hydrojax's), flattened as
+    ``ScipyValveFit``'s state: the scale of scipy's per-state ``atol``."""
+    ref = valve.simulate(valve.open_valve(nominal), log).y
+    return np.asarray(ravel_pytree(jax.tree_util.tree_map(
+        lambda a: jnp.ptp(a, axis=0), ref))[0]) + 1e-12
+
+
 def scipy_comparison(duration=SCIPY_LOG_S, quick=False):
     """``valve.fit`` against ``ScipyValveFit`` on one PRBS log, from the same 30 %-off
     start at the same relative tolerance (``core.fit``'s ``tol``, scipy's ``ftol``), each
@@ -135,10 +139,10 @@ def scipy_comparison(duration=SCIPY_LOG_S, quick=False):
     t0 = time.perf_counter()
     ours = valve.fit(log, p, start=start, steps=30, tol=tol)
     wall = time.perf_counter() - t0
+    scale = states_range(log, p)  # a user would choose these by hand: not timed
     t0 = time.perf_counter()
-    user = ScipyValveFit(log, p)
-    z0 = user.space.to_z(dataclasses.replace(start, valve=dataclasses.replace(
-        start.valve, feedback=0.0)))
+    user = ScipyValveFit(log, p, scale)
+    z0 = user.space.to_z(valve.open_valve(start))
     setup = time.perf_counter() - t0
     method, per_method = user.fastest_method(z0)  # a user's choice: not in scipy's time
     t0 = time.perf_counter()
@@ -161,7 +165,8 @@ def scipy_comparison(duration=SCIPY_LOG_S, quick=False):
                    "10 sub-steps); scipy: least_squares(method='lm', 2-point Jacobian, "
                    "diff_step) over solve_ivp per constant-command interval on the jitted "
                    "right-hand side, the fastest of SCIPY_METHODS at rtol for one simulation "
-                   "(that pick not timed); each wall time includes its compilation"}
+                   "(that pick and atol's per-state ranges not timed); each wall time includes "
+                   "its compilation"}
 
 
 def fit_section(quick=False):

@@ -42,6 +42,12 @@ def _initial_state(log, start=None):
                             jnp.asarray(log.stack("xv")[0]))
 
 
+def open_valve(params):
+    """``params`` with the valve's pressure feedback off (``valve.feedback = 0``): the test's
+    open valve, which ``fit`` fits and ``simulate`` runs."""
+    return dataclasses.replace(params, valve=dataclasses.replace(params.valve, feedback=0.0))
+
+
 def field(t, s, u, params):
     """d/dt SlaveState of the valve test: the command ``u`` (V) drives the spool, (3.16)
     with ``Fx = Ω12 u``, no environment force; the rest is ``slave.vector_field``."""
@@ -52,7 +58,7 @@ def simulate(params, log, adjoint=Checkpointed(), start=None):
     """The slave driven by the log's U (held per sample), pressure feedback off
     (``adjoint``: as ``integrate.simulate``), from the log's first sample with the chamber
     strokes and pressures offset by ``start`` (``_initial_state``)."""
-    # fit() sets valve.feedback = 0 in the nominal: the test's open valve
+    # fit() gives the open valve's parameters (open_valve)
     U = jnp.asarray(log.stack("U"))[:-1]
     return integrate.simulate(field, _initial_state(log, start), params, U, dt=log.dt,
                               adjoint=adjoint)
@@ -91,11 +97,9 @@ def fit(log, nominal, start=None, groups=GROUPS, method="lm", fit_start=None, **
     if abs(np.log(log.dt / integrate.SAMPLE_DT)) > 0.01:
         raise ValueError(f"valve.fit: log: expected the {1 / integrate.SAMPLE_DT:g} Hz "
                          f"sample rate of the valve test, got {1 / log.dt:g} Hz")
-    nominal = dataclasses.replace(nominal, valve=dataclasses.replace(nominal.valve,
-                                                                     feedback=0.0))
+    nominal = open_valve(nominal)
     sp = parameters.space(nominal, groups)
-    z0 = None if start is None else sp.to_z(dataclasses.replace(
-        start, valve=dataclasses.replace(start.valve, feedback=0.0)))
+    z0 = None if start is None else sp.to_z(open_valve(start))
     # the optax methods take reverse-mode gradients, by the discrete adjoint
     # (docs/performance.md, "Reverse mode"); LM and GN need jacfwd
     if fit_start is None:

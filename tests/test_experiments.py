@@ -300,7 +300,7 @@ def test_the_scipy_fit_simulates_the_valve_fits_model():
 
     p = hj.default_params()
     log = synthetic_logs.make("valve-prbs", duration=0.2, noise=1.0, seed=1)
-    user = bench_fit.ScipyValveFit(log, p)
+    user = bench_fit.ScipyValveFit(log, p, bench_fit.states_range(log, p))
     ours = valve.residual_fn(log)
     for z in (np.zeros(user.space.size), np.full(user.space.size, 0.26)):
         theirs = user.residual(z, "RK45")
