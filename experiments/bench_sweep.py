@@ -133,6 +133,30 @@ def two_cpu_devices():
             pass
 
 
+def as_a_sweep_runs_s(seconds, batch=256, kind=KIND, layout="soa"):
+    """The best time of ``batch`` points sharded over one CPU device per core, as
+    ``hydrojax sweep`` runs them (``runtime.cpu_devices_per_core``): in place where this
+    process has that many devices, else in a subprocess that asks for them (the count is
+    fixed at JAX's start). Returns ``(seconds, devices, where)``."""
+    cores = len(os.sched_getaffinity(0))
+    if len(jax.devices()) >= cores:
+        return _sharded_s(seconds, batch, kind, layout, cores), cores, "in place"
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    code = ("from hydrojax.numerics import runtime; runtime.cpu_devices_per_core(); "
+            "import json, experiments.bench_sweep as b; print(json.dumps("
+            f"b._sharded_s({seconds!r}, {batch!r}, {kind!r}, {layout!r}, {cores!r})))")
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       cwd=os.path.dirname(os.path.dirname(__file__)))
+    if p.returncode:
+        raise RuntimeError(p.stderr[-2000:])
+    return json.loads(p.stdout.splitlines()[-1]), cores, f"a subprocess with {cores} CPU devices"
+
+
+def _sharded_s(seconds, batch, kind, layout, n):
+    vals = jnp.linspace(6.0, 18.0, batch).reshape(batch, 1)
+    return best_of(_batched(seconds, tuple(jax.devices()[:n]), layout, kind), vals)
+
+
 def devices_section(seconds, batch=256, kind=KIND, layout="soa", weak=False, rounds=2,
                     repeats=8000):
     """Runs in a 2-device subprocess (the device count is fixed at JAX's start);

@@ -478,7 +478,11 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
     counted from a program with a single sub-step (a one-trip loop, which XLA removes).
     ``quick``: the sub-step is not compiled on its own (~20 s) but read off the timed batch
     program, whose count holds each loop body once — one sub-step plus the rest of a
-    sample's body, so ``SUBSTEPS`` times it over-counts that rest (an upper bound)."""
+    sample's body, so ``SUBSTEPS`` times it over-counts that rest (an upper bound).
+
+    The rate is the batch's as ``hydrojax sweep`` runs it, sharded over one CPU device per
+    core (``bench_sweep.as_a_sweep_runs_s``), against a peak measured on every core;
+    ``one_device_s`` and ``fraction_of_measured_peak_one_device`` are the batch on one."""
     ctrl = teleop.Controller(kind=kind, passivation=None)
     setup = teleop.make_setup(ctrl)
     vals = jnp.linspace(6.0, 18.0, batch)
@@ -512,12 +516,18 @@ def flops_section(seconds=1.0, batch=256, kind=bench_sweep.KIND, quick=False, la
         c_sub = cost(one_substep) - c_ctrl
     per_sample = c_ctrl + S * c_sub
     n = int(round(seconds / integrate.SAMPLE_DT))
-    t = best_of(batched, vals.reshape(batch, 1))
+    t1 = best_of(batched, vals.reshape(batch, 1))
+    t, devices, where = bench_sweep.as_a_sweep_runs_s(seconds, batch, kind, layout)
     flops = per_sample * n
     peak = fp64_peak_gflops()
     measured = measured_fp64_peak_gflops(1024 if quick else 2048)
     return {"batch": batch, "controller": kind, "layout": layout, "seconds": seconds,
-            "substeps": S,
+            "substeps": S, "devices": devices, "timed_in": where,
+            "timed_how": "the batch sharded over one CPU device per core, as hydrojax sweep "
+                         "runs it (the peak is measured on every core too)",
+            "one_device_s": t1,
+            "fraction_of_measured_peak_one_device": flops / t1 / 1e9
+            / measured["measured_peak_gflops"],
             "flops_controller_batch": c_ctrl, "flops_per_substep_batch": c_sub,
             "flops_per_sample_batch": per_sample,
             "substep_counted_from": ("the batch program (quick: an upper bound)" if quick

@@ -332,8 +332,10 @@ def _details(b):
                     f"({fl['measured_peak_how']}): "
                     f"{100 * fl['fraction_of_measured_peak']:.2g} %; "
                     if "measured_peak_gflops" in fl else "")
+        where = (f"over {fl['devices']} CPU devices, as a sweep runs it, "
+                 if fl.get("devices", 1) > 1 else "")
         out.append(f"flops: {fl['achieved_gflops']:.3g} GFLOP/s achieved at batch "
-                   f"{fl['batch']} {measured}against the data sheet's "
+                   f"{fl['batch']} {where}{measured}against the data sheet's "
                    f"{fl['peak_gflops']:.0f} GFLOP/s "
                    f"({fl['cores']} cores × {fl['ghz']:.2f} GHz × {fl['fp64_lanes']} lanes × 2 "
                    f"× {fl['fma_units_assumed']} FMA units, assumed): "

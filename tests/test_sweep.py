@@ -268,3 +268,28 @@ def test_cli_sweep_writes_rows_files_and_figures(tmp_path, capsys):
     assert cli.main(["sweep", "--controller", "kinematic", "--rho", "6", "--gains", "rhoo=1",
                      "--duration", str(T), "--quiet"]) == 2
     assert "no field 'rhoo'" in capsys.readouterr().err
+
+
+_DEVICES = ("import jax; from hydrojax.numerics import runtime; "
+            "asked = runtime.cpu_devices_per_core(); print(asked, len(jax.devices()))")
+
+
+def test_the_sweep_command_asks_for_one_cpu_device_per_core():
+    from hydrojax.cli import build_parser
+    from hydrojax.cli import sweep as cli_sweep
+    from hydrojax.numerics import runtime
+
+    args = build_parser().parse_args(["sweep", "--controller", "kinematic", "--rho", "6"])
+    assert args.start is cli_sweep.start  # run by ``main`` before JAX's backend starts
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    cores = len(os.sched_getaffinity(0))
+    for extra, expected in (({}, f"{cores} {cores}"), ({"JAX_NUM_CPU_DEVICES": "1"}, "None 1"),
+                            ({"XLA_FLAGS": "--xla_force_host_platform_device_count=3"},
+                             "None 3")):
+        p = subprocess.run([sys.executable, "-c", _DEVICES], env={**env, **extra},
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, p.stderr[-2000:]
+        assert p.stdout.split("\n")[-2] == expected, (extra, p.stdout)
+    # a host program whose backend has started keeps its devices, with no error
+    n = len(jax.devices())
+    assert runtime.cpu_devices_per_core() is None and len(jax.devices()) == n

@@ -74,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
     except SystemExit as e:  # --help (0) or a bad argument, reported in one line (2)
         return e.code
+    start = getattr(args, "start", None)  # what a command sets before JAX's backend starts
+    if start is not None:
+        start(args)
     try:
         _check_arguments(args)
     except ValueError as e:

@@ -8,6 +8,7 @@ import time
 
 from hydrojax.cli import checks, output, runs
 from hydrojax.cli import plant as cli_plant
+from hydrojax.numerics import runtime
 from hydrojax.numerics.solvers import RK4, SUBSTEPS
 
 CHUNK_MAX = 256  # the batch at which the SoA sweep reaches its per-point speed
@@ -50,15 +51,24 @@ def add_parser(sub, parents):
     w.add_argument("--no-passivity", action="store_true",
                    help="skip the refined run and the passivity verdict (a third of "
                         "the work)")
-    w.add_argument("--devices", type=int, default=0, help="use the first N devices (0: all)")
+    w.add_argument("--devices", type=int, default=0,
+                   help="use the first N devices (0: all; on a CPU, one per core unless "
+                        "JAX_NUM_CPU_DEVICES or XLA_FLAGS sets the count)")
     w.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="multi-process sweep: jax.distributed coordinator address")
     w.add_argument("--num-processes", type=checks.count(1, checks.LIMITS["processes"]),
                    default=1, help="processes of a multi-process sweep (with --coordinator)")
     w.add_argument("--process-id", type=checks.count(0, checks.LIMITS["processes"] - 1),
                    default=0, help="this process's index, from 0 (with --coordinator)")
-    w.set_defaults(func=run, check=check)
+    w.set_defaults(func=run, check=check, start=start)
     return w
+
+
+def start(args):
+    """Before JAX's backend starts: one CPU device per core, which the batch is sharded
+    over (``runtime.cpu_devices_per_core``; a process whose backend has started, or whose
+    user set the count, keeps its devices)."""
+    runtime.cpu_devices_per_core()
 
 
 def check(args):

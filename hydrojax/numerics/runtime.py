@@ -8,6 +8,8 @@ that build parameters or simulate check it (``require_x64``) and say how, rather
 computing silently in float32.
 """
 
+import os
+
 import jax
 
 
@@ -18,6 +20,34 @@ def configure(*, compilation_cache=None):
     if compilation_cache is not None:
         jax.config.update("jax_compilation_cache_dir", str(compilation_cache))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def cpu_devices_per_core():
+    """Ask JAX for one CPU device per core this process may run on, so that a batch
+    sharded over ``jax.devices()`` (a sweep) keeps every core busy: XLA CPU does not split
+    one device's batch-wide kernels across threads (docs/sweep.md, "Devices, processes,
+    hosts"). ``hydrojax sweep`` calls it at its start.
+
+    A process-wide setting, made only when asked (never on import), only before JAX's
+    backend has started, and only where the user has not chosen a count
+    (``JAX_NUM_CPU_DEVICES``, or ``--xla_force_host_platform_device_count`` in
+    ``XLA_FLAGS``); otherwise the process is left as it is. One-trajectory programs run
+    ~9 % slower in a process with two CPU devices than with one (docs/performance.md,
+    "sweep_e2e"), so only the sweep asks.
+
+    Returns:
+        int | None: the device count asked for, or ``None`` where nothing was changed.
+    """
+    if ("JAX_NUM_CPU_DEVICES" in os.environ
+            or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")):
+        return None
+    cores = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+             else os.cpu_count() or 1)
+    try:
+        jax.config.update("jax_num_cpu_devices", cores)
+    except RuntimeError:  # the backend has started: the host program's devices stand
+        return None
+    return cores
 
 
 def require_x64(where):
