@@ -19,7 +19,9 @@ the loop body acts on a whole chunk at once (``docs/sweep.md`` measures what tha
 
 Scale-out. ``devices`` (default: all of ``jax.devices()``) form a 1-D mesh ``("batch",)``;
 each chunk is a global array sharded over it (``NamedSharding``), the points are
-independent, so the partitioned program needs no communication. Under
+independent, so the partitioned program needs no communication. JAX's CPU backend has one
+device unless asked before it starts; ``hydrojax.numerics.runtime.cpu_devices_per_core()``
+right after ``import jax`` asks for one per core, as ``hydrojax sweep`` does. Under
 ``jax.distributed.initialize`` the mesh spans every process's devices, each process feeds
 its own shards, and the rows are gathered to every process; process 0 writes the files.
 
