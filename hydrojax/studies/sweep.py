@@ -320,7 +320,8 @@ def _compile_evaluator(controller, setup, names, duration, substeps, refine, pas
                                      layout=layout)
         if level:
             return rec
-        return dict(teleop.metrics(tr, s), ledger_residual=res), rec
+        # without the verdict the records are not read: not returned, so not computed
+        return dict(teleop.metrics(tr, s), ledger_residual=res), rec if passivity else None
 
     base = sharded(lambda v: one(v, 0), devices)
     fine = sharded(lambda v: one(v, 1), devices) if passivity else None
