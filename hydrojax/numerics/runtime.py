@@ -32,8 +32,8 @@ def cpu_devices_per_core():
     backend has started, and only where the user has not chosen a count
     (``JAX_NUM_CPU_DEVICES``, or ``--xla_force_host_platform_device_count`` in
     ``XLA_FLAGS``); otherwise the process is left as it is. One-trajectory programs run
-    ~9 % slower in a process with two CPU devices than with one (docs/performance.md,
-    "sweep_e2e"), so only the sweep asks.
+    slower in a process with several CPU devices (docs/performance.md, "sweep_e2e"), so
+    only the sweep asks.
 
     Returns:
         int | None: the device count asked for, or ``None`` where nothing was changed.
