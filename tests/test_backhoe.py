@@ -144,8 +144,8 @@ def test_stroke_transmission_preserves_power(params, rng):
 
 
 # slow tier (~10 s of compile each); the quick suite keeps the 2-DOF skew and energy tests
-@pytest.mark.parametrize("dof", [pytest.param(3, marks=pytest.mark.slow),
-                                 pytest.param(2, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("dof", [3, 2])
 def test_closed_forms_match_automatic_differentiation(params, rng, dof):
     """The closed-form Christoffel Cx, the scalar solve of (3.23) and the tip Jacobian equal
     what automatic differentiation and a matrix solve give from Mx(x) and p(x) alone."""
